@@ -1,0 +1,6 @@
+//! maxent-actor: the actor loop — environments stepped together with batched policy inference,
+//! exploration, and transitions shipped in tagged batches.
+
+pub mod collector;
+
+pub use collector::{random_action, Collector, EpisodeStat};

@@ -1,0 +1,175 @@
+//! `maxent bench`: throughput measurements, one JSON line each with `--json`.
+//!
+//! `sac`: SAC updates per second at Pendulum's dimensions (obs 3, action 1), batch 256,
+//! 256-256 networks, from a replay table of random transitions; the GFLOP/s those updates
+//! achieve (matmul FLOPs counted from the layer shapes) and, for reference, the GFLOP/s of a
+//! plain 256×256×256 candle matmul on the same thread.
+
+use anyhow::Result;
+use candle_core::{Device, Tensor};
+use maxent_core::batch::{Batch, BatchSpec, Transition};
+use maxent_core::rng::Rng;
+use maxent_core::sac::{Sac, SacConfig};
+use maxent_core::space::Space;
+use maxent_replay::Table;
+use std::time::Instant;
+
+#[derive(clap::Subcommand, Debug)]
+pub enum BenchCmd {
+    /// SAC update throughput and achieved GFLOP/s against a plain matmul.
+    Sac(SacBenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SacBenchArgs {
+    /// Print one JSON line.
+    #[arg(long)]
+    json: bool,
+    /// Batch size.
+    #[arg(long, default_value_t = 256)]
+    batch: usize,
+    /// Hidden width (two hidden layers).
+    #[arg(long, default_value_t = 256)]
+    hidden: usize,
+    /// Measurement windows; the median window is reported.
+    #[arg(long, default_value_t = 5)]
+    windows: usize,
+    /// Updates per window.
+    #[arg(long, default_value_t = 200)]
+    updates: usize,
+    /// Skip the comparison run with the twin critics on two threads.
+    #[arg(long)]
+    one_thread: bool,
+}
+
+pub fn run(cmd: BenchCmd) -> Result<()> {
+    match cmd {
+        BenchCmd::Sac(a) => bench_sac(a),
+    }
+}
+
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(|a, b| a.total_cmp(b));
+    xs[xs.len() / 2]
+}
+
+/// Matmul FLOPs of one continuous SAC update (see `ContinuousSac::update`).
+fn sac_update_flops(obs: usize, act: usize, hidden: usize, batch: usize) -> f64 {
+    let b = batch as f64;
+    let mm = |i: usize, o: usize| 2.0 * b * i as f64 * o as f64;
+    let layers = |inp: usize, out: usize| vec![(inp, hidden), (hidden, hidden), (hidden, out)];
+    let actor = layers(obs, 2 * act);
+    let critic = layers(obs + act, 1);
+    let fwd = |l: &[(usize, usize)]| l.iter().map(|&(i, o)| mm(i, o)).sum::<f64>();
+    // Parameter gradients (plus the bias column sums) and the gradient to each layer's input.
+    let dparams = |l: &[(usize, usize)]| l.iter().map(|&(i, o)| mm(i, o) + mm(1, o)).sum::<f64>();
+    let dinputs_hidden =
+        |l: &[(usize, usize)]| l.iter().skip(1).map(|&(i, o)| mm(i, o)).sum::<f64>();
+    let dinputs_all = |l: &[(usize, usize)]| l.iter().map(|&(i, o)| mm(i, o)).sum::<f64>();
+    2.0 * fwd(&actor)                                        // π on s and on s′
+        + 2.0 * fwd(&critic)                                 // target critics on s′
+        + 2.0 * (fwd(&critic) + dparams(&critic) + dinputs_hidden(&critic)) // critic step
+        + 2.0 * (fwd(&critic) + dinputs_all(&critic))        // critics on (s, a~π), ∂/∂a
+        + dparams(&actor) + dinputs_hidden(&actor) // policy step
+}
+
+fn bench_sac(a: SacBenchArgs) -> Result<()> {
+    let dev = Device::Cpu;
+    let mut rng = Rng::seed(0);
+    let cfg = SacConfig {
+        batch_size: a.batch,
+        hidden: vec![a.hidden, a.hidden],
+        ..Default::default()
+    };
+    let obs_space = Space::uniform_box(3, -8.0, 8.0);
+    let act_space = Space::uniform_box(1, -2.0, 2.0);
+    let mut sac = Sac::new(cfg, &obs_space, &act_space, &mut rng, &dev)?;
+    let spec = BatchSpec {
+        obs_dim: 3,
+        act_dim: 1,
+    };
+    let mut table = Table::new("bench", spec, 10_000);
+    let mut b = Batch::with_capacity(spec, 10_000);
+    for _ in 0..10_000 {
+        let th = rng.uniform_in(-3.14, 3.14) as f32;
+        b.push(&Transition {
+            obs: vec![th.cos(), th.sin(), rng.uniform_in(-8.0, 8.0) as f32],
+            action: vec![rng.uniform_in(-2.0, 2.0) as f32],
+            reward: -th * th,
+            next_obs: vec![th.cos(), th.sin(), rng.uniform_in(-8.0, 8.0) as f32],
+            terminated: false,
+            truncated: false,
+            actor_id: 0,
+            episode_id: 0,
+            policy_version: 0,
+        });
+    }
+    table.insert(&b)?;
+    let mut sample = Batch::default();
+    for _ in 0..20 {
+        table.sample_uniform(a.batch, &mut rng, &mut sample)?;
+        sac.update(&sample, &mut rng)?;
+    }
+    // Windows alternate between twin critics on two threads and everything on one thread, so
+    // both see the same machine state.
+    let parallel = !a.one_thread;
+    let mut rates = Vec::new();
+    let mut rates_1t = Vec::new();
+    for _ in 0..a.windows.max(1) {
+        for (mode, out) in [(parallel, &mut rates), (false, &mut rates_1t)] {
+            sac.set_parallel(mode);
+            let t = Instant::now();
+            for _ in 0..a.updates {
+                table.sample_uniform(a.batch, &mut rng, &mut sample)?;
+                sac.update(&sample, &mut rng)?;
+            }
+            out.push(a.updates as f64 / t.elapsed().as_secs_f64());
+        }
+    }
+    let (ups_2t, ups_1t) = (median(rates.clone()), median(rates_1t.clone()));
+    // The headline number is the default schedule: one thread.
+    let ups = ups_1t;
+    let flops = sac_update_flops(3, 1, a.hidden, a.batch);
+    let gflops = ups * flops / 1e9;
+    let ups_2t = if parallel { Some(ups_2t) } else { None };
+
+    let x = Tensor::from_vec(rng.normal_vec_f32(256 * 256), (256, 256), &dev)?;
+    let y = Tensor::from_vec(rng.normal_vec_f32(256 * 256), (256, 256), &dev)?;
+    let mut mm_rates = Vec::new();
+    for _ in 0..5 {
+        let n = 200;
+        let t = Instant::now();
+        for _ in 0..n {
+            std::hint::black_box(x.matmul(&y)?);
+        }
+        mm_rates.push(n as f64 * 2.0 * 256f64.powi(3) / t.elapsed().as_secs_f64() / 1e9);
+    }
+    let mm = median(mm_rates);
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_default();
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "bench": "sac", "batch": a.batch, "hidden": a.hidden,
+                "updates_per_s": ups, "gflops": gflops, "matmul_gflops": mm,
+                "updates_per_s_2critic_threads": ups_2t,
+                "mflop_per_update": flops / 1e6,
+                "windows_updates_per_s": rates_1t, "windows_updates_per_s_2critic_threads": rates,
+                "rayon_num_threads": threads,
+            })
+        );
+    } else {
+        println!(
+            "SAC update: {ups:.1} updates/s on one thread = {gflops:.1} GFLOP/s (batch {}, {}-{} nets, \
+             {:.0} MFLOP/update, median of {} windows); with the twin critics on two threads: {}; \
+             plain 256³ matmul: {mm:.1} GFLOP/s on one thread",
+            a.batch,
+            a.hidden,
+            a.hidden,
+            flops / 1e6,
+            rates_1t.len(),
+            ups_2t.map_or("not measured".to_string(), |u| format!("{u:.1} updates/s")),
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,67 @@
+//! `maxent`: one binary with a subcommand for every maxent process and tool.
+
+mod bandit;
+mod bench;
+mod env_cmd;
+mod plot;
+mod train;
+
+use clap::{Parser, Subcommand};
+
+/// Maximum-entropy reinforcement learning: Soft Actor-Critic, exploration and inverse RL.
+///
+/// Networks run on candle with one thread by default (much faster than more for these small
+/// networks); set RAYON_NUM_THREADS to override.
+#[derive(Parser, Debug)]
+#[command(name = "maxent", version, about, long_about)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Train SAC in one process (in-process replay), write a run directory, evaluate.
+    Train(train::TrainArgs),
+    /// Drive a built-in environment from stdin, to check it against a reference.
+    Env {
+        #[command(subcommand)]
+        cmd: env_cmd::EnvCmd,
+    },
+    /// Benchmarks (one JSON line per measurement with --json).
+    Bench {
+        #[command(subcommand)]
+        cmd: bench::BenchCmd,
+    },
+    /// Multi-armed bandit experiments: the 10-armed testbed and Bernoulli regret.
+    Bandit {
+        #[command(subcommand)]
+        cmd: bandit::BanditCmd,
+    },
+}
+
+fn main() {
+    // candle's CPU matmul is several times faster on one thread for these network sizes; the
+    // default run must be the fast one. An explicit RAYON_NUM_THREADS wins.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.cmd {
+        Cmd::Train(args) => train::run(args),
+        Cmd::Env { cmd } => env_cmd::run(cmd),
+        Cmd::Bench { cmd } => bench::run(cmd),
+        Cmd::Bandit { cmd } => bandit::run(cmd),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,477 @@
+//! `maxent train`: SAC in one process — the actor's collector, a replay table and the SAC
+//! update, the same code the cluster's processes run — with a run directory and a summary.
+
+use anyhow::{bail, Context, Result};
+use candle_core::{Device, Tensor};
+use maxent_actor::{Collector, EpisodeStat};
+use maxent_core::batch::Batch;
+use maxent_core::rng::Rng;
+use maxent_core::sac::{checkpoint, EntCoef, Sac, SacConfig};
+use maxent_learner::{evaluate, preset, run_dir, RunDir};
+use maxent_replay::Table;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// Gymnasium id of the environment (Pendulum-v1, CartPole-v1, MountainCarContinuous-v0).
+    #[arg(long, default_value = "Pendulum-v1")]
+    pub env: String,
+    /// Env steps to train for (default: the preset's).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Seed for every random draw (networks, exploration, env resets).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Run directory (default: runs/train-ENV-sSEED-UNIXTIME).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// End with one JSON summary line on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// A TOML preset file instead of the embedded one for --env (see deploy/presets/).
+    #[arg(long)]
+    pub preset: Option<PathBuf>,
+    /// Continue the run in this directory from its last checkpoint (to --steps in total).
+    #[arg(long, conflicts_with_all = ["out", "preset"])]
+    pub resume: Option<PathBuf>,
+    /// Deterministic episodes for each evaluation.
+    #[arg(long, default_value_t = 10)]
+    pub eval_episodes: usize,
+    /// Env steps between evaluations during training (default: a tenth of the run).
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// Env steps between checkpoints (the last one is always written).
+    #[arg(long, default_value_t = 10_000)]
+    pub checkpoint_every: u64,
+    /// Environments stepped together by the collector.
+    #[arg(long, default_value_t = 1)]
+    pub envs: usize,
+    /// Override the preset's learning rate.
+    #[arg(long)]
+    pub learning_rate: Option<f64>,
+    /// Override the preset's batch size.
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Override the preset's random warm-up steps.
+    #[arg(long)]
+    pub learning_starts: Option<usize>,
+    /// Override the temperature: "auto", "auto_INIT" (learned from INIT) or a fixed number.
+    #[arg(long)]
+    pub ent_coef: Option<String>,
+    /// Run the twin critics' work on two threads (identical results; faster only with a
+    /// second physical core free).
+    #[arg(long)]
+    pub parallel_critics: bool,
+}
+
+/// Everything a run was started with, written to config.json (and read back by --resume).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub env: String,
+    pub steps: u64,
+    pub seed: u64,
+    pub eval_episodes: usize,
+    pub eval_every: u64,
+    pub checkpoint_every: u64,
+    pub envs: usize,
+    pub sac: SacConfig,
+    #[serde(default)]
+    pub parallel_critics: bool,
+}
+
+/// The last line of `--json`.
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    pub env: String,
+    pub steps: u64,
+    pub seed: u64,
+    pub eval_return_mean: f64,
+    pub eval_return_std: f64,
+    pub updates_per_s: f64,
+    pub wall_s: f64,
+    pub updates: u64,
+    pub env_steps_per_s: f64,
+    pub run_dir: String,
+}
+
+fn parse_ent_coef(s: &str) -> Result<EntCoef> {
+    Ok(match s {
+        "auto" => EntCoef::Auto { init: 1.0 },
+        s if s.starts_with("auto_") => EntCoef::Auto {
+            init: s[5..]
+                .parse()
+                .with_context(|| format!("--ent-coef {s:?}"))?,
+        },
+        s => EntCoef::Fixed {
+            value: s
+                .parse()
+                .with_context(|| format!("--ent-coef {s:?}: auto, auto_X or a number"))?,
+        },
+    })
+}
+
+fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
+    let p = match &a.preset {
+        Some(path) => preset::read(path).map_err(anyhow::Error::msg)?,
+        None => match preset::embedded(&a.env) {
+            Some(p) => p.map_err(anyhow::Error::msg)?,
+            None => preset::Preset {
+                env: a.env.clone(),
+                steps: 100_000,
+                sac: SacConfig::default(),
+            },
+        },
+    };
+    if a.preset.is_some() && p.env != a.env && a.env != "Pendulum-v1" {
+        bail!("--env {} disagrees with the preset's env {}", a.env, p.env);
+    }
+    let mut sac = p.sac;
+    if let Some(lr) = a.learning_rate {
+        sac.learning_rate = lr;
+    }
+    if let Some(b) = a.batch_size {
+        sac.batch_size = b;
+    }
+    if let Some(l) = a.learning_starts {
+        sac.learning_starts = l;
+    }
+    if let Some(e) = &a.ent_coef {
+        sac.ent_coef = parse_ent_coef(e)?;
+    }
+    sac.validate().map_err(anyhow::Error::msg)?;
+    let steps = a.steps.unwrap_or(p.steps);
+    if steps == 0 {
+        bail!("--steps must be at least 1");
+    }
+    if a.envs == 0 {
+        bail!("--envs must be at least 1");
+    }
+    Ok(TrainConfig {
+        env: p.env,
+        steps,
+        seed: a.seed,
+        eval_episodes: a.eval_episodes.max(1),
+        eval_every: a.eval_every.unwrap_or((steps / 10).max(1)),
+        checkpoint_every: a.checkpoint_every.max(1),
+        envs: a.envs,
+        sac,
+        parallel_critics: a.parallel_critics,
+    })
+}
+
+/// Counters saved with the checkpoint so a resumed run continues where it stopped.
+#[derive(Debug, Default, Serialize, Deserialize)]
+struct Progress {
+    env_steps: u64,
+    episodes: u64,
+    update_seconds: f64,
+}
+
+pub fn run(a: TrainArgs) -> Result<()> {
+    let (cfg, dir, resume) = match &a.resume {
+        Some(dir) => {
+            let text = std::fs::read_to_string(dir.join(run_dir::CONFIG))
+                .with_context(|| format!("--resume {}: no config.json", dir.display()))?;
+            let mut cfg: TrainConfig = serde_json::from_str(&text)?;
+            if let Some(s) = a.steps {
+                cfg.steps = s;
+            }
+            (cfg, dir.clone(), true)
+        }
+        None => {
+            let cfg = config_from_args(&a)?;
+            let dir = a.out.clone().unwrap_or_else(|| {
+                let t = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_secs())
+                    .unwrap_or(0);
+                PathBuf::from(format!("runs/train-{}-s{}-{t}", cfg.env, cfg.seed))
+            });
+            (cfg, dir, false)
+        }
+    };
+    let summary = train(&cfg, &dir, resume)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "{}: eval return {:.1} ± {:.1} over {} episodes after {} steps ({:.0} updates/s, {:.0} s); run dir {}",
+            summary.env,
+            summary.eval_return_mean,
+            summary.eval_return_std,
+            cfg.eval_episodes,
+            summary.steps,
+            summary.updates_per_s,
+            summary.wall_s,
+            summary.run_dir
+        );
+    }
+    Ok(())
+}
+
+/// Runs (or resumes) training to `cfg.steps` env steps in `dir`.
+pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
+    let t0 = Instant::now();
+    let device = Device::Cpu;
+    let mut run = RunDir::open(dir).with_context(|| format!("run dir {}", dir.display()))?;
+    let mut rng = Rng::seed(cfg.seed);
+    let mut collector = Collector::new(&cfg.env, cfg.envs, 0, &mut rng.fork(1))?;
+    let mut sac = Sac::new(
+        cfg.sac.clone(),
+        &collector.observation_space(),
+        collector.action_space(),
+        &mut rng.fork(2),
+        &device,
+    )?;
+    sac.set_parallel(cfg.parallel_critics);
+    let mut table = Table::new("replay", collector.spec(), cfg.sac.buffer_size);
+    let mut progress = Progress::default();
+    if resume {
+        let (tensors, meta) = checkpoint::load(&run.file(run_dir::CHECKPOINT), &device)
+            .context("--resume: loading checkpoint")?;
+        sac.load_state(&tensors, &meta)?;
+        progress = serde_json::from_str(meta.get("progress").map(String::as_str).unwrap_or("{}"))?;
+        load_table(&run.file(run_dir::REPLAY), &mut table).context("--resume: loading replay")?;
+        // A resumed run draws from a stream fixed by the seed and the step it resumed at.
+        rng = Rng::seed(cfg.seed ^ progress.env_steps.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        collector = Collector::new(&cfg.env, cfg.envs, 0, &mut rng.fork(1))?;
+        tracing::info!(
+            env_steps = progress.env_steps,
+            updates = sac.updates(),
+            "resumed"
+        );
+    } else {
+        run.write_config(cfg)?;
+    }
+    if progress.env_steps >= cfg.steps {
+        bail!(
+            "the run in {} already has {} steps; pass --steps above that to continue",
+            dir.display(),
+            progress.env_steps
+        );
+    }
+    let mut step_batch = Batch::with_capacity(collector.spec(), cfg.envs);
+    let mut sample = Batch::with_capacity(collector.spec(), cfg.sac.batch_size);
+    let mut finished: Vec<EpisodeStat> = Vec::new();
+    let mut recent: std::collections::VecDeque<f64> = Default::default();
+    let mut last_eval: Option<f64> = None;
+    let mut last_report = Instant::now();
+    let start_steps = progress.env_steps;
+    let start_time = Instant::now();
+    let mut stats = Default::default();
+    let learning_starts = cfg.sac.learning_starts as u64;
+    let mut next_eval = (progress.env_steps / cfg.eval_every + 1) * cfg.eval_every;
+    let mut next_ckpt = (progress.env_steps / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
+
+    while progress.env_steps < cfg.steps {
+        let warmup = progress.env_steps < learning_starts;
+        let version = sac.updates();
+        collector.step(
+            |obs| -> Result<Vec<f32>> {
+                if warmup {
+                    Ok(collector_random(obs.len(), &sac, &mut rng))
+                } else {
+                    Ok(sac.act(obs, false, &mut rng)?)
+                }
+            },
+            version,
+            &mut step_batch,
+            &mut finished,
+        )?;
+        table.insert(&step_batch)?;
+        step_batch.clear();
+        let before = progress.env_steps;
+        progress.env_steps = collector.env_steps + start_steps;
+        for e in finished.drain(..) {
+            progress.episodes += 1;
+            recent.push_back(e.ret);
+            if recent.len() > 10 {
+                recent.pop_front();
+            }
+        }
+        // SB3's schedule: train every train_freq env steps once past learning_starts.
+        if progress.env_steps > learning_starts
+            && progress.env_steps / cfg.sac.train_freq as u64 > before / cfg.sac.train_freq as u64
+        {
+            let tu = Instant::now();
+            for _ in 0..cfg.sac.gradient_steps {
+                table.sample_uniform(cfg.sac.batch_size, &mut rng, &mut sample)?;
+                stats = sac.update(&sample, &mut rng)?;
+            }
+            progress.update_seconds += tu.elapsed().as_secs_f64();
+        }
+        let done = progress.env_steps >= cfg.steps;
+        if progress.env_steps >= next_eval && !done {
+            next_eval += cfg.eval_every;
+            let r = evaluate(
+                &sac,
+                &cfg.env,
+                cfg.eval_episodes,
+                cfg.seed.wrapping_add(1_000_003),
+            )?;
+            last_eval = Some(r.mean);
+            run.log(&serde_json::json!({
+                "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
+                "eval_return_mean": r.mean, "eval_return_std": r.std,
+                "wall_s": t0.elapsed().as_secs_f64(),
+            }))?;
+        }
+        if last_report.elapsed().as_secs_f64() >= 2.0 || done {
+            last_report = Instant::now();
+            let ups = sac.updates() as f64 / progress.update_seconds.max(1e-9);
+            let ep = recent.iter().sum::<f64>() / recent.len().max(1) as f64;
+            run.log(&serde_json::json!({
+                "kind": "train", "step": progress.env_steps, "updates": sac.updates(),
+                "episodes": progress.episodes, "ep_return_mean10": ep,
+                "critic_loss": stats.critic_loss, "actor_loss": stats.actor_loss,
+                "alpha": stats.alpha, "entropy": stats.entropy, "q_mean": stats.q_mean,
+                "updates_per_s": ups, "wall_s": t0.elapsed().as_secs_f64(),
+            }))?;
+            eprintln!(
+                "[{:>6.1}s] step {}/{} | {} updates ({:.0}/s) | episode return {:.1} | eval {} | α {:.3}",
+                t0.elapsed().as_secs_f64(),
+                progress.env_steps,
+                cfg.steps,
+                sac.updates(),
+                ups,
+                ep,
+                last_eval.map_or("-".into(), |v| format!("{v:.1}")),
+                stats.alpha
+            );
+        }
+        if progress.env_steps >= next_ckpt && !done {
+            next_ckpt += cfg.checkpoint_every;
+            save_all(&run, &sac, &table, &progress, cfg)?;
+        }
+    }
+    save_all(&run, &sac, &table, &progress, cfg)?;
+    let r = evaluate(
+        &sac,
+        &cfg.env,
+        cfg.eval_episodes,
+        cfg.seed.wrapping_add(1_000_003),
+    )?;
+    let wall = t0.elapsed().as_secs_f64();
+    run.log(&serde_json::json!({
+        "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
+        "eval_return_mean": r.mean, "eval_return_std": r.std, "final": true, "wall_s": wall,
+    }))?;
+    Ok(Summary {
+        env: cfg.env.clone(),
+        steps: progress.env_steps,
+        seed: cfg.seed,
+        eval_return_mean: r.mean,
+        eval_return_std: r.std,
+        updates_per_s: sac.updates() as f64 / progress.update_seconds.max(1e-9),
+        wall_s: wall,
+        updates: sac.updates(),
+        env_steps_per_s: (progress.env_steps - start_steps) as f64
+            / start_time.elapsed().as_secs_f64().max(1e-9),
+        run_dir: dir.display().to_string(),
+    })
+}
+
+fn collector_random(obs_len: usize, sac: &Sac, rng: &mut Rng) -> Vec<f32> {
+    let space = match sac {
+        Sac::Continuous(s) => maxent_core::space::Space::Box {
+            low: s.low.clone(),
+            high: s.high.clone(),
+        },
+        Sac::Discrete(s) => maxent_core::space::Space::Discrete { n: s.n_actions },
+    };
+    let od = match sac {
+        Sac::Continuous(s) => s.obs_dim,
+        Sac::Discrete(s) => s.obs_dim,
+    };
+    (0..obs_len / od)
+        .flat_map(|_| maxent_actor::random_action(&space, rng))
+        .collect()
+}
+
+fn save_all(
+    run: &RunDir,
+    sac: &Sac,
+    table: &Table,
+    progress: &Progress,
+    cfg: &TrainConfig,
+) -> Result<()> {
+    let mut meta = sac.metadata();
+    meta.insert("env".into(), cfg.env.clone());
+    meta.insert("seed".into(), cfg.seed.to_string());
+    meta.insert("progress".into(), serde_json::to_string(progress)?);
+    checkpoint::save(&run.file(run_dir::CHECKPOINT), sac.named_tensors()?, meta)?;
+    save_table(&run.file(run_dir::REPLAY), table)?;
+    Ok(())
+}
+
+/// The replay table as tensors `obs`, `action`, `reward`, `next_obs`, `terminated`, `truncated`
+/// (u8), oldest first, with its counters as metadata.
+fn save_table(path: &Path, table: &Table) -> Result<()> {
+    let c = table.contents();
+    let n = c.len();
+    let dev = Device::Cpu;
+    let flags =
+        |v: &[bool]| Tensor::from_vec(v.iter().map(|&b| b as u8).collect::<Vec<u8>>(), n, &dev);
+    let tensors = vec![
+        (
+            "obs".to_string(),
+            Tensor::from_slice(&c.obs, (n, c.obs_dim), &dev)?,
+        ),
+        (
+            "action".to_string(),
+            Tensor::from_slice(&c.action, (n, c.act_dim), &dev)?,
+        ),
+        (
+            "reward".to_string(),
+            Tensor::from_slice(&c.reward, n, &dev)?,
+        ),
+        (
+            "next_obs".to_string(),
+            Tensor::from_slice(&c.next_obs, (n, c.obs_dim), &dev)?,
+        ),
+        ("terminated".to_string(), flags(&c.terminated)?),
+        ("truncated".to_string(), flags(&c.truncated)?),
+    ];
+    let mut meta = HashMap::new();
+    meta.insert("inserted".into(), table.inserted().to_string());
+    meta.insert("sampled".into(), table.sampled().to_string());
+    checkpoint::save(path, tensors, meta)?;
+    Ok(())
+}
+
+fn load_table(path: &Path, table: &mut Table) -> Result<()> {
+    let (t, meta) = checkpoint::load(path, &Device::Cpu)?;
+    let get = |k: &str| t.get(k).with_context(|| format!("replay file has no {k}"));
+    let f32s = |k: &str| -> Result<Vec<f32>> { Ok(get(k)?.flatten_all()?.to_vec1::<f32>()?) };
+    let flags = |k: &str| -> Result<Vec<bool>> {
+        Ok(get(k)?
+            .to_vec1::<u8>()?
+            .into_iter()
+            .map(|b| b != 0)
+            .collect())
+    };
+    let spec = table.spec();
+    let reward = f32s("reward")?;
+    let n = reward.len();
+    let batch = Batch {
+        obs_dim: spec.obs_dim,
+        act_dim: spec.act_dim,
+        obs: f32s("obs")?,
+        action: f32s("action")?,
+        reward,
+        next_obs: f32s("next_obs")?,
+        terminated: flags("terminated")?,
+        truncated: flags("truncated")?,
+        actor_id: vec![0; n],
+        episode_id: vec![0; n],
+        policy_version: vec![0; n],
+        weights: Vec::new(),
+    };
+    table.insert(&batch)?;
+    let num = |k: &str| meta.get(k).and_then(|v| v.parse().ok()).unwrap_or(0);
+    table.set_counters(num("inserted"), num("sampled"));
+    Ok(())
+}

@@ -1,0 +1,205 @@
+//! Transitions and batches of transitions, as structure-of-arrays of f32.
+//!
+//! This is the one layout every part of maxent moves: actors build it, the replay service stores
+//! and samples it, the learner turns it into tensors, and the wire carries it as little-endian
+//! bytes. `terminated` and `truncated` are kept apart: a time-limit truncation must bootstrap.
+
+use serde::{Deserialize, Serialize};
+
+/// One transition (s, a, r, s', terminated, truncated) with where it came from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Transition {
+    pub obs: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: f32,
+    pub next_obs: Vec<f32>,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub actor_id: u32,
+    pub episode_id: u64,
+    pub policy_version: u64,
+}
+
+/// The dimensions of the transitions a batch or table holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BatchSpec {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+}
+
+/// Transitions as structure-of-arrays; row `i` of each array is transition `i`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Batch {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// `len × obs_dim`, row-major.
+    pub obs: Vec<f32>,
+    /// `len × act_dim`, row-major (a discrete action is one f32 holding its index).
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    /// `len × obs_dim`, row-major.
+    pub next_obs: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    pub actor_id: Vec<u32>,
+    pub episode_id: Vec<u64>,
+    pub policy_version: Vec<u64>,
+    /// Importance weights from a prioritized sampler (empty when uniform).
+    pub weights: Vec<f32>,
+}
+
+impl Batch {
+    /// An empty batch for transitions of `spec`, with room for `capacity` of them.
+    pub fn with_capacity(spec: BatchSpec, capacity: usize) -> Self {
+        Self {
+            obs_dim: spec.obs_dim,
+            act_dim: spec.act_dim,
+            obs: Vec::with_capacity(capacity * spec.obs_dim),
+            action: Vec::with_capacity(capacity * spec.act_dim),
+            reward: Vec::with_capacity(capacity),
+            next_obs: Vec::with_capacity(capacity * spec.obs_dim),
+            terminated: Vec::with_capacity(capacity),
+            truncated: Vec::with_capacity(capacity),
+            actor_id: Vec::with_capacity(capacity),
+            episode_id: Vec::with_capacity(capacity),
+            policy_version: Vec::with_capacity(capacity),
+            weights: Vec::new(),
+        }
+    }
+
+    /// The dimensions of this batch's transitions.
+    pub fn spec(&self) -> BatchSpec {
+        BatchSpec {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+        }
+    }
+
+    /// The number of transitions.
+    pub fn len(&self) -> usize {
+        self.reward.len()
+    }
+
+    /// Whether the batch holds no transition.
+    pub fn is_empty(&self) -> bool {
+        self.reward.is_empty()
+    }
+
+    /// Appends one transition; its dimensions must match the batch's.
+    pub fn push(&mut self, t: &Transition) {
+        assert_eq!(t.obs.len(), self.obs_dim, "obs dim");
+        assert_eq!(t.next_obs.len(), self.obs_dim, "next_obs dim");
+        assert_eq!(t.action.len(), self.act_dim, "action dim");
+        self.obs.extend_from_slice(&t.obs);
+        self.action.extend_from_slice(&t.action);
+        self.reward.push(t.reward);
+        self.next_obs.extend_from_slice(&t.next_obs);
+        self.terminated.push(t.terminated);
+        self.truncated.push(t.truncated);
+        self.actor_id.push(t.actor_id);
+        self.episode_id.push(t.episode_id);
+        self.policy_version.push(t.policy_version);
+    }
+
+    /// Transition `i` as a struct.
+    pub fn get(&self, i: usize) -> Transition {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        Transition {
+            obs: self.obs[i * o..(i + 1) * o].to_vec(),
+            action: self.action[i * a..(i + 1) * a].to_vec(),
+            reward: self.reward[i],
+            next_obs: self.next_obs[i * o..(i + 1) * o].to_vec(),
+            terminated: self.terminated[i],
+            truncated: self.truncated[i],
+            actor_id: self.actor_id[i],
+            episode_id: self.episode_id[i],
+            policy_version: self.policy_version[i],
+        }
+    }
+
+    /// Removes every transition, keeping the allocation.
+    pub fn clear(&mut self) {
+        self.obs.clear();
+        self.action.clear();
+        self.reward.clear();
+        self.next_obs.clear();
+        self.terminated.clear();
+        self.truncated.clear();
+        self.actor_id.clear();
+        self.episode_id.clear();
+        self.policy_version.clear();
+        self.weights.clear();
+    }
+
+    /// Checks that the arrays agree in length with each other and with the dimensions.
+    pub fn validate(&self) -> Result<(), String> {
+        let n = self.reward.len();
+        let checks = [
+            ("obs", self.obs.len(), n * self.obs_dim),
+            ("action", self.action.len(), n * self.act_dim),
+            ("next_obs", self.next_obs.len(), n * self.obs_dim),
+            ("terminated", self.terminated.len(), n),
+            ("truncated", self.truncated.len(), n),
+            ("actor_id", self.actor_id.len(), n),
+            ("episode_id", self.episode_id.len(), n),
+            ("policy_version", self.policy_version.len(), n),
+        ];
+        for (name, got, want) in checks {
+            if got != want {
+                return Err(format!(
+                    "{name} has {got} values, expected {want} for {n} transitions"
+                ));
+            }
+        }
+        let finite = |xs: &[f32]| xs.iter().all(|x| x.is_finite());
+        if !(finite(&self.obs)
+            && finite(&self.action)
+            && finite(&self.reward)
+            && finite(&self.next_obs))
+        {
+            return Err("batch holds NaN or infinite values".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(i: usize) -> Transition {
+        Transition {
+            obs: vec![i as f32, 1.0],
+            action: vec![0.5],
+            reward: -(i as f32),
+            next_obs: vec![i as f32 + 1.0, 1.0],
+            terminated: i % 2 == 0,
+            truncated: i % 3 == 0,
+            actor_id: 1,
+            episode_id: 7,
+            policy_version: 3,
+        }
+    }
+
+    #[test]
+    fn push_get_roundtrip_and_validate() {
+        let mut b = Batch::with_capacity(
+            BatchSpec {
+                obs_dim: 2,
+                act_dim: 1,
+            },
+            4,
+        );
+        for i in 0..4 {
+            b.push(&t(i));
+        }
+        assert_eq!(b.len(), 4);
+        assert_eq!(b.get(3), t(3));
+        assert!(b.validate().is_ok());
+        b.reward[1] = f32::NAN;
+        assert!(b.validate().is_err());
+        b.reward[1] = 0.0;
+        b.obs.pop();
+        assert!(b.validate().unwrap_err().contains("obs"));
+    }
+}

@@ -1,0 +1,120 @@
+//! Every SAC knob with its default. The defaults are Stable-Baselines3's; per-environment
+//! presets (TOML, as rl-baselines3-zoo keeps them) override some of them.
+
+use crate::nn::AdamConfig;
+use serde::{Deserialize, Serialize};
+
+/// The entropy temperature α: fixed, or tuned toward a target entropy.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "mode", rename_all = "snake_case")]
+pub enum EntCoef {
+    /// α is learned (as log α, by Adam) toward the target entropy, starting at `init`.
+    Auto { init: f64 },
+    /// α stays at this value.
+    Fixed { value: f64 },
+}
+
+/// SAC's hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SacConfig {
+    /// Adam learning rate for actor, critics and α.
+    pub learning_rate: f64,
+    pub batch_size: usize,
+    /// Polyak coefficient: target ← (1 − τ)·target + τ·online.
+    pub tau: f64,
+    pub gamma: f64,
+    /// Env steps of uniform random actions before learning starts.
+    pub learning_starts: usize,
+    /// Env steps between rounds of updates.
+    pub train_freq: usize,
+    /// Updates per round.
+    pub gradient_steps: usize,
+    /// Hidden layer widths of actor and critics.
+    pub hidden: Vec<usize>,
+    /// Replay capacity (FIFO eviction).
+    pub buffer_size: usize,
+    pub ent_coef: EntCoef,
+    /// Target entropy; `None` means −dim(A) for boxes and `target_entropy_scale·ln n` for
+    /// discrete actions.
+    pub target_entropy: Option<f64>,
+    /// Fraction of the maximum entropy ln n that discrete SAC aims for.
+    pub target_entropy_scale: f64,
+    /// Updates between Polyak updates of the target critics.
+    pub target_update_interval: usize,
+    /// The clamp on the policy's log σ.
+    pub log_std_min: f32,
+    pub log_std_max: f32,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub adam_eps: f64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            batch_size: 256,
+            tau: 0.005,
+            gamma: 0.99,
+            learning_starts: 100,
+            train_freq: 1,
+            gradient_steps: 1,
+            hidden: vec![256, 256],
+            buffer_size: 1_000_000,
+            ent_coef: EntCoef::Auto { init: 1.0 },
+            target_entropy: None,
+            target_entropy_scale: 0.5,
+            target_update_interval: 1,
+            log_std_min: -20.0,
+            log_std_max: 2.0,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+        }
+    }
+}
+
+impl SacConfig {
+    /// The Adam settings shared by every optimizer.
+    pub fn adam(&self) -> AdamConfig {
+        AdamConfig {
+            lr: self.learning_rate,
+            beta1: self.adam_beta1,
+            beta2: self.adam_beta2,
+            eps: self.adam_eps,
+        }
+    }
+
+    /// Checks values a user could get wrong in a preset or on the command line.
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |what: &str| Err(format!("invalid SAC config: {what}"));
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            return bad("learning_rate must be positive");
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&self.tau) {
+            return bad("tau must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad("gamma must be in [0, 1]");
+        }
+        if self.train_freq == 0 || self.target_update_interval == 0 {
+            return bad("train_freq and target_update_interval must be at least 1");
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden must list at least one positive width");
+        }
+        if self.buffer_size < self.batch_size {
+            return bad("buffer_size must be at least batch_size");
+        }
+        match self.ent_coef {
+            EntCoef::Auto { init } | EntCoef::Fixed { value: init } if !(init > 0.0) => {
+                bad("ent_coef must be positive")
+            }
+            _ => Ok(()),
+        }
+    }
+}

@@ -1,0 +1,473 @@
+//! SAC for box action spaces: twin Q critics with Polyak targets, a tanh-squashed Gaussian
+//! policy, and α fixed or tuned toward −dim(A).
+//!
+//! One update, in the order Stable-Baselines3 runs it:
+//!
+//! 1. a ~ π(·|s) (reparameterised); α step on ∂J/∂log α = H − H̄.
+//! 2. y = r + γ(1 − terminated)·(min_i Q_targ,i(s′, a′) − α·log π(a′|s′)), a′ ~ π(·|s′).
+//! 3. Critics: ½·Σ_i mean (Q_i(s, a) − y)².
+//! 4. Policy: mean(α·log π(a|s) − min_i Q_i(s, a)), through the just-updated critics.
+//! 5. Q_targ ← (1 − τ)·Q_targ + τ·Q.
+//!
+//! Networks work on actions scaled to [−1, 1]; the env's bounds are applied at the edges
+//! ([`ContinuousSac::act`] and the batch actions in [`ContinuousSac::update`]).
+
+use super::checkpoint::{adam_tensors, load_adam, load_mlp, mlp_tensors, parse_meta, MetaReader};
+use super::squash::{self, SquashedSample};
+use super::{host, join, Result, SacConfig, SacError, Temperature, UpdateStats};
+use crate::batch::Batch;
+use crate::nn::{flatten_grads, polyak_update, Adam, Mlp};
+use crate::rng::Rng;
+use candle_core::{Device, Tensor};
+use std::collections::HashMap;
+
+/// The continuous-action agent.
+#[derive(Debug)]
+pub struct ContinuousSac {
+    pub cfg: SacConfig,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub low: Vec<f32>,
+    pub high: Vec<f32>,
+    pub device: Device,
+    /// obs → hidden → 2·A outputs: μ in columns 0..A, raw log σ in A..2A.
+    pub actor: Mlp,
+    /// (obs, a) → 1, twice.
+    pub q: [Mlp; 2],
+    pub q_target: [Mlp; 2],
+    pub actor_opt: Adam,
+    pub q_opt: [Adam; 2],
+    pub temperature: Temperature,
+    pub updates: u64,
+    /// Run the two critics' matmuls on two threads (off by default: on this project's 2-vCPU
+    /// machine the gain was within noise, see `maxent bench sac`).
+    pub parallel: bool,
+}
+
+impl ContinuousSac {
+    pub fn new(
+        cfg: SacConfig,
+        obs_dim: usize,
+        low: Vec<f32>,
+        high: Vec<f32>,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> Result<Self> {
+        let act_dim = low.len();
+        if act_dim == 0 || high.len() != act_dim {
+            return Err(SacError::Config(
+                "action box needs matching, non-empty bounds".into(),
+            ));
+        }
+        if low
+            .iter()
+            .zip(&high)
+            .any(|(l, h)| !(l.is_finite() && h.is_finite() && l < h))
+        {
+            return Err(SacError::Config(
+                "SAC needs finite action bounds with low < high".into(),
+            ));
+        }
+        let sizes = |inp: usize, out: usize| -> Vec<usize> {
+            std::iter::once(inp)
+                .chain(cfg.hidden.iter().copied())
+                .chain(std::iter::once(out))
+                .collect()
+        };
+        let actor = Mlp::new(&sizes(obs_dim, 2 * act_dim), rng, device)?;
+        let q = [
+            Mlp::new(&sizes(obs_dim + act_dim, 1), rng, device)?,
+            Mlp::new(&sizes(obs_dim + act_dim, 1), rng, device)?,
+        ];
+        let q_target = [q[0].deep_clone()?, q[1].deep_clone()?];
+        let adam = cfg.adam();
+        let actor_opt = Adam::new(adam, &actor.params())?;
+        let q_opt = [
+            Adam::new(adam, &q[0].params())?,
+            Adam::new(adam, &q[1].params())?,
+        ];
+        let target_entropy = cfg.target_entropy.unwrap_or(-(act_dim as f64));
+        Ok(Self {
+            temperature: Temperature::new(cfg.ent_coef, target_entropy),
+            cfg,
+            obs_dim,
+            act_dim,
+            low,
+            high,
+            device: device.clone(),
+            actor,
+            q,
+            q_target,
+            actor_opt,
+            q_opt,
+            updates: 0,
+            parallel: false,
+        })
+    }
+
+    /// Env-space action from a [−1, 1] action, dimension `j`.
+    fn unscale(&self, a: f32, j: usize) -> f32 {
+        self.low[j] + 0.5 * (a + 1.0) * (self.high[j] - self.low[j])
+    }
+
+    /// [−1, 1] action from an env-space action, dimension `j`.
+    fn scale(&self, a: f32, j: usize) -> f32 {
+        (2.0 * (a - self.low[j]) / (self.high[j] - self.low[j]) - 1.0).clamp(-1.0, 1.0)
+    }
+
+    fn sample_head(&self, head: &[f32], rng: &mut Rng) -> SquashedSample {
+        let n = head.len() / (2 * self.act_dim);
+        let eps = rng.normal_vec_f32(n * self.act_dim);
+        squash::sample(
+            head,
+            self.act_dim,
+            (self.cfg.log_std_min, self.cfg.log_std_max),
+            eps,
+        )
+    }
+
+    /// Actions in env space for `obs` (`n × obs_dim`): tanh(μ) when deterministic, else a sample.
+    pub fn act(&self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Result<Vec<f32>> {
+        let n = obs.len() / self.obs_dim;
+        let x = Tensor::from_slice(obs, (n, self.obs_dim), &self.device)?;
+        let head = host(&self.actor.forward(&x)?)?;
+        let a = if deterministic {
+            squash::deterministic(&head, self.act_dim)
+        } else {
+            self.sample_head(&head, rng).action
+        };
+        Ok(a.iter()
+            .enumerate()
+            .map(|(k, &v)| self.unscale(v, k % self.act_dim))
+            .collect())
+    }
+
+    fn critic_input(&self, obs: &Tensor, act: &[f32], n: usize) -> Result<Tensor> {
+        let a = Tensor::from_slice(act, (n, self.act_dim), &self.device)?;
+        Ok(Tensor::cat(&[obs, &a], 1)?)
+    }
+
+    /// One SAC update on `batch` (see the module doc for the steps).
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateStats> {
+        let n = batch.len();
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        if n == 0 || batch.obs_dim != od || batch.act_dim != ad {
+            return Err(SacError::Config(format!(
+                "batch of {n} with dims ({}, {}) for an agent with ({od}, {ad})",
+                batch.obs_dim, batch.act_dim
+            )));
+        }
+        let dev = &self.device;
+        let obs = Tensor::from_slice(&batch.obs, (n, od), dev)?;
+        let next_obs = Tensor::from_slice(&batch.next_obs, (n, od), dev)?;
+        let act: Vec<f32> = batch
+            .action
+            .iter()
+            .enumerate()
+            .map(|(k, &a)| self.scale(a, k % ad))
+            .collect();
+
+        // 1. a ~ π(·|s), kept for the policy step; then α.
+        let (head, actor_cache) = self.actor.forward_cached(&obs)?;
+        let pi = self.sample_head(&host(&head)?, rng);
+        let entropy = -mean(&pi.log_prob);
+        let alpha = self.temperature.step(&self.cfg.adam(), entropy);
+
+        // 2. The soft target y, without gradients.
+        let next_pi = self.sample_head(&host(&self.actor.forward(&next_obs)?)?, rng);
+        let x_next = self.critic_input(&next_obs, &next_pi.action, n)?;
+        let [t0, t1] = &self.q_target;
+        let (qt0, qt1) = join(
+            self.parallel,
+            || host(&t0.forward(&x_next)?),
+            || host(&t1.forward(&x_next)?),
+        );
+        let (qt0, qt1) = (qt0?, qt1?);
+        let gamma = self.cfg.gamma as f32;
+        let y: Vec<f32> = (0..n)
+            .map(|i| {
+                let soft_v = qt0[i].min(qt1[i]) - alpha as f32 * next_pi.log_prob[i];
+                let not_done = if batch.terminated[i] { 0.0 } else { 1.0 };
+                batch.reward[i] + gamma * not_done * soft_v
+            })
+            .collect();
+
+        // 3. Critics: ∂/∂Q_i of ½·mean (Q_i − y)² is (Q_i − y)/B.
+        let x = self.critic_input(&obs, &act, n)?;
+        let critic_step = |q: &mut Mlp, opt: &mut Adam| -> Result<(f64, f64)> {
+            let (qk, cache) = q.forward_cached(&x)?;
+            let qk = host(&qk)?;
+            let dq: Vec<f32> = qk.iter().zip(&y).map(|(q, y)| (q - y) / n as f32).collect();
+            let loss = 0.5
+                * qk.iter()
+                    .zip(&y)
+                    .map(|(q, y)| ((q - y) as f64).powi(2))
+                    .sum::<f64>()
+                / n as f64;
+            let q_sum = qk.iter().map(|&q| q as f64).sum::<f64>();
+            let dq = Tensor::from_vec(dq, (n, 1), &self.device)?;
+            let (grads, _) = q.backward(&cache, &dq, true, false)?;
+            opt.step(q.params_mut(), &flatten_grads(grads))?;
+            Ok((loss, q_sum))
+        };
+        let ([q0, q1], [o0, o1]) = (&mut self.q, &mut self.q_opt);
+        let (r0, r1) = join(
+            self.parallel,
+            || critic_step(q0, o0),
+            || critic_step(q1, o1),
+        );
+        let ((l0, s0), (l1, s1)) = (r0?, r1?);
+        let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
+
+        // 4. Policy: the critic term's gradient reaches a through whichever Q is smaller.
+        let x_pi = self.critic_input(&obs, &pi.action, n)?;
+        let [q0, q1] = &self.q;
+        let fwd = |q: &Mlp| -> Result<(Vec<f32>, crate::nn::MlpCache)> {
+            let (v, c) = q.forward_cached(&x_pi)?;
+            Ok((host(&v)?, c))
+        };
+        let (r0, r1) = join(self.parallel, || fwd(q0), || fwd(q1));
+        let ((qp0, c0), (qp1, c1)) = (r0?, r1?);
+        let inv_n = 1.0 / n as f32;
+        let mut d0 = vec![0f32; n];
+        let mut d1 = vec![0f32; n];
+        let mut actor_loss = 0.0f64;
+        for i in 0..n {
+            let q_min = if qp0[i] <= qp1[i] {
+                d0[i] = -inv_n;
+                qp0[i]
+            } else {
+                d1[i] = -inv_n;
+                qp1[i]
+            };
+            actor_loss += (alpha * pi.log_prob[i] as f64 - q_min as f64) / n as f64;
+        }
+        let input_grad = |q: &Mlp, cache: &crate::nn::MlpCache, d: Vec<f32>| -> Result<Vec<f32>> {
+            let d = Tensor::from_vec(d, (n, 1), &self.device)?;
+            let (_, dx) = q.backward(cache, &d, false, true)?;
+            host(&dx.expect("input gradient requested"))
+        };
+        let (g0, g1) = join(
+            self.parallel,
+            || input_grad(q0, &c0, d0),
+            || input_grad(q1, &c1, d1),
+        );
+        let (g0, g1) = (g0?, g1?);
+        let mut dl_da = vec![0f32; n * ad];
+        for i in 0..n {
+            for j in 0..ad {
+                let k = i * (od + ad) + od + j;
+                dl_da[i * ad + j] = g0[k] + g1[k];
+            }
+        }
+        let dhead = squash::policy_loss_head_grad(&pi, &dl_da, alpha, ad);
+        let dhead = Tensor::from_vec(dhead, (n, 2 * ad), dev)?;
+        let (grads, _) = self.actor.backward(&actor_cache, &dhead, true, false)?;
+        self.actor_opt
+            .step(self.actor.params_mut(), &flatten_grads(grads))?;
+
+        // 5. Targets.
+        self.updates += 1;
+        if self.updates % self.cfg.target_update_interval as u64 == 0 {
+            for k in 0..2 {
+                let (t, s) = (&mut self.q_target[k], &self.q[k]);
+                polyak_update(t.params_mut(), s.params(), self.cfg.tau as f32)?;
+            }
+        }
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            alpha,
+            entropy,
+            q_mean: q_sum / (2 * n) as f64,
+        })
+    }
+
+    /// Checkpoint tensors: `actor.*`, `q0.*`, `q1.*`, `q0_target.*`, `q1_target.*`, and Adam
+    /// moments `adam.{actor,q0,q1}.{m,v}.*` (see `checkpoint` for the layout).
+    pub fn named_tensors(&self) -> Result<Vec<(String, Tensor)>> {
+        let mut out = mlp_tensors("actor", &self.actor)?;
+        for k in 0..2 {
+            out.extend(mlp_tensors(&format!("q{k}"), &self.q[k])?);
+            out.extend(mlp_tensors(&format!("q{k}_target"), &self.q_target[k])?);
+            out.extend(adam_tensors(
+                &format!("adam.q{k}"),
+                &self.q_opt[k],
+                &self.q[k],
+            )?);
+        }
+        out.extend(adam_tensors("adam.actor", &self.actor_opt, &self.actor)?);
+        Ok(out)
+    }
+
+    pub fn metadata(&self) -> HashMap<String, String> {
+        let mut m = HashMap::new();
+        m.insert("kind".into(), "continuous".into());
+        m.insert("obs_dim".into(), self.obs_dim.to_string());
+        m.insert("act_dim".into(), self.act_dim.to_string());
+        m.insert(
+            "action_low".into(),
+            serde_json::to_string(&self.low).expect("json"),
+        );
+        m.insert(
+            "action_high".into(),
+            serde_json::to_string(&self.high).expect("json"),
+        );
+        m.insert("updates".into(), self.updates.to_string());
+        m.insert(
+            "temperature".into(),
+            serde_json::to_string(&self.temperature).expect("json"),
+        );
+        m.insert(
+            "sac_config".into(),
+            serde_json::to_string(&self.cfg).expect("json"),
+        );
+        m
+    }
+
+    pub fn load_state(
+        &mut self,
+        tensors: &HashMap<String, Tensor>,
+        meta: &HashMap<String, String>,
+    ) -> Result<()> {
+        let r = MetaReader(meta);
+        if r.get("kind")? != "continuous" {
+            return Err(SacError::Checkpoint(
+                "not a continuous-action checkpoint".into(),
+            ));
+        }
+        let (od, ad): (usize, usize) = (parse_meta(&r, "obs_dim")?, parse_meta(&r, "act_dim")?);
+        if (od, ad) != (self.obs_dim, self.act_dim) {
+            return Err(SacError::Checkpoint(format!(
+                "checkpoint is for dims ({od}, {ad}), agent has ({}, {})",
+                self.obs_dim, self.act_dim
+            )));
+        }
+        load_mlp("actor", &mut self.actor, tensors)?;
+        load_adam("adam.actor", &mut self.actor_opt, tensors)?;
+        for k in 0..2 {
+            load_mlp(&format!("q{k}"), &mut self.q[k], tensors)?;
+            load_mlp(&format!("q{k}_target"), &mut self.q_target[k], tensors)?;
+            load_adam(&format!("adam.q{k}"), &mut self.q_opt[k], tensors)?;
+        }
+        self.updates = parse_meta(&r, "updates")?;
+        self.temperature = serde_json::from_str(r.get("temperature")?)
+            .map_err(|e| SacError::Checkpoint(format!("temperature: {e}")))?;
+        Ok(())
+    }
+}
+
+fn mean(xs: &[f32]) -> f64 {
+    xs.iter().map(|&x| x as f64).sum::<f64>() / xs.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::batch::{BatchSpec, Transition};
+
+    fn agent(cfg: SacConfig) -> ContinuousSac {
+        let mut rng = Rng::seed(0);
+        ContinuousSac::new(cfg, 3, vec![-2.0], vec![2.0], &mut rng, &Device::Cpu).unwrap()
+    }
+
+    fn batch(terminated: bool, truncated: bool) -> Batch {
+        let mut b = Batch::with_capacity(
+            BatchSpec {
+                obs_dim: 3,
+                act_dim: 1,
+            },
+            1,
+        );
+        b.push(&Transition {
+            obs: vec![1.0, 0.0, 0.0],
+            action: vec![1.0],
+            reward: 1.0,
+            next_obs: vec![0.0, 1.0, 0.5],
+            terminated,
+            truncated,
+            actor_id: 0,
+            episode_id: 0,
+            policy_version: 0,
+        });
+        b
+    }
+
+    /// Runs the target computation of `update` by hand and returns y for one transition.
+    fn soft_target(s: &ContinuousSac, b: &Batch, rng: &mut Rng) -> f32 {
+        let next = Tensor::from_slice(&b.next_obs, (1, 3), &s.device).unwrap();
+        let pi = s.sample_head(&host(&s.actor.forward(&next).unwrap()).unwrap(), rng);
+        let x = s.critic_input(&next, &pi.action, 1).unwrap();
+        let q0 = host(&s.q_target[0].forward(&x).unwrap()).unwrap()[0];
+        let q1 = host(&s.q_target[1].forward(&x).unwrap()).unwrap()[0];
+        let not_done = if b.terminated[0] { 0.0 } else { 1.0 };
+        b.reward[0] + 0.99 * not_done * (q0.min(q1) - s.temperature.alpha() as f32 * pi.log_prob[0])
+    }
+
+    /// The target masks only `terminated`: a truncated transition bootstraps like a normal one,
+    /// and a terminated one's target is the reward alone.
+    #[test]
+    fn target_masks_only_terminated() {
+        let s = agent(SacConfig::default());
+        let y_plain = soft_target(&s, &batch(false, false), &mut Rng::seed(1));
+        let y_trunc = soft_target(&s, &batch(false, true), &mut Rng::seed(1));
+        let y_term = soft_target(&s, &batch(true, false), &mut Rng::seed(1));
+        assert_eq!(y_plain, y_trunc);
+        assert_eq!(y_term, 1.0);
+        assert_ne!(y_plain, 1.0);
+    }
+
+    /// A batch whose critic values are far below the target drives the critic toward it.
+    #[test]
+    fn updates_reduce_the_critic_loss_on_a_fixed_batch() {
+        let mut s = agent(SacConfig {
+            learning_rate: 1e-3,
+            ..Default::default()
+        });
+        let mut b = Batch::with_capacity(
+            BatchSpec {
+                obs_dim: 3,
+                act_dim: 1,
+            },
+            64,
+        );
+        let mut rng = Rng::seed(3);
+        for i in 0..64 {
+            let th = rng.uniform_in(-3.0, 3.0) as f32;
+            b.push(&Transition {
+                obs: vec![th.cos(), th.sin(), 0.0],
+                action: vec![rng.uniform_in(-2.0, 2.0) as f32],
+                reward: -th * th,
+                next_obs: vec![th.cos(), th.sin(), 0.1],
+                terminated: i % 2 == 0,
+                truncated: false,
+                actor_id: 0,
+                episode_id: 0,
+                policy_version: 0,
+            });
+        }
+        let first = s.update(&b, &mut rng).unwrap();
+        let mut last = first;
+        for _ in 0..200 {
+            last = s.update(&b, &mut rng).unwrap();
+        }
+        assert!(
+            last.critic_loss < 0.2 * first.critic_loss,
+            "{first:?} → {last:?}"
+        );
+        assert_eq!(s.updates, 201);
+        assert!(last.alpha < 1.0, "α moves from its initial 1.0");
+    }
+
+    #[test]
+    fn actions_respect_the_env_bounds() {
+        let s = agent(SacConfig::default());
+        let mut rng = Rng::seed(5);
+        let obs: Vec<f32> = rng.normal_vec_f32(3 * 100);
+        for det in [false, true] {
+            let a = s.act(&obs, det, &mut rng).unwrap();
+            assert_eq!(a.len(), 100);
+            assert!(a.iter().all(|v| (-2.0..=2.0).contains(v)));
+        }
+    }
+}

@@ -1,0 +1,355 @@
+//! SAC for discrete actions (Christodoulou 2019): the policy is a softmax over logits, the
+//! critics output one Q per action, and expectations over actions are computed exactly.
+//!
+//! - y = r + γ(1 − terminated)·Σ_a π(a|s′)·(min_i Q_targ,i(s′, a) − α·log π(a|s′))
+//! - critics: ½·Σ_i mean (Q_i(s, a_t) − y)²
+//! - policy: mean_s Σ_a π(a|s)·(α·log π(a|s) − min_i Q_i(s, a)); with f_a the bracket and
+//!   L_s = Σ_a π_a f_a, ∂L_s/∂z_k = π_k·(f_k − L_s) for logits z.
+//! - α: ∂J/∂log α = H(π) − H̄ with H̄ = `target_entropy_scale`·ln n.
+
+use super::checkpoint::{adam_tensors, load_adam, load_mlp, mlp_tensors, parse_meta, MetaReader};
+use super::{host, join, Result, SacConfig, SacError, Temperature, UpdateStats};
+use crate::batch::Batch;
+use crate::nn::{flatten_grads, polyak_update, Adam, Mlp};
+use crate::rng::Rng;
+use candle_core::{Device, Tensor};
+use std::collections::HashMap;
+
+/// The discrete-action agent.
+#[derive(Debug)]
+pub struct DiscreteSac {
+    pub cfg: SacConfig,
+    pub obs_dim: usize,
+    pub n_actions: usize,
+    pub device: Device,
+    /// obs → hidden → n logits.
+    pub actor: Mlp,
+    /// obs → hidden → n Q values, twice.
+    pub q: [Mlp; 2],
+    pub q_target: [Mlp; 2],
+    pub actor_opt: Adam,
+    pub q_opt: [Adam; 2],
+    pub temperature: Temperature,
+    pub updates: u64,
+    /// Run the two critics' matmuls on two threads (off by default: on this project's 2-vCPU
+    /// machine the gain was within noise, see `maxent bench sac`).
+    pub parallel: bool,
+}
+
+/// Row-wise softmax probabilities and log-probabilities of `logits` (`B × n`).
+pub fn log_softmax_rows(logits: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut p = Vec::with_capacity(logits.len());
+    let mut lp = Vec::with_capacity(logits.len());
+    for row in logits.chunks(n) {
+        let m = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)) as f64;
+        let lse = m + row.iter().map(|&z| (z as f64 - m).exp()).sum::<f64>().ln();
+        for &z in row {
+            let l = z as f64 - lse;
+            lp.push(l as f32);
+            p.push(l.exp() as f32);
+        }
+    }
+    (p, lp)
+}
+
+impl DiscreteSac {
+    pub fn new(
+        cfg: SacConfig,
+        obs_dim: usize,
+        n_actions: usize,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> Result<Self> {
+        if n_actions < 2 {
+            return Err(SacError::Config(
+                "discrete SAC needs at least 2 actions".into(),
+            ));
+        }
+        let sizes: Vec<usize> = std::iter::once(obs_dim)
+            .chain(cfg.hidden.iter().copied())
+            .chain(std::iter::once(n_actions))
+            .collect();
+        let actor = Mlp::new(&sizes, rng, device)?;
+        let q = [
+            Mlp::new(&sizes, rng, device)?,
+            Mlp::new(&sizes, rng, device)?,
+        ];
+        let q_target = [q[0].deep_clone()?, q[1].deep_clone()?];
+        let adam = cfg.adam();
+        let target_entropy = cfg
+            .target_entropy
+            .unwrap_or(cfg.target_entropy_scale * (n_actions as f64).ln());
+        Ok(Self {
+            actor_opt: Adam::new(adam, &actor.params())?,
+            q_opt: [
+                Adam::new(adam, &q[0].params())?,
+                Adam::new(adam, &q[1].params())?,
+            ],
+            temperature: Temperature::new(cfg.ent_coef, target_entropy),
+            cfg,
+            obs_dim,
+            n_actions,
+            device: device.clone(),
+            actor,
+            q,
+            q_target,
+            updates: 0,
+            parallel: false,
+        })
+    }
+
+    /// Action indices (as f32) for `obs`: argmax of the logits, or a draw from the softmax.
+    pub fn act(&self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Result<Vec<f32>> {
+        let b = obs.len() / self.obs_dim;
+        let x = Tensor::from_slice(obs, (b, self.obs_dim), &self.device)?;
+        let logits = host(&self.actor.forward(&x)?)?;
+        let (p, _) = log_softmax_rows(&logits, self.n_actions);
+        Ok((0..b)
+            .map(|i| {
+                let row = &p[i * self.n_actions..(i + 1) * self.n_actions];
+                let a = if deterministic {
+                    argmax(row)
+                } else {
+                    let u = rng.uniform() as f32;
+                    let mut acc = 0.0;
+                    row.iter()
+                        .position(|&pa| {
+                            acc += pa;
+                            u < acc
+                        })
+                        .unwrap_or(self.n_actions - 1)
+                };
+                a as f32
+            })
+            .collect())
+    }
+
+    pub fn update(&mut self, batch: &Batch, _rng: &mut Rng) -> Result<UpdateStats> {
+        let b = batch.len();
+        let (od, na) = (self.obs_dim, self.n_actions);
+        if b == 0 || batch.obs_dim != od || batch.act_dim != 1 {
+            return Err(SacError::Config(format!(
+                "batch of {b} with dims ({}, {}) for an agent with ({od}, 1)",
+                batch.obs_dim, batch.act_dim
+            )));
+        }
+        let actions: Vec<usize> = batch
+            .action
+            .iter()
+            .map(|&a| {
+                if a >= 0.0 && (a as usize) < na && a.fract() == 0.0 {
+                    Ok(a as usize)
+                } else {
+                    Err(SacError::Config(format!("action {a} is not in 0..{na}")))
+                }
+            })
+            .collect::<Result<_>>()?;
+        let dev = &self.device;
+        let obs = Tensor::from_slice(&batch.obs, (b, od), dev)?;
+        let next_obs = Tensor::from_slice(&batch.next_obs, (b, od), dev)?;
+
+        // π(·|s), kept for the policy step; α from its entropy.
+        let (logits, actor_cache) = self.actor.forward_cached(&obs)?;
+        let (p, lp) = log_softmax_rows(&host(&logits)?, na);
+        let entropy = -p.iter().zip(&lp).map(|(p, l)| (p * l) as f64).sum::<f64>() / b as f64;
+        let alpha = self.temperature.step(&self.cfg.adam(), entropy);
+
+        // Soft target with the exact expectation over next actions.
+        let (pn, lpn) = log_softmax_rows(&host(&self.actor.forward(&next_obs)?)?, na);
+        let qt0 = host(&self.q_target[0].forward(&next_obs)?)?;
+        let qt1 = host(&self.q_target[1].forward(&next_obs)?)?;
+        let gamma = self.cfg.gamma as f32;
+        let y: Vec<f32> = (0..b)
+            .map(|i| {
+                let v: f32 = (0..na)
+                    .map(|a| {
+                        let k = i * na + a;
+                        pn[k] * (qt0[k].min(qt1[k]) - alpha as f32 * lpn[k])
+                    })
+                    .sum();
+                let not_done = if batch.terminated[i] { 0.0 } else { 1.0 };
+                batch.reward[i] + gamma * not_done * v
+            })
+            .collect();
+
+        // Critics on the taken actions.
+        let critic_step = |q: &mut Mlp, opt: &mut Adam| -> Result<(f64, f64)> {
+            let (qk, cache) = q.forward_cached(&obs)?;
+            let qk = host(&qk)?;
+            let mut dq = vec![0f32; b * na];
+            let (mut loss, mut q_sum) = (0.0, 0.0);
+            for i in 0..b {
+                let e = qk[i * na + actions[i]] - y[i];
+                dq[i * na + actions[i]] = e / b as f32;
+                loss += 0.5 * (e as f64).powi(2) / b as f64;
+                q_sum += qk[i * na + actions[i]] as f64;
+            }
+            let dq = Tensor::from_vec(dq, (b, na), &self.device)?;
+            let (grads, _) = q.backward(&cache, &dq, true, false)?;
+            opt.step(q.params_mut(), &flatten_grads(grads))?;
+            Ok((loss, q_sum))
+        };
+        let ([q0, q1], [o0, o1]) = (&mut self.q, &mut self.q_opt);
+        let (r0, r1) = join(
+            self.parallel,
+            || critic_step(q0, o0),
+            || critic_step(q1, o1),
+        );
+        let ((l0, s0), (l1, s1)) = (r0?, r1?);
+        let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
+
+        // Policy, with the updated critics' values as constants.
+        let q0 = host(&self.q[0].forward(&obs)?)?;
+        let q1 = host(&self.q[1].forward(&obs)?)?;
+        let mut dz = vec![0f32; b * na];
+        let mut actor_loss = 0.0f64;
+        for i in 0..b {
+            let row = i * na..(i + 1) * na;
+            let f: Vec<f64> = row
+                .clone()
+                .map(|k| alpha * lp[k] as f64 - q0[k].min(q1[k]) as f64)
+                .collect();
+            let l_s: f64 = row.clone().zip(&f).map(|(k, f)| p[k] as f64 * f).sum();
+            actor_loss += l_s / b as f64;
+            for (j, k) in row.enumerate() {
+                dz[k] = (p[k] as f64 * (f[j] - l_s) / b as f64) as f32;
+            }
+        }
+        let dz = Tensor::from_vec(dz, (b, na), dev)?;
+        let (grads, _) = self.actor.backward(&actor_cache, &dz, true, false)?;
+        self.actor_opt
+            .step(self.actor.params_mut(), &flatten_grads(grads))?;
+
+        self.updates += 1;
+        if self.updates % self.cfg.target_update_interval as u64 == 0 {
+            for k in 0..2 {
+                let (t, s) = (&mut self.q_target[k], &self.q[k]);
+                polyak_update(t.params_mut(), s.params(), self.cfg.tau as f32)?;
+            }
+        }
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            alpha,
+            entropy,
+            q_mean: q_sum / (2 * b) as f64,
+        })
+    }
+
+    /// Checkpoint tensors, named as for the continuous agent (see `checkpoint`).
+    pub fn named_tensors(&self) -> Result<Vec<(String, Tensor)>> {
+        let mut out = mlp_tensors("actor", &self.actor)?;
+        for k in 0..2 {
+            out.extend(mlp_tensors(&format!("q{k}"), &self.q[k])?);
+            out.extend(mlp_tensors(&format!("q{k}_target"), &self.q_target[k])?);
+            out.extend(adam_tensors(
+                &format!("adam.q{k}"),
+                &self.q_opt[k],
+                &self.q[k],
+            )?);
+        }
+        out.extend(adam_tensors("adam.actor", &self.actor_opt, &self.actor)?);
+        Ok(out)
+    }
+
+    pub fn metadata(&self) -> HashMap<String, String> {
+        let mut m = HashMap::new();
+        m.insert("kind".into(), "discrete".into());
+        m.insert("obs_dim".into(), self.obs_dim.to_string());
+        m.insert("n_actions".into(), self.n_actions.to_string());
+        m.insert("updates".into(), self.updates.to_string());
+        m.insert(
+            "temperature".into(),
+            serde_json::to_string(&self.temperature).expect("json"),
+        );
+        m.insert(
+            "sac_config".into(),
+            serde_json::to_string(&self.cfg).expect("json"),
+        );
+        m
+    }
+
+    pub fn load_state(
+        &mut self,
+        tensors: &HashMap<String, Tensor>,
+        meta: &HashMap<String, String>,
+    ) -> Result<()> {
+        let r = MetaReader(meta);
+        if r.get("kind")? != "discrete" {
+            return Err(SacError::Checkpoint(
+                "not a discrete-action checkpoint".into(),
+            ));
+        }
+        let (od, na): (usize, usize) = (parse_meta(&r, "obs_dim")?, parse_meta(&r, "n_actions")?);
+        if (od, na) != (self.obs_dim, self.n_actions) {
+            return Err(SacError::Checkpoint(format!(
+                "checkpoint is for ({od} obs, {na} actions), agent has ({}, {})",
+                self.obs_dim, self.n_actions
+            )));
+        }
+        load_mlp("actor", &mut self.actor, tensors)?;
+        load_adam("adam.actor", &mut self.actor_opt, tensors)?;
+        for k in 0..2 {
+            load_mlp(&format!("q{k}"), &mut self.q[k], tensors)?;
+            load_mlp(&format!("q{k}_target"), &mut self.q_target[k], tensors)?;
+            load_adam(&format!("adam.q{k}"), &mut self.q_opt[k], tensors)?;
+        }
+        self.updates = parse_meta(&r, "updates")?;
+        self.temperature = serde_json::from_str(r.get("temperature")?)
+            .map_err(|e| SacError::Checkpoint(format!("temperature: {e}")))?;
+        Ok(())
+    }
+}
+
+fn argmax(xs: &[f32]) -> usize {
+    xs.iter()
+        .enumerate()
+        .fold((0, f32::NEG_INFINITY), |(bi, bv), (i, &v)| {
+            if v > bv {
+                (i, v)
+            } else {
+                (bi, bv)
+            }
+        })
+        .0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_softmax_rows_sum_to_one_and_are_stable() {
+        let (p, lp) = log_softmax_rows(&[1000.0, 1001.0, -5.0, 0.0], 2);
+        assert!((p[0] + p[1] - 1.0).abs() < 1e-6);
+        assert!((p[2] + p[3] - 1.0).abs() < 1e-6);
+        assert!(lp.iter().all(|l| l.is_finite()));
+        assert!((lp[1] - (-(1.0f64 + (-1.0f64).exp()).ln()) as f32).abs() < 1e-6);
+    }
+
+    /// The analytic logit gradient of the policy loss equals finite differences.
+    #[test]
+    fn policy_gradient_matches_finite_differences() {
+        let alpha = 0.3f64;
+        let q = [1.0f64, -0.5, 2.0];
+        let loss = |z: &[f32]| -> f64 {
+            let (p, lp) = log_softmax_rows(z, 3);
+            (0..3)
+                .map(|k| p[k] as f64 * (alpha * lp[k] as f64 - q[k]))
+                .sum()
+        };
+        let z = [0.2f32, -0.7, 0.4];
+        let (p, lp) = log_softmax_rows(&z, 3);
+        let f: Vec<f64> = (0..3).map(|k| alpha * lp[k] as f64 - q[k]).collect();
+        let l_s: f64 = (0..3).map(|k| p[k] as f64 * f[k]).sum();
+        for k in 0..3 {
+            let g = p[k] as f64 * (f[k] - l_s);
+            let mut zp = z;
+            let mut zm = z;
+            zp[k] += 1e-3;
+            zm[k] -= 1e-3;
+            let fd = (loss(&zp) - loss(&zm)) / 2e-3;
+            assert!((fd - g).abs() < 1e-4, "{k}: {fd} vs {g}");
+        }
+    }
+}

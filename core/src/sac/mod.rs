@@ -1,0 +1,268 @@
+//! Soft Actor-Critic (Haarnoja et al. 2018), continuous and discrete.
+//!
+//! - `config`: every knob and its default.
+//! - `squash`: the tanh-squashed Gaussian head (sampling, stable log-prob, its gradient).
+//! - `continuous` / `discrete`: the networks and the update step, one place each, with the
+//!   paper's equations in the code.
+//! - `checkpoint`: safetensors files holding everything an update needs to resume.
+//!
+//! [`Sac`] is what the rest of maxent holds: either variant behind one interface.
+
+pub mod checkpoint;
+pub mod config;
+pub mod continuous;
+pub mod discrete;
+pub mod squash;
+
+pub use config::{EntCoef, SacConfig};
+pub use continuous::ContinuousSac;
+pub use discrete::DiscreteSac;
+
+use crate::batch::Batch;
+use crate::rng::Rng;
+use crate::space::Space;
+use candle_core::{Device, Tensor};
+use std::collections::HashMap;
+
+/// Errors from building, updating or loading a SAC agent.
+#[derive(Debug, thiserror::Error)]
+pub enum SacError {
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    #[error("{0}")]
+    Config(String),
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+    #[error("io: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+pub type Result<T> = std::result::Result<T, SacError>;
+
+/// What one update measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateStats {
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub alpha: f64,
+    /// −mean log π over the batch.
+    pub entropy: f64,
+    pub q_mean: f64,
+}
+
+/// A SAC agent for a box or a discrete action space.
+#[derive(Debug)]
+pub enum Sac {
+    Continuous(ContinuousSac),
+    Discrete(DiscreteSac),
+}
+
+impl Sac {
+    /// A fresh agent for these spaces, initialised from `rng`.
+    pub fn new(
+        cfg: SacConfig,
+        obs_space: &Space,
+        act_space: &Space,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> Result<Self> {
+        cfg.validate().map_err(SacError::Config)?;
+        let obs_dim = match obs_space {
+            Space::Box { low, .. } => low.len(),
+            Space::Discrete { .. } => {
+                return Err(SacError::Config(
+                    "discrete observation spaces are not supported; one-hot them into a box".into(),
+                ))
+            }
+        };
+        Ok(match act_space {
+            Space::Box { low, high } => Sac::Continuous(ContinuousSac::new(
+                cfg,
+                obs_dim,
+                low.clone(),
+                high.clone(),
+                rng,
+                device,
+            )?),
+            Space::Discrete { n } => {
+                Sac::Discrete(DiscreteSac::new(cfg, obs_dim, *n, rng, device)?)
+            }
+        })
+    }
+
+    /// Actions (`n × act_dim`, in the env's action space) for `n` observations `obs` (`n × obs_dim`).
+    pub fn act(&self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Result<Vec<f32>> {
+        match self {
+            Sac::Continuous(s) => s.act(obs, deterministic, rng),
+            Sac::Discrete(s) => s.act(obs, deterministic, rng),
+        }
+    }
+
+    /// One gradient step on `batch` (actions in the env's action space).
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateStats> {
+        match self {
+            Sac::Continuous(s) => s.update(batch, rng),
+            Sac::Discrete(s) => s.update(batch, rng),
+        }
+    }
+
+    /// Run the twin critics' work on two threads (same results, about twice the matmul rate
+    /// when a second core is free).
+    pub fn set_parallel(&mut self, parallel: bool) {
+        match self {
+            Sac::Continuous(s) => s.parallel = parallel,
+            Sac::Discrete(s) => s.parallel = parallel,
+        }
+    }
+
+    /// Updates done so far.
+    pub fn updates(&self) -> u64 {
+        match self {
+            Sac::Continuous(s) => s.updates,
+            Sac::Discrete(s) => s.updates,
+        }
+    }
+
+    pub fn config(&self) -> &SacConfig {
+        match self {
+            Sac::Continuous(s) => &s.cfg,
+            Sac::Discrete(s) => &s.cfg,
+        }
+    }
+
+    /// The current temperature α.
+    pub fn alpha(&self) -> f64 {
+        match self {
+            Sac::Continuous(s) => s.temperature.alpha(),
+            Sac::Discrete(s) => s.temperature.alpha(),
+        }
+    }
+
+    /// Every tensor of the agent's state by its checkpoint name (see `checkpoint`).
+    pub fn named_tensors(&self) -> Result<Vec<(String, Tensor)>> {
+        match self {
+            Sac::Continuous(s) => s.named_tensors(),
+            Sac::Discrete(s) => s.named_tensors(),
+        }
+    }
+
+    /// The scalar state (counters, α and its optimizer) as checkpoint metadata.
+    pub fn metadata(&self) -> HashMap<String, String> {
+        match self {
+            Sac::Continuous(s) => s.metadata(),
+            Sac::Discrete(s) => s.metadata(),
+        }
+    }
+
+    /// Restores the state written by [`Sac::named_tensors`] and [`Sac::metadata`].
+    pub fn load_state(
+        &mut self,
+        tensors: &HashMap<String, Tensor>,
+        meta: &HashMap<String, String>,
+    ) -> Result<()> {
+        match self {
+            Sac::Continuous(s) => s.load_state(tensors, meta),
+            Sac::Discrete(s) => s.load_state(tensors, meta),
+        }
+    }
+}
+
+/// α and its learning rule, shared by both variants.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Temperature {
+    pub log_alpha: f64,
+    pub learn: bool,
+    pub target_entropy: f64,
+    pub opt: crate::nn::ScalarAdam,
+}
+
+impl Temperature {
+    pub fn new(ent: EntCoef, target_entropy: f64) -> Self {
+        let (init, learn) = match ent {
+            EntCoef::Auto { init } => (init, true),
+            EntCoef::Fixed { value } => (value, false),
+        };
+        Self {
+            log_alpha: init.ln(),
+            learn,
+            target_entropy,
+            opt: Default::default(),
+        }
+    }
+
+    pub fn alpha(&self) -> f64 {
+        self.log_alpha.exp()
+    }
+
+    /// One step on J(α) = log α · (H − H̄), where H is the batch's entropy estimate and H̄ the
+    /// target: ∂J/∂log α = H − H̄, so α rises when the entropy is below target.
+    /// Returns the α to use in this update's losses (the value before the step, detached).
+    pub fn step(&mut self, adam: &crate::nn::AdamConfig, entropy: f64) -> f64 {
+        let alpha = self.alpha();
+        if self.learn {
+            self.log_alpha = self
+                .opt
+                .step(adam, self.log_alpha, entropy - self.target_entropy);
+        }
+        alpha
+    }
+}
+
+/// Runs `fa` and `fb`, on two threads when `parallel` (the twin critics' work is independent:
+/// the same operations in the same order either way, so results are identical).
+pub(crate) fn join<A: Send, B: Send>(
+    parallel: bool,
+    fa: impl FnOnce() -> A + Send,
+    fb: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    if !parallel {
+        let a = fa();
+        return (a, fb());
+    }
+    // Two persistent threads: gemm keeps per-thread packing buffers, which a fresh thread per
+    // call would allocate and fault in every time.
+    static POOL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
+    let pool = POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .thread_name(|i| format!("sac-critic-{i}"))
+            .build()
+            .ok()
+    });
+    match pool {
+        Some(p) => p.install(|| rayon::join(fa, fb)),
+        None => {
+            let a = fa();
+            (a, fb())
+        }
+    }
+}
+
+/// Host copy of a tensor as a flat `Vec<f32>`.
+pub(crate) fn host(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.flatten_all()?.to_vec1::<f32>()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn alpha_rises_when_entropy_is_below_target() {
+        let adam = crate::nn::AdamConfig::default();
+        let mut t = Temperature::new(EntCoef::Auto { init: 1.0 }, -1.0);
+        let a0 = t.alpha();
+        for _ in 0..10 {
+            t.step(&adam, -3.0);
+        }
+        assert!(t.alpha() > a0, "{} <= {a0}", t.alpha());
+        let a1 = t.alpha();
+        for _ in 0..30 {
+            t.step(&adam, 2.0);
+        }
+        assert!(t.alpha() < a1);
+        let mut f = Temperature::new(EntCoef::Fixed { value: 0.2 }, -1.0);
+        f.step(&adam, -3.0);
+        assert!((f.alpha() - 0.2).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,10 @@
+//! maxent-learner: what the learner process does besides the SAC update itself — evaluation,
+//! presets, run directories; (to come) batch prefetching, weight publishing and PolicyService.
+
+pub mod eval;
+pub mod preset;
+pub mod run_dir;
+
+pub use eval::{evaluate, EvalResult};
+pub use preset::Preset;
+pub use run_dir::RunDir;

@@ -1,0 +1,12 @@
+//! Compiles `proto/*.proto` with the protoc that `protoc-bin-vendored` ships, unless `PROTOC` is set.
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    println!("cargo:rerun-if-env-changed=PROTOC");
+    println!("cargo:rerun-if-changed=proto");
+    if std::env::var_os("PROTOC").is_none() {
+        let protoc = protoc_bin_vendored::protoc_bin_path()?;
+        // SAFETY: build scripts are single-threaded at this point.
+        std::env::set_var("PROTOC", protoc);
+    }
+    tonic_prost_build::configure().compile_protos(&["proto/maxent/v1/common.proto"], &["proto"])?;
+    Ok(())
+}
