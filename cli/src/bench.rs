@@ -91,7 +91,7 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
     let mut table = Table::new("bench", spec, 10_000);
     let mut b = Batch::with_capacity(spec, 10_000);
     for _ in 0..10_000 {
-        let th = rng.uniform_in(-3.14, 3.14) as f32;
+        let th = rng.uniform_in(-std::f64::consts::PI, std::f64::consts::PI) as f32;
         b.push(&Transition {
             obs: vec![th.cos(), th.sin(), rng.uniform_in(-8.0, 8.0) as f32],
             action: vec![rng.uniform_in(-2.0, 2.0) as f32],

@@ -16,9 +16,10 @@ use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
 pub struct TrainArgs {
-    /// Gymnasium id of the environment (Pendulum-v1, CartPole-v1, MountainCarContinuous-v0).
-    #[arg(long, default_value = "Pendulum-v1")]
-    pub env: String,
+    /// Gymnasium id of the environment (Pendulum-v1, CartPole-v1, MountainCarContinuous-v0);
+    /// default: the --preset file's env, else Pendulum-v1.
+    #[arg(long)]
+    pub env: Option<String>,
     /// Env steps to train for (default: the preset's).
     #[arg(long)]
     pub steps: Option<u64>,
@@ -115,19 +116,25 @@ fn parse_ent_coef(s: &str) -> Result<EntCoef> {
 
 fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
     let p = match &a.preset {
-        Some(path) => preset::read(path).map_err(anyhow::Error::msg)?,
-        None => match preset::embedded(&a.env) {
-            Some(p) => p.map_err(anyhow::Error::msg)?,
-            None => preset::Preset {
-                env: a.env.clone(),
-                steps: 100_000,
-                sac: SacConfig::default(),
-            },
-        },
+        Some(path) => {
+            let p = preset::read(path).map_err(anyhow::Error::msg)?;
+            if let Some(env) = a.env.as_ref().filter(|e| **e != p.env) {
+                bail!("--env {env} disagrees with the preset's env {}", p.env);
+            }
+            p
+        }
+        None => {
+            let env = a.env.clone().unwrap_or_else(|| "Pendulum-v1".into());
+            match preset::embedded(&env) {
+                Some(p) => p.map_err(anyhow::Error::msg)?,
+                None => preset::Preset {
+                    env,
+                    steps: 100_000,
+                    sac: SacConfig::default(),
+                },
+            }
+        }
     };
-    if a.preset.is_some() && p.env != a.env && a.env != "Pendulum-v1" {
-        bail!("--env {} disagrees with the preset's env {}", a.env, p.env);
-    }
     let mut sac = p.sac;
     if let Some(lr) = a.learning_rate {
         sac.learning_rate = lr;
@@ -258,6 +265,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
     let mut finished: Vec<EpisodeStat> = Vec::new();
     let mut recent: std::collections::VecDeque<f64> = Default::default();
     let mut last_eval: Option<f64> = None;
+    let mut curve = Curve::default();
     let mut last_report = Instant::now();
     let start_steps = progress.env_steps;
     let start_time = Instant::now();
@@ -313,6 +321,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
                 cfg.seed.wrapping_add(1_000_003),
             )?;
             last_eval = Some(r.mean);
+            curve.eval.push((progress.env_steps as f64, r.mean));
             run.log(&serde_json::json!({
                 "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
                 "eval_return_mean": r.mean, "eval_return_std": r.std,
@@ -323,6 +332,9 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
             last_report = Instant::now();
             let ups = sac.updates() as f64 / progress.update_seconds.max(1e-9);
             let ep = recent.iter().sum::<f64>() / recent.len().max(1) as f64;
+            if !recent.is_empty() {
+                curve.train.push((progress.env_steps as f64, ep));
+            }
             run.log(&serde_json::json!({
                 "kind": "train", "step": progress.env_steps, "updates": sac.updates(),
                 "episodes": progress.episodes, "ep_return_mean10": ep,
@@ -359,6 +371,10 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
         "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
         "eval_return_mean": r.mean, "eval_return_std": r.std, "final": true, "wall_s": wall,
     }))?;
+    curve.eval.push((progress.env_steps as f64, r.mean));
+    if let Err(e) = curve.write(&run.file("learning_curve.png"), &cfg.env) {
+        tracing::warn!("learning curve not written: {e:#}");
+    }
     Ok(Summary {
         env: cfg.env.clone(),
         steps: progress.env_steps,
@@ -372,6 +388,29 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
             / start_time.elapsed().as_secs_f64().max(1e-9),
         run_dir: dir.display().to_string(),
     })
+}
+
+/// The points of the learning-curve PNG (this process's part of the run).
+#[derive(Default)]
+struct Curve {
+    train: Vec<(f64, f64)>,
+    eval: Vec<(f64, f64)>,
+}
+
+impl Curve {
+    fn write(&self, path: &Path, env: &str) -> Result<()> {
+        let series = [
+            crate::plot::Series {
+                label: "episode return (mean of last 10)".into(),
+                points: self.train.clone(),
+            },
+            crate::plot::Series {
+                label: "deterministic eval return".into(),
+                points: self.eval.clone(),
+            },
+        ];
+        crate::plot::line_plot(path, &format!("SAC on {env}"), "env steps", "return", &series)
+    }
 }
 
 fn collector_random(obs_len: usize, sac: &Sac, rng: &mut Rng) -> Vec<f32> {

@@ -1,6 +1,6 @@
 //! The run directory every training process writes: `config.json`, `metrics.jsonl` (one JSON
 //! object per line), `checkpoint.safetensors` (the agent) and `replay.safetensors` (the
-//! in-process replay table, for `--resume`).
+//! in-process replay table, for `--resume`), and `learning_curve.png`.
 
 use serde::Serialize;
 use std::fs::{File, OpenOptions};

@@ -268,7 +268,7 @@ impl ContinuousSac {
 
         // 5. Targets.
         self.updates += 1;
-        if self.updates % self.cfg.target_update_interval as u64 == 0 {
+        if self.updates.is_multiple_of(self.cfg.target_update_interval as u64) {
             for k in 0..2 {
                 let (t, s) = (&mut self.q_target[k], &self.q[k]);
                 polyak_update(t.params_mut(), s.params(), self.cfg.tau as f32)?;
@@ -432,14 +432,14 @@ mod tests {
             64,
         );
         let mut rng = Rng::seed(3);
-        for i in 0..64 {
+        for i in 0..64u32 {
             let th = rng.uniform_in(-3.0, 3.0) as f32;
             b.push(&Transition {
                 obs: vec![th.cos(), th.sin(), 0.0],
                 action: vec![rng.uniform_in(-2.0, 2.0) as f32],
                 reward: -th * th,
                 next_obs: vec![th.cos(), th.sin(), 0.1],
-                terminated: i % 2 == 0,
+                terminated: i.is_multiple_of(2),
                 truncated: false,
                 actor_id: 0,
                 episode_id: 0,

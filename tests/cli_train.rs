@@ -1,0 +1,108 @@
+//! `maxent train` as a user runs it: a short learning check, determinism, checkpoints and
+//! `--resume`, and errors for bad input. The full-length runs are in the README
+//! (`scripts/full-runs.sh`); these are sized for CI.
+
+mod common;
+use common::*;
+
+fn summary(o: &std::process::Output) -> serde_json::Value {
+    assert!(o.status.success(), "train failed: {}", stderr(o));
+    stdout_lines(o).pop().expect("a summary line")
+}
+
+/// Pendulum-v1 reaches −300 within 6k steps for seed 0 (the full bar, −200 at 20k steps for
+/// seeds 0–2, is checked by the full runs). Measured: −164 at 4k steps.
+#[test]
+fn sac_learns_pendulum_quickly() {
+    let dir = TempDir::new("learn");
+    let out = dir.path().join("run");
+    let o = run(
+        &["train", "--env", "Pendulum-v1", "--steps", "6000", "--seed", "0", "--json",
+          "--out", out.to_str().unwrap()],
+        "",
+    );
+    let s = summary(&o);
+    for key in ["env", "steps", "seed", "eval_return_mean", "eval_return_std", "updates_per_s", "wall_s"] {
+        assert!(s.get(key).is_some(), "summary lacks {key}: {s}");
+    }
+    assert_eq!(s["steps"], 6000);
+    let r = s["eval_return_mean"].as_f64().unwrap();
+    assert!(r >= -300.0, "eval return {r} after 6000 steps");
+    assert!(out.join("learning_curve.png").exists());
+}
+
+/// The same seed gives the same run, bit for bit.
+#[test]
+fn seeded_runs_are_reproducible() {
+    let dir = TempDir::new("repro");
+    let go = |name: &str| {
+        let out = dir.path().join(name);
+        summary(&run(
+            &["train", "--env", "Pendulum-v1", "--steps", "400", "--seed", "7", "--json",
+              "--eval-episodes", "2", "--out", out.to_str().unwrap()],
+            "",
+        ))
+    };
+    let (a, b) = (go("a"), go("b"));
+    assert_eq!(a["eval_return_mean"], b["eval_return_mean"]);
+    assert_eq!(a["updates"], 300);
+}
+
+/// A checkpoint holds the documented tensors, and `--resume` continues the counters.
+#[test]
+fn checkpoint_and_resume() {
+    let dir = TempDir::new("resume");
+    let out = dir.path().join("run");
+    let p = out.to_str().unwrap();
+    let s = summary(&run(
+        &["train", "--env", "Pendulum-v1", "--steps", "600", "--seed", "1", "--json",
+          "--eval-episodes", "1", "--checkpoint-every", "300", "--out", p],
+        "",
+    ));
+    assert_eq!(s["updates"], 500);
+
+    let (t, meta) = maxent_core::sac::checkpoint::load(
+        &out.join("checkpoint.safetensors"),
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let shape = |n: &str| t.get(n).unwrap_or_else(|| panic!("no {n}")).dims().to_vec();
+    assert_eq!(shape("actor.0.weight"), [256, 3]);
+    assert_eq!(shape("actor.4.weight"), [2, 256]);
+    assert_eq!(shape("q0.0.weight"), [256, 4]);
+    assert_eq!(shape("q1_target.4.weight"), [1, 256]);
+    assert_eq!(shape("adam.actor.m.2.weight"), [256, 256]);
+    assert_eq!(meta["kind"], "continuous");
+    assert_eq!(meta["updates"], "500");
+
+    // Resuming to 900 steps adds 300 updates on top of the 500.
+    let s = summary(&run(&["train", "--resume", p, "--steps", "900", "--json", "--eval-episodes", "1"], ""));
+    assert_eq!(s["steps"], 900);
+    assert_eq!(s["updates"], 800);
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    assert!(metrics.lines().count() >= 2);
+
+    // Nothing left to do is an error, not a silent success.
+    let o = run(&["train", "--resume", p, "--steps", "900"], "");
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("already has 900 steps"), "{}", stderr(&o));
+}
+
+#[test]
+fn bad_arguments_get_clear_errors() {
+    let o = run(&["train", "--steps", "0"], "");
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--steps"), "{}", stderr(&o));
+
+    let o = run(&["train", "--ent-coef", "lots"], "");
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--ent-coef"), "{}", stderr(&o));
+
+    let o = run(&["train", "--env", "Nope-v0"], "");
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("unknown environment"), "{}", stderr(&o));
+
+    let o = run(&["train", "--resume", "/nonexistent/run"], "");
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("config.json"), "{}", stderr(&o));
+}
