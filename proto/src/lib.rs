@@ -1,4 +1,8 @@
-//! The wire of maxent: the protobuf messages of package `maxent.v1` and their conversions.
+//! The wire of maxent: the protobuf messages of package `maxent.v1`, the shared-memory
+//! transport, and conversions to and from `core` types.
+
+pub mod shm;
+
 pub mod v1 {
     tonic::include_proto!("maxent.v1");
 }

@@ -1,6 +1,10 @@
-//! maxent-replay: the replay service — tables of transitions, samplers and (to come) the rate
-//! limiter, write-ahead log and its gRPC and shared-memory servers.
+//! maxent-replay: the replay service — tables of transitions, samplers, the rate limiter, the
+//! write-ahead log and snapshots, and its gRPC and shared-memory servers.
 
+pub mod limiter;
+pub mod sampler;
+pub mod snapshot;
 pub mod table;
+pub mod wal;
 
 pub use table::{Table, TableError};
