@@ -6,7 +6,17 @@ use common::*;
 #[test]
 fn pendulum_hanging_at_rest_costs_pi_squared_and_truncates_at_200() {
     let actions = "0.0\n".repeat(201);
-    let o = run(&["env", "step", "--env", "Pendulum-v1", "--state", "3.141592653589793,0"], &actions);
+    let o = run(
+        &[
+            "env",
+            "step",
+            "--env",
+            "Pendulum-v1",
+            "--state",
+            "3.141592653589793,0",
+        ],
+        &actions,
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let lines = stdout_lines(&o);
     // reset obs, 200 steps, the reset after truncation, then one more step.
@@ -23,17 +33,29 @@ fn pendulum_hanging_at_rest_costs_pi_squared_and_truncates_at_200() {
 #[test]
 fn cartpole_seeded_runs_are_reproducible_and_terminate() {
     let actions = "1\n".repeat(60);
-    let a = run(&["env", "step", "--env", "CartPole-v1", "--seed", "3"], &actions);
-    let b = run(&["env", "step", "--env", "CartPole-v1", "--seed", "3"], &actions);
+    let a = run(
+        &["env", "step", "--env", "CartPole-v1", "--seed", "3"],
+        &actions,
+    );
+    let b = run(
+        &["env", "step", "--env", "CartPole-v1", "--seed", "3"],
+        &actions,
+    );
     assert!(a.status.success(), "{}", stderr(&a));
     assert_eq!(a.stdout, b.stdout);
     let lines = stdout_lines(&a);
-    assert!(lines.iter().any(|l| l["terminated"] == true), "always pushing right tips the pole");
+    assert!(
+        lines.iter().any(|l| l["terminated"] == true),
+        "always pushing right tips the pole"
+    );
 }
 
 #[test]
 fn bad_input_gets_a_clear_error() {
-    let o = run(&["env", "step", "--env", "Pendulum-v1", "--seed", "0"], "0.1\nnot-json\n");
+    let o = run(
+        &["env", "step", "--env", "Pendulum-v1", "--seed", "0"],
+        "0.1\nnot-json\n",
+    );
     assert!(!o.status.success());
     let e = stderr(&o);
     assert!(e.contains("line 2") && e.contains("not JSON"), "{e}");
@@ -44,15 +66,28 @@ fn bad_input_gets_a_clear_error() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("Pendulum-v1"), "{}", stderr(&o));
 
-    let o = run(&["env", "step", "--env", "CartPole-v1", "--state", "0,0"], "");
+    let o = run(
+        &["env", "step", "--env", "CartPole-v1", "--state", "0,0"],
+        "",
+    );
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("x,x_dot,theta,theta_dot"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("x,x_dot,theta,theta_dot"),
+        "{}",
+        stderr(&o)
+    );
 
-    let o = run(&["env", "step", "--env", "CartPole-v1", "--seed", "0"], "0.5\n");
+    let o = run(
+        &["env", "step", "--env", "CartPole-v1", "--seed", "0"],
+        "0.5\n",
+    );
     assert!(!o.status.success());
     assert!(stderr(&o).contains("0 or 1"), "{}", stderr(&o));
 
-    let o = run(&["env", "step", "--env", "Pendulum-v1", "--seed", "0"], "[1.0, 2.0]\n");
+    let o = run(
+        &["env", "step", "--env", "Pendulum-v1", "--seed", "0"],
+        "[1.0, 2.0]\n",
+    );
     assert!(!o.status.success());
     assert!(stderr(&o).contains("expected 1 values"), "{}", stderr(&o));
 }
@@ -65,7 +100,10 @@ fn env_list_names_every_builtin_env() {
         .iter()
         .map(|l| l["id"].as_str().unwrap().to_string())
         .collect();
-    assert_eq!(ids, ["Pendulum-v1", "MountainCarContinuous-v0", "CartPole-v1"]);
+    assert_eq!(
+        ids,
+        ["Pendulum-v1", "MountainCarContinuous-v0", "CartPole-v1"]
+    );
 }
 
 #[test]

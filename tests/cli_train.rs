@@ -17,12 +17,30 @@ fn sac_learns_pendulum_quickly() {
     let dir = TempDir::new("learn");
     let out = dir.path().join("run");
     let o = run(
-        &["train", "--env", "Pendulum-v1", "--steps", "6000", "--seed", "0", "--json",
-          "--out", out.to_str().unwrap()],
+        &[
+            "train",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "6000",
+            "--seed",
+            "0",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
         "",
     );
     let s = summary(&o);
-    for key in ["env", "steps", "seed", "eval_return_mean", "eval_return_std", "updates_per_s", "wall_s"] {
+    for key in [
+        "env",
+        "steps",
+        "seed",
+        "eval_return_mean",
+        "eval_return_std",
+        "updates_per_s",
+        "wall_s",
+    ] {
         assert!(s.get(key).is_some(), "summary lacks {key}: {s}");
     }
     assert_eq!(s["steps"], 6000);
@@ -38,8 +56,20 @@ fn seeded_runs_are_reproducible() {
     let go = |name: &str| {
         let out = dir.path().join(name);
         summary(&run(
-            &["train", "--env", "Pendulum-v1", "--steps", "400", "--seed", "7", "--json",
-              "--eval-episodes", "2", "--out", out.to_str().unwrap()],
+            &[
+                "train",
+                "--env",
+                "Pendulum-v1",
+                "--steps",
+                "400",
+                "--seed",
+                "7",
+                "--json",
+                "--eval-episodes",
+                "2",
+                "--out",
+                out.to_str().unwrap(),
+            ],
             "",
         ))
     };
@@ -55,8 +85,22 @@ fn checkpoint_and_resume() {
     let out = dir.path().join("run");
     let p = out.to_str().unwrap();
     let s = summary(&run(
-        &["train", "--env", "Pendulum-v1", "--steps", "600", "--seed", "1", "--json",
-          "--eval-episodes", "1", "--checkpoint-every", "300", "--out", p],
+        &[
+            "train",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "600",
+            "--seed",
+            "1",
+            "--json",
+            "--eval-episodes",
+            "1",
+            "--checkpoint-every",
+            "300",
+            "--out",
+            p,
+        ],
         "",
     ));
     assert_eq!(s["updates"], 500);
@@ -76,7 +120,19 @@ fn checkpoint_and_resume() {
     assert_eq!(meta["updates"], "500");
 
     // Resuming to 900 steps adds 300 updates on top of the 500.
-    let s = summary(&run(&["train", "--resume", p, "--steps", "900", "--json", "--eval-episodes", "1"], ""));
+    let s = summary(&run(
+        &[
+            "train",
+            "--resume",
+            p,
+            "--steps",
+            "900",
+            "--json",
+            "--eval-episodes",
+            "1",
+        ],
+        "",
+    ));
     assert_eq!(s["steps"], 900);
     assert_eq!(s["updates"], 800);
     let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
@@ -85,7 +141,11 @@ fn checkpoint_and_resume() {
     // Nothing left to do is an error, not a silent success.
     let o = run(&["train", "--resume", p, "--steps", "900"], "");
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("already has 900 steps"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("already has 900 steps"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 #[test]

@@ -409,7 +409,13 @@ impl Curve {
                 points: self.eval.clone(),
             },
         ];
-        crate::plot::line_plot(path, &format!("SAC on {env}"), "env steps", "return", &series)
+        crate::plot::line_plot(
+            path,
+            &format!("SAC on {env}"),
+            "env steps",
+            "return",
+            &series,
+        )
     }
 }
 

@@ -111,7 +111,9 @@ impl SacConfig {
             return bad("buffer_size must be at least batch_size");
         }
         match self.ent_coef {
-            EntCoef::Auto { init } | EntCoef::Fixed { value: init } if init.is_nan() || init <= 0.0 => {
+            EntCoef::Auto { init } | EntCoef::Fixed { value: init }
+                if init.is_nan() || init <= 0.0 =>
+            {
                 bad("ent_coef must be positive")
             }
             _ => Ok(()),

@@ -221,7 +221,10 @@ impl DiscreteSac {
             .step(self.actor.params_mut(), &flatten_grads(grads))?;
 
         self.updates += 1;
-        if self.updates.is_multiple_of(self.cfg.target_update_interval as u64) {
+        if self
+            .updates
+            .is_multiple_of(self.cfg.target_update_interval as u64)
+        {
             for k in 0..2 {
                 let (t, s) = (&mut self.q_target[k], &self.q[k]);
                 polyak_update(t.params_mut(), s.params(), self.cfg.tau as f32)?;
