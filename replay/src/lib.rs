@@ -1,8 +1,12 @@
 //! maxent-replay: the replay service — tables of transitions, samplers, the rate limiter, the
 //! write-ahead log and snapshots, and its gRPC and shared-memory servers.
 
+pub mod config;
+pub mod error;
+pub mod grpc;
 pub mod limiter;
 pub mod sampler;
+pub mod service;
 pub mod snapshot;
 pub mod table;
 pub mod wal;
