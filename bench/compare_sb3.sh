@@ -18,16 +18,14 @@
 # then {"sb3_updates_per_s": .., "maxent_updates_per_s": .., "ratio": ..} with the medians over
 # all one-thread windows; ratio = maxent / sb3. Progress goes to stderr.
 #
-# First run: creates bench/.venv (python3 -m venv) and installs bench/requirements-sb3.txt with
-# `pip install --no-deps` (see that file for why: it is the lightest torch install that imports
-# from the registry we can reach, ~2.55 GB download, no triton). Reruns reuse the venv and only
-# reinstall when the requirements file changed. Nothing outside bench/.venv is written.
+# First run: bench/venv.sh creates bench/.venv (python3 -m venv) and installs
+# bench/requirements-sb3.txt with `pip install --no-deps` (see that file for why: the lightest
+# torch install that imports from the registry we can reach, ~2.55 GB download, no triton).
+# Reruns reuse the venv and reinstall only when the requirements file changed. Nothing outside
+# bench/.venv is written; target/release/maxent is built with cargo if it is missing.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
-VENV=bench/.venv
-REQ=bench/requirements-sb3.txt
-STAMP="$VENV/.installed-requirements"
 ROUNDS="${ROUNDS:-5}"
 SB3_STEPS="${SB3_STEPS:-200}"
 MAXENT_UPDATES="${MAXENT_UPDATES:-200}"
@@ -35,19 +33,8 @@ MAXENT="${MAXENT:-target/release/maxent}"
 
 log() { echo "[compare_sb3] $*" >&2; }
 
-# --- 1. The Python environment -------------------------------------------------------------
-if [ ! -x "$VENV/bin/python" ]; then
-  log "creating $VENV"
-  python3 -m venv "$VENV"
-fi
-if ! cmp -s "$REQ" "$STAMP"; then
-  log "installing $REQ into $VENV (first run downloads ~2.5 GB)"
-  "$VENV/bin/pip" install --disable-pip-version-check --no-deps -r "$REQ" >&2
-  cp "$REQ" "$STAMP"   # written only after a successful install, so a failed one is retried
-fi
-PY="$VENV/bin/python"
-"$PY" -c 'import torch, stable_baselines3, gymnasium' \
-  || { log "the venv does not import torch/stable_baselines3/gymnasium; delete $VENV and rerun"; exit 1; }
+# --- 1. The Python environment (sets PY) ------------------------------------------------------
+source bench/venv.sh
 
 # --- 2. The maxent binary --------------------------------------------------------------------
 if [ ! -x "$MAXENT" ]; then

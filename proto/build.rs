@@ -7,6 +7,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // SAFETY: build scripts are single-threaded at this point.
         std::env::set_var("PROTOC", protoc);
     }
-    tonic_prost_build::configure().compile_protos(&["proto/maxent/v1/common.proto", "proto/maxent/v1/replay.proto"], &["proto"])?;
+    tonic_prost_build::configure().compile_protos(
+        &[
+            "proto/maxent/v1/common.proto",
+            "proto/maxent/v1/replay.proto",
+        ],
+        &["proto"],
+    )?;
     Ok(())
 }

@@ -4,6 +4,7 @@ mod bandit;
 mod bench;
 mod env_cmd;
 mod plot;
+mod replay_cmd;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -23,6 +24,8 @@ struct Cli {
 enum Cmd {
     /// Train SAC in one process (in-process replay), write a run directory, evaluate.
     Train(train::TrainArgs),
+    /// The replay service: tables of transitions over gRPC and shared memory, durable.
+    Replay(replay_cmd::ReplayArgs),
     /// Drive a built-in environment from stdin, to check it against a reference.
     Env {
         #[command(subcommand)]
@@ -57,6 +60,7 @@ fn main() {
     let result = match cli.cmd {
         Cmd::Train(args) => train::run(args),
         Cmd::Env { cmd } => env_cmd::run(cmd),
+        Cmd::Replay(args) => replay_cmd::run(args),
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Bandit { cmd } => bandit::run(cmd),
     };

@@ -156,7 +156,13 @@ mod tests {
     use maxent_core::batch::{BatchSpec, Transition};
 
     fn batch() -> Batch {
-        let mut b = Batch::with_capacity(BatchSpec { obs_dim: 3, act_dim: 1 }, 2);
+        let mut b = Batch::with_capacity(
+            BatchSpec {
+                obs_dim: 3,
+                act_dim: 1,
+            },
+            2,
+        );
         for i in 0..2 {
             b.push(&Transition {
                 obs: vec![i as f32, 0.5, -1.0],
@@ -183,7 +189,10 @@ mod tests {
     fn bad_batches_say_what_is_wrong() {
         let mut w = to_wire(&batch());
         w.obs.pop();
-        assert!(from_wire(&w).unwrap_err().to_string().contains("obs has 23 bytes"));
+        assert!(from_wire(&w)
+            .unwrap_err()
+            .to_string()
+            .contains("obs has 23 bytes"));
         let mut w = to_wire(&batch());
         w.reward[0..4].copy_from_slice(&f32::NAN.to_le_bytes());
         assert_eq!(from_wire(&w).unwrap_err(), BatchError::NotFinite("reward"));
@@ -196,6 +205,9 @@ mod tests {
         let mut w = to_wire(&batch());
         w.actor_id.clear();
         assert_eq!(from_wire(&w).unwrap().actor_id, vec![0, 0]);
-        assert_eq!(from_wire(&TransitionBatch::default()), Err(BatchError::Empty));
+        assert_eq!(
+            from_wire(&TransitionBatch::default()),
+            Err(BatchError::Empty)
+        );
     }
 }

@@ -1,6 +1,7 @@
 //! The wire of maxent: the protobuf messages of package `maxent.v1`, the shared-memory
 //! transport, and conversions to and from `core` types.
 
+pub mod client;
 pub mod convert;
 pub mod shm;
 

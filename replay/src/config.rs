@@ -60,14 +60,20 @@ impl TableConfig {
             return Err("table name must not be empty".into());
         }
         if self.obs_dim == 0 || self.act_dim == 0 {
-            return Err(format!("table {:?}: obs_dim and act_dim must be positive", self.name));
+            return Err(format!(
+                "table {:?}: obs_dim and act_dim must be positive",
+                self.name
+            ));
         }
         if self.capacity == 0 {
             return Err(format!("table {:?}: capacity must be positive", self.name));
         }
         if let Some(spi) = self.samples_per_insert {
             if spi.is_nan() || spi <= 0.0 || spi.is_infinite() {
-                return Err(format!("table {:?}: samples_per_insert must be positive", self.name));
+                return Err(format!(
+                    "table {:?}: samples_per_insert must be positive",
+                    self.name
+                ));
             }
         }
         if self.error_buffer.is_nan() || self.error_buffer < 0.0 {

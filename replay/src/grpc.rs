@@ -165,7 +165,10 @@ impl ReplayService for ReplayGrpc {
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
-    async fn sample(&self, req: Request<SampleRequest>) -> Result<Response<SampleResponse>, Status> {
+    async fn sample(
+        &self,
+        req: Request<SampleRequest>,
+    ) -> Result<Response<SampleResponse>, Status> {
         let timeout = effective_timeout(req.get_ref().timeout_ms, grpc_timeout(&req));
         let r = req.into_inner();
         let replay = self.replay.clone();
@@ -192,7 +195,11 @@ impl ReplayService for ReplayGrpc {
             let mut sent = 0u64;
             while r.max_batches == 0 || sent < r.max_batches {
                 // Short waits, so a cancelled stream is noticed while the limiter blocks.
-                match replay.sample(&r.table, r.batch_size as usize, Some(Duration::from_millis(200))) {
+                match replay.sample(
+                    &r.table,
+                    r.batch_size as usize,
+                    Some(Duration::from_millis(200)),
+                ) {
                     Ok(s) => {
                         if tx.blocking_send(Ok(sample_response(s))).is_err() {
                             return;
@@ -220,7 +227,8 @@ impl ReplayService for ReplayGrpc {
     ) -> Result<Response<UpdatePrioritiesResponse>, Status> {
         let r = req.into_inner();
         let replay = self.replay.clone();
-        let updated = blocking(move || replay.update_priorities(&r.table, &r.keys, &r.priorities)).await?;
+        let updated =
+            blocking(move || replay.update_priorities(&r.table, &r.keys, &r.priorities)).await?;
         Ok(Response::new(UpdatePrioritiesResponse {
             updated: updated as u32,
         }))

@@ -87,7 +87,10 @@ fn deadline(timeout: Option<Duration>) -> Option<Instant> {
 
 impl Replay {
     /// Opens (or creates) the service's data in `data_dir`, restoring snapshot and log.
-    pub fn open(config: ReplayConfig, data_dir: &Path) -> Result<(Self, RestoreReport), ReplayError> {
+    pub fn open(
+        config: ReplayConfig,
+        data_dir: &Path,
+    ) -> Result<(Self, RestoreReport), ReplayError> {
         config.validate().map_err(ReplayError::InvalidArgument)?;
         let snap_dir = data_dir.join("snapshots");
         let wal_dir = data_dir.join("wal");
@@ -99,8 +102,14 @@ impl Replay {
                 obs_dim: tc.obs_dim,
                 act_dim: tc.act_dim,
             };
-            let t = Table::with_sampler(&tc.name, spec, tc.capacity, tc.sampler, tc.max_times_sampled)
-                .map_err(|e| ReplayError::InvalidArgument(e.to_string()))?;
+            let t = Table::with_sampler(
+                &tc.name,
+                spec,
+                tc.capacity,
+                tc.sampler,
+                tc.max_times_sampled,
+            )
+            .map_err(|e| ReplayError::InvalidArgument(e.to_string()))?;
             tables.insert(tc.name.clone(), (tc.clone(), t, 0));
         }
         let mut recover_after = None;
@@ -125,7 +134,11 @@ impl Replay {
                     t.insert(&s.contents).map_err(internal)?;
                 }
                 t.set_counters(s.inserted, s.sampled);
-                *covered = s.extra.get("covered_seq").and_then(|v| v.as_u64()).unwrap_or(l.covered_seq);
+                *covered = s
+                    .extra
+                    .get("covered_seq")
+                    .and_then(|v| v.as_u64())
+                    .unwrap_or(l.covered_seq);
                 let _ = tc;
             }
         }
@@ -190,7 +203,12 @@ impl Replay {
 
     /// Inserts `batch` into `table` once its limiter allows, returning the log sequence number
     /// once the batch is durable. All or nothing.
-    pub fn insert(&self, table: &str, batch: &Batch, timeout: Option<Duration>) -> Result<u64, ReplayError> {
+    pub fn insert(
+        &self,
+        table: &str,
+        batch: &Batch,
+        timeout: Option<Duration>,
+    ) -> Result<u64, ReplayError> {
         let e = self.table(table)?;
         if batch.is_empty() {
             return Err(ReplayError::InvalidArgument("empty batch".into()));
@@ -213,25 +231,45 @@ impl Replay {
     }
 
     /// Samples `n` transitions from `table` once its limiter allows.
-    pub fn sample(&self, table: &str, n: usize, timeout: Option<Duration>) -> Result<Sampled, ReplayError> {
+    pub fn sample(
+        &self,
+        table: &str,
+        n: usize,
+        timeout: Option<Duration>,
+    ) -> Result<Sampled, ReplayError> {
         let e = self.table(table)?;
         if n == 0 {
-            return Err(ReplayError::InvalidArgument("batch_size must be at least 1".into()));
+            return Err(ReplayError::InvalidArgument(
+                "batch_size must be at least 1".into(),
+            ));
         }
         let mut rng = self.rng.lock().unwrap_or_else(|p| p.into_inner()).fork(0);
         let mut out = Sampled::default();
         let wal = &self.wal;
         e.table
-            .sample_then(n, &mut rng, &mut out.batch, &mut out.info, deadline(timeout), |_| {
-                // Logged without waiting for the disk: a count, not data.
-                wal.prepare_sampled(table, n as u64).and_then(|r| wal.submit(r))
-            })
+            .sample_then(
+                n,
+                &mut rng,
+                &mut out.batch,
+                &mut out.info,
+                deadline(timeout),
+                |_| {
+                    // Logged without waiting for the disk: a count, not data.
+                    wal.prepare_sampled(table, n as u64)
+                        .and_then(|r| wal.submit(r))
+                },
+            )
             .map_err(limit_err)?
             .map_err(internal)?;
         Ok(out)
     }
 
-    pub fn update_priorities(&self, table: &str, keys: &[u64], priorities: &[f64]) -> Result<usize, ReplayError> {
+    pub fn update_priorities(
+        &self,
+        table: &str,
+        keys: &[u64],
+        priorities: &[f64],
+    ) -> Result<usize, ReplayError> {
         if keys.len() != priorities.len() {
             return Err(ReplayError::InvalidArgument(format!(
                 "{} keys but {} priorities",
@@ -246,7 +284,10 @@ impl Replay {
     }
 
     pub fn set_limits(&self, table: &str, config: RateLimiterConfig) -> Result<(), ReplayError> {
-        self.table(table)?.table.set_limits(config).map_err(limit_err)
+        self.table(table)?
+            .table
+            .set_limits(config)
+            .map_err(limit_err)
     }
 
     /// Per-table state, in name order.
@@ -276,12 +317,17 @@ impl Replay {
         for e in self.tables.values() {
             let snap = e.table.with_table(|t| {
                 let covered = self.wal.next_seq().saturating_sub(1);
-                (TableSnapshot::capture(t, serde_json::json!({ "covered_seq": covered })), covered)
+                (
+                    TableSnapshot::capture(t, serde_json::json!({ "covered_seq": covered })),
+                    covered,
+                )
             });
             covered_min = covered_min.min(snap.1);
             copies.push(snap.0);
         }
-        self.snapshots.submit(covered_min, copies).map_err(internal)?;
+        self.snapshots
+            .submit(covered_min, copies)
+            .map_err(internal)?;
         if !wait {
             return Ok(None);
         }
@@ -296,8 +342,11 @@ impl Replay {
         done: Result<snapshot::SnapshotDone, snapshot::SnapshotError>,
     ) -> Result<(u64, PathBuf), ReplayError> {
         let done = done.map_err(internal)?;
-        self.last_snapshot_seq.store(done.covered_seq, Ordering::Relaxed);
-        self.wal.truncate_before(done.wal_keep_from).map_err(internal)?;
+        self.last_snapshot_seq
+            .store(done.covered_seq, Ordering::Relaxed);
+        self.wal
+            .truncate_before(done.wal_keep_from)
+            .map_err(internal)?;
         tracing::info!(path = %done.path.display(), covered_seq = done.covered_seq, ms = done.write_time.as_millis() as u64, "snapshot written");
         Ok((done.covered_seq, done.path))
     }
@@ -313,6 +362,11 @@ impl Replay {
         for e in self.tables.values() {
             e.table.close();
         }
+    }
+
+    /// Every transition `table` holds, oldest first (for exports and checks).
+    pub fn contents(&self, table: &str) -> Result<Batch, ReplayError> {
+        Ok(self.table(table)?.table.with_table(|t| t.contents()))
     }
 
     /// The table configs, by name.

@@ -1,0 +1,96 @@
+//! `maxent replay`: the replay service as a process (gRPC, shared memory, metrics).
+
+use anyhow::{bail, Context, Result};
+use maxent_replay::config::{ReplayConfig, TableConfig};
+use maxent_replay::server::{self, ServerOptions};
+use maxent_replay::service::Replay;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(clap::Args, Debug)]
+pub struct ReplayArgs {
+    /// gRPC address to serve on (loopback by default).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    /// Also serve shm://NAME (iceoryx2 shared memory) for processes on this host.
+    #[arg(long)]
+    pub shm: Option<String>,
+    /// Where the write-ahead log and snapshots live; restored from on start.
+    #[arg(long)]
+    pub data_dir: PathBuf,
+    /// TOML file with the tables (see replay/src/config.rs); else one table from the flags below.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Size the default table for this environment's transitions.
+    #[arg(long, default_value = "Pendulum-v1", conflicts_with = "config")]
+    pub env: String,
+    /// Name of the default table.
+    #[arg(long, default_value = "replay", conflicts_with = "config")]
+    pub table: String,
+    /// Capacity of the default table (FIFO eviction).
+    #[arg(long, default_value_t = 1_000_000, conflicts_with = "config")]
+    pub capacity: usize,
+    /// Transitions the default table must hold before sampling.
+    #[arg(long, default_value_t = 1, conflicts_with = "config")]
+    pub min_size: usize,
+    /// Samples per insert the default table's limiter holds (unset: only --min-size).
+    #[arg(long, conflicts_with = "config")]
+    pub samples_per_insert: Option<f64>,
+    /// Prometheus metrics endpoint.
+    #[arg(long)]
+    pub metrics_listen: Option<SocketAddr>,
+    /// Seconds between background snapshots (0: only on request and at shutdown).
+    #[arg(long, default_value_t = 60)]
+    pub snapshot_every: u64,
+}
+
+fn config(a: &ReplayArgs) -> Result<ReplayConfig> {
+    if let Some(path) = &a.config {
+        let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+        return ReplayConfig::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()));
+    }
+    let env = maxent_core::env::make(&a.env)?;
+    let mut t = TableConfig::new(
+        &a.table,
+        env.observation_space().flat_dim(),
+        env.action_space().flat_dim(),
+    );
+    t.capacity = a.capacity;
+    t.min_size_to_sample = a.min_size;
+    t.samples_per_insert = a.samples_per_insert;
+    let c = ReplayConfig::single(t);
+    c.validate().map_err(anyhow::Error::msg)?;
+    Ok(c)
+}
+
+pub fn run(a: ReplayArgs) -> Result<()> {
+    let cfg = config(&a)?;
+    let (replay, report) = Replay::open(cfg, &a.data_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+    for (name, size, inserted) in &report.tables {
+        tracing::info!(table = %name, size, inserted, "restored");
+    }
+    if let Some(t) = &report.wal_tail {
+        tracing::warn!("log tail cut: {t}");
+    }
+    let replay = Arc::new(replay);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let opts = ServerOptions {
+        listen: a.listen,
+        metrics: a.metrics_listen,
+        shm: a.shm.clone(),
+        snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
+    };
+    let res = rt.block_on(server::run(replay, opts, async {
+        let _ = tokio::signal::ctrl_c().await;
+        tracing::info!("shutting down");
+    }));
+    if let Err(e) = res {
+        bail!("replay service: {e}");
+    }
+    Ok(())
+}

@@ -1,0 +1,334 @@
+//! The replay service as a real process: SIGKILL in the middle of acknowledged inserts loses
+//! nothing acknowledged; sampling and limiter counters survive a restart; a blocked sample
+//! honours its deadline on both transports; bad input gets a clear status and the service keeps
+//! serving.
+
+mod common;
+
+use maxent_core::batch::{Batch, BatchSpec, Transition};
+use maxent_proto::client::ReplayClient;
+use std::collections::HashMap;
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+struct Server {
+    child: Child,
+    url: String,
+}
+
+impl Server {
+    fn start(port: u16, data: &std::path::Path, extra: &[&str]) -> Server {
+        let mut args = vec![
+            "replay".to_string(),
+            "--listen".into(),
+            format!("127.0.0.1:{port}"),
+            "--data-dir".into(),
+            data.display().to_string(),
+            "--capacity".into(),
+            "200000".into(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let child = common::maxent()
+            .args(&args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("replay starts");
+        let url = format!("http://127.0.0.1:{port}");
+        let s = Server { child, url };
+        s.wait_ready();
+        s
+    }
+
+    fn wait_ready(&self) {
+        let mut c = ReplayClient::connect(&self.url).unwrap();
+        let t0 = Instant::now();
+        while c.info(Duration::from_millis(500)).is_err() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "replay did not come up"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill(); // SIGKILL
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// A batch of `n` transitions whose contents are derived from their global index `from + k`.
+fn batch(from: u64, n: usize) -> Batch {
+    let mut b = Batch::with_capacity(
+        BatchSpec {
+            obs_dim: 3,
+            act_dim: 1,
+        },
+        n,
+    );
+    for k in 0..n as u64 {
+        let i = from + k;
+        let x = i as f32;
+        b.push(&Transition {
+            obs: vec![x, (x * 0.37).sin(), -x],
+            action: vec![(x * 0.11).cos()],
+            reward: -((i % 97) as f32),
+            next_obs: vec![x + 0.5, 1.0, 2.0],
+            terminated: i % 5 == 0,
+            truncated: i % 7 == 0,
+            actor_id: (i % 3) as u32,
+            episode_id: i / 200,
+            policy_version: i / 1000,
+        });
+    }
+    b
+}
+
+/// A checksum over every field of transition `t`.
+fn checksum(t: &Transition) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |v: u64| {
+        h ^= v;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    };
+    for x in t
+        .obs
+        .iter()
+        .chain(&t.action)
+        .chain(&t.next_obs)
+        .chain(std::iter::once(&t.reward))
+    {
+        eat(x.to_bits() as u64);
+    }
+    eat(t.terminated as u64);
+    eat(t.truncated as u64);
+    eat(t.actor_id as u64);
+    eat(t.episode_id);
+    eat(t.policy_version);
+    h
+}
+
+fn table_info(c: &mut ReplayClient) -> maxent_proto::v1::TableInfo {
+    c.info(Duration::from_secs(2)).unwrap().tables.remove(0)
+}
+
+#[test]
+fn sigkill_mid_stream_loses_no_acknowledged_insert() {
+    let dir = common::TempDir::new("replay-kill");
+    let port = free_port();
+    let mut server = Server::start(port, dir.path(), &["--snapshot-every", "1"]);
+    let url = server.url.clone();
+
+    // A writer streams acknowledged inserts; the server is killed while it does.
+    let writer = std::thread::spawn(move || {
+        let mut c = ReplayClient::connect(&url).unwrap();
+        let mut acked: Vec<(u64, usize)> = Vec::new();
+        let mut next = 0u64;
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(8) {
+            let n = 64;
+            match c.insert("replay", &batch(next, n), Duration::from_secs(2)) {
+                Ok(ack) => {
+                    assert_eq!(ack.inserted as usize, n);
+                    acked.push((next, n));
+                    next += n as u64;
+                }
+                Err(_) => break, // the server died
+            }
+        }
+        acked
+    });
+    std::thread::sleep(Duration::from_millis(2500));
+    server.kill();
+    let acked = writer.join().unwrap();
+    let acked_n: usize = acked.iter().map(|a| a.1).sum();
+    assert!(
+        acked_n > 1000,
+        "only {acked_n} transitions acknowledged before the kill"
+    );
+
+    // Restart on the same data: everything acknowledged is there.
+    let server = Server::start(port, dir.path(), &[]);
+    let mut c = ReplayClient::connect(&server.url).unwrap();
+    let info = table_info(&mut c);
+    assert!(
+        info.inserted as usize >= acked_n,
+        "{} < {acked_n}",
+        info.inserted
+    );
+    drop(server);
+
+    // Read the restored table directly and compare contents transition by transition.
+    let cfg = maxent_replay::config::ReplayConfig::single({
+        let mut t = maxent_replay::config::TableConfig::new("replay", 3, 1);
+        t.capacity = 200_000;
+        t
+    });
+    let (replay, _) = maxent_replay::service::Replay::open(cfg, dir.path()).unwrap();
+    let held = replay.contents("replay").unwrap();
+    let mut by_index: HashMap<u64, u64> = HashMap::new();
+    for i in 0..held.len() {
+        let t = held.get(i);
+        by_index.insert(t.obs[0] as u64, checksum(&t));
+    }
+    let mut sum_want = 0u64;
+    let mut sum_got = 0u64;
+    for &(from, n) in &acked {
+        let b = batch(from, n);
+        for k in 0..n {
+            let t = b.get(k);
+            let i = from + k as u64;
+            let got = by_index
+                .get(&i)
+                .unwrap_or_else(|| panic!("acknowledged transition {i} lost"));
+            sum_want = sum_want.wrapping_add(checksum(&t));
+            sum_got = sum_got.wrapping_add(*got);
+        }
+    }
+    assert_eq!(
+        sum_got, sum_want,
+        "content checksum of acknowledged transitions"
+    );
+}
+
+#[test]
+fn sampling_and_limiter_counters_survive_restart() {
+    let dir = common::TempDir::new("replay-restore");
+    let port = free_port();
+    let mut server = Server::start(port, dir.path(), &["--min-size", "100"]);
+    let mut c = ReplayClient::connect(&server.url).unwrap();
+    for k in 0..10 {
+        c.insert("replay", &batch(k * 100, 100), Duration::from_secs(5))
+            .unwrap();
+    }
+    for _ in 0..7 {
+        let s = c.sample("replay", 50, Duration::from_secs(5)).unwrap();
+        assert_eq!(s.batch.len(), 50);
+    }
+    let before = table_info(&mut c);
+    assert_eq!(
+        (before.inserted, before.sampled, before.size),
+        (1000, 350, 1000)
+    );
+    // Sample counts reach the disk on the service's 200 ms sync timer.
+    std::thread::sleep(Duration::from_millis(600));
+    server.kill();
+
+    let server = Server::start(port, dir.path(), &["--min-size", "100"]);
+    let mut c = ReplayClient::connect(&server.url).unwrap();
+    let after = table_info(&mut c);
+    assert_eq!(
+        (after.inserted, after.sampled, after.size),
+        (1000, 350, 1000)
+    );
+    let s = c.sample("replay", 256, Duration::from_secs(5)).unwrap();
+    assert_eq!(s.batch.len(), 256);
+    // Sampled rows are rows that were inserted.
+    for i in 0..s.batch.len() {
+        let t = s.batch.get(i);
+        let want = batch(t.obs[0] as u64, 1).get(0);
+        assert_eq!(t, want);
+    }
+}
+
+fn assert_deadline(c: &mut ReplayClient, timeout: Duration) {
+    let t0 = Instant::now();
+    let e = c.sample("replay", 10, timeout).unwrap_err();
+    let waited = t0.elapsed();
+    assert_eq!(e.code(), tonic::Code::DeadlineExceeded, "{e}");
+    assert!(waited >= timeout, "returned after {waited:?}");
+    assert!(
+        waited < timeout + Duration::from_millis(1500),
+        "returned after {waited:?}"
+    );
+}
+
+#[test]
+fn blocked_sample_honours_its_deadline_and_bad_input_is_rejected() {
+    let dir = common::TempDir::new("replay-deadline");
+    let port = free_port();
+    let shm = format!("test-deadline-{}", std::process::id());
+    let server = Server::start(port, dir.path(), &["--min-size", "1000", "--shm", &shm]);
+    let mut grpc = ReplayClient::connect(&server.url).unwrap();
+    let mut local = ReplayClient::connect(&format!("shm://{shm}")).unwrap();
+    assert_deadline(&mut grpc, Duration::from_millis(300));
+    assert_deadline(&mut local, Duration::from_millis(300));
+
+    // Bad input: each gets a clear status; the service keeps serving.
+    let e = grpc
+        .insert("nope", &batch(0, 4), Duration::from_secs(2))
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound, "{e}");
+    let mut wrong = Batch::with_capacity(
+        BatchSpec {
+            obs_dim: 2,
+            act_dim: 1,
+        },
+        1,
+    );
+    wrong.push(&Transition {
+        obs: vec![0.0, 0.0],
+        action: vec![0.0],
+        reward: 0.0,
+        next_obs: vec![0.0, 0.0],
+        terminated: false,
+        truncated: false,
+        actor_id: 0,
+        episode_id: 0,
+        policy_version: 0,
+    });
+    for c in [&mut grpc, &mut local] {
+        let e = c
+            .insert("replay", &wrong, Duration::from_secs(2))
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e}");
+        let mut nan = batch(0, 3);
+        nan.reward[1] = f32::NAN;
+        let e = c
+            .insert("replay", &nan, Duration::from_secs(2))
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e}");
+        let e = c
+            .insert("replay", &Batch::default(), Duration::from_secs(2))
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e}");
+    }
+    let big = batch(0, 70_000);
+    let e = grpc
+        .insert("replay", &big, Duration::from_secs(10))
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+    // Still serving, on both transports.
+    grpc.insert("replay", &batch(0, 10), Duration::from_secs(2))
+        .unwrap();
+    local
+        .insert("replay", &batch(10, 10), Duration::from_secs(2))
+        .unwrap();
+    assert_eq!(table_info(&mut grpc).size, 20);
+    // Limits change at run time: with min size 1 the blocked sample goes through.
+    grpc.set_limits("replay", 1, 0.0, 0.0, Duration::from_secs(2))
+        .unwrap();
+    assert_eq!(
+        local
+            .sample("replay", 10, Duration::from_secs(2))
+            .unwrap()
+            .batch
+            .len(),
+        10
+    );
+}
