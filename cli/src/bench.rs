@@ -18,6 +18,8 @@ use std::time::Instant;
 pub enum BenchCmd {
     /// SAC update throughput and achieved GFLOP/s against a plain matmul.
     Sac(SacBenchArgs),
+    /// Replay service insert/sample throughput and latency over shm and gRPC, and snapshot time.
+    Replay(crate::bench_replay::ReplayBenchArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -45,6 +47,7 @@ pub struct SacBenchArgs {
 pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Sac(a) => bench_sac(a),
+        BenchCmd::Replay(a) => crate::bench_replay::run(a),
     }
 }
 

@@ -2,6 +2,7 @@
 
 mod bandit;
 mod bench;
+mod bench_replay;
 mod env_cmd;
 mod plot;
 mod replay_cmd;

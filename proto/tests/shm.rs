@@ -1,15 +1,14 @@
 //! Tests of the shared-memory transport (`maxent_proto::shm`): round trips small and large,
 //! limits, many concurrent clients, no server, a SIGKILLed server and its restart, idle CPU,
 //! and printed latency/throughput figures. The server runs in a thread or, where process
-//! boundaries matter, as the `shm_echo` example in a child process.
+//! boundaries matter, in a child process (this test binary re-run as `child_server_process`).
 //!
 //! The tests take turns (one global lock) so the timings are not disturbed by each other.
 
 use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -78,103 +77,105 @@ impl Drop for ThreadServer {
     }
 }
 
-/// The `shm_echo` example binary. `cargo test --test shm` does not build examples, so when the
-/// binary is missing or older than the sources it is built from, this runs
-/// `cargo build --release -p maxent-proto --example shm_echo` (which may wait for the target
-/// directory's lock while other builds run).
-fn echo_binary() -> PathBuf {
-    static PATH: OnceLock<PathBuf> = OnceLock::new();
-    PATH.get_or_init(|| {
-        let exe = std::env::current_exe().expect("current_exe");
-        // target/<profile>/deps/shm-HASH -> target/<profile>/examples/shm_echo
-        let profile_dir = exe
-            .parent()
-            .and_then(|deps| deps.parent())
-            .expect("test binary lives in target/<profile>/deps");
-        let path = profile_dir.join("examples").join("shm_echo");
-        let manifest_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-        let built = std::fs::metadata(&path).and_then(|m| m.modified()).ok();
-        let sources = [
-            manifest_dir.join("src"),
-            manifest_dir.join("examples").join("shm_echo.rs"),
-            manifest_dir.join("Cargo.toml"),
-        ];
-        let stale = match built {
-            None => true,
-            Some(built) => sources.iter().any(|p| newest_mtime(p) > built),
-        };
-        if stale {
-            let cargo = option_env!("CARGO").unwrap_or("cargo");
-            let status = Command::new(cargo)
-                .args([
-                    "build",
-                    "--release",
-                    "-p",
-                    "maxent-proto",
-                    "--example",
-                    "shm_echo",
-                ])
-                .current_dir(&manifest_dir)
-                .status()
-                .expect("run cargo build for the shm_echo example");
-            assert!(status.success(), "building shm_echo failed");
-        }
-        assert!(path.exists(), "{} missing", path.display());
-        path
-    })
-    .clone()
-}
+/// Set in the environment of a child server process: `NAME MODE SPIN_MICROS`.
+const CHILD_ENV: &str = "MAXENT_SHM_TEST_CHILD";
 
-/// The latest modification time of a file or of any file under a directory.
-fn newest_mtime(path: &std::path::Path) -> std::time::SystemTime {
-    let mut newest = std::time::SystemTime::UNIX_EPOCH;
-    let Ok(meta) = std::fs::metadata(path) else {
-        return newest;
+/// The body of a child server process: this test binary, started by [`ChildServer`] with
+/// `CHILD_ENV` set, runs only this test. Like the `shm_echo` example, it binds the name, prints
+/// `ready` and answers until stdin closes: `echo` returns the request, `ack` its length as 8
+/// little-endian bytes. (Re-running this binary, rather than the example, keeps the child in
+/// step with the library under test without a nested `cargo build`, which would wait for the
+/// target directory's lock while other builds run.)
+#[test]
+#[ignore = "runs only as the child process of other tests"]
+fn child_server_process() {
+    let Ok(spec) = std::env::var(CHILD_ENV) else {
+        return;
     };
-    if let Ok(modified) = meta.modified() {
-        newest = modified;
-    }
-    if meta.is_dir() {
-        for entry in std::fs::read_dir(path).into_iter().flatten().flatten() {
-            newest = newest.max(newest_mtime(&entry.path()));
-        }
-    }
-    newest
+    let mut parts = spec.split_whitespace();
+    let (Some(name), Some(mode), Some(spin)) = (parts.next(), parts.next(), parts.next()) else {
+        panic!("{CHILD_ENV}={spec:?} is not NAME MODE SPIN_MICROS");
+    };
+    let ack = mode == "ack";
+    let opts = ShmOptions {
+        spin: Duration::from_micros(spin.parse().expect("SPIN_MICROS")),
+        ..ShmOptions::default()
+    };
+    let server = ShmServer::bind(name, opts).expect("bind");
+    let stop = Arc::new(AtomicBool::new(false));
+    let on_eof = Arc::clone(&stop);
+    std::thread::spawn(move || {
+        let mut sink = String::new();
+        while std::io::stdin()
+            .read_line(&mut sink)
+            .map(|n| n > 0)
+            .unwrap_or(false)
+        {}
+        on_eof.store(true, Ordering::Relaxed);
+    });
+    println!("ready");
+    server
+        .serve(
+            |req| {
+                if ack {
+                    (req.len() as u64).to_le_bytes().to_vec()
+                } else {
+                    req.to_vec()
+                }
+            },
+            &stop,
+        )
+        .expect("serve");
 }
 
-/// `shm_echo` in a child process; killed on drop.
+/// A server in a child process (this test binary running [`child_server_process`]); killed on
+/// drop.
 struct ChildServer {
     child: Child,
     _stdin: ChildStdin,
 }
 
 impl ChildServer {
+    /// `mode` is `echo` or `ack`; the server uses the default spin.
     fn start(name: &str, mode: &str) -> Self {
-        Self::start_with(name, &[mode])
+        let spin = ShmOptions::default().spin.as_micros().to_string();
+        Self::start_with(name, &[mode, &spin])
     }
 
+    /// `args` is `[mode, spin_micros]`.
     fn start_with(name: &str, args: &[&str]) -> Self {
-        let mut child = Command::new(echo_binary())
-            .arg(name)
-            .args(args)
+        let exe = std::env::current_exe().expect("current_exe");
+        let mut child = Command::new(exe)
+            .args([
+                "--exact",
+                "child_server_process",
+                "--ignored",
+                "--nocapture",
+            ])
+            .args(["--test-threads", "1", "--quiet"])
+            .env(CHILD_ENV, format!("{name} {}", args.join(" ")))
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
-            .expect("spawn shm_echo");
+            .expect("spawn the child server");
         let stdin = child.stdin.take().expect("stdin");
-        let stdout = child.stdout.take().expect("stdout");
+        let mut stdout = BufReader::new(child.stdout.take().expect("stdout"));
+        // The test harness prints a line or two of its own first.
         let mut line = String::new();
-        BufReader::new(stdout)
-            .read_line(&mut line)
-            .expect("read from shm_echo");
-        assert_eq!(line.trim(), "ready", "shm_echo did not start");
+        loop {
+            line.clear();
+            let n = stdout.read_line(&mut line).expect("read from the child");
+            assert!(n > 0, "the child server exited before it was ready");
+            if line.trim() == "ready" {
+                break;
+            }
+        }
         Self {
             child,
             _stdin: stdin,
         }
     }
-
     fn pid(&self) -> u32 {
         self.child.id()
     }

@@ -15,15 +15,23 @@ use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
+/// Insert requests being decoded, waiting or writing, across all streams; past this the
+/// service answers RESOURCE_EXHAUSTED instead of queueing, so memory stays bounded.
+pub const MAX_INFLIGHT_INSERTS: usize = 256;
+
 /// The gRPC service over a shared [`Replay`].
 #[derive(Clone)]
 pub struct ReplayGrpc {
     replay: Arc<Replay>,
+    inflight: Arc<tokio::sync::Semaphore>,
 }
 
 impl ReplayGrpc {
     pub fn new(replay: Arc<Replay>) -> Self {
-        Self { replay }
+        Self {
+            replay,
+            inflight: Arc::new(tokio::sync::Semaphore::new(MAX_INFLIGHT_INSERTS)),
+        }
     }
 }
 
@@ -135,12 +143,17 @@ impl ReplayService for ReplayGrpc {
         let grpc = grpc_timeout(&req);
         let mut input = req.into_inner();
         let replay = self.replay.clone();
+        let inflight = self.inflight.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(16);
         tokio::spawn(async move {
             while let Some(msg) = input.next().await {
-                let result = match msg {
-                    Err(e) => Err(e),
-                    Ok(r) => {
+                let permit = inflight.clone().try_acquire_owned();
+                let result = match (msg, permit) {
+                    (Err(e), _) => Err(e),
+                    (Ok(_), Err(_)) => Err(Status::resource_exhausted(format!(
+                        "replay overloaded: {MAX_INFLIGHT_INSERTS} inserts in flight; retry with backoff"
+                    ))),
+                    (Ok(r), Ok(_permit)) => {
                         let replay = replay.clone();
                         let timeout = effective_timeout(r.timeout_ms, grpc);
                         blocking(move || {

@@ -172,9 +172,10 @@ pub async fn run(
     let grpc = ReplayServiceServer::new(ReplayGrpc::new(replay.clone()))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
-    let listener = tokio::net::TcpListener::bind(opts.listen).await?;
-    tracing::info!(addr = %listener.local_addr()?, "replay gRPC listening");
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    // TCP_NODELAY: without it, small acks wait for delayed ACKs (~40 ms per call on Linux).
+    let incoming =
+        tonic::transport::server::TcpIncoming::bind(opts.listen)?.with_nodelay(Some(true));
+    tracing::info!(addr = %incoming.local_addr()?, "replay gRPC listening");
     let r = replay.clone();
     tonic::transport::Server::builder()
         .add_service(grpc)
