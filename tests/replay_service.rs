@@ -134,26 +134,38 @@ fn sigkill_mid_stream_loses_no_acknowledged_insert() {
     let mut server = Server::start(port, dir.path(), &["--snapshot-every", "1"]);
     let url = server.url.clone();
 
-    // A writer streams acknowledged inserts; the server is killed while it does.
+    // A writer streams acknowledged inserts; the server is killed while it does. The writer
+    // stops at 190k transitions (paced, so the kill comes first), below the table's capacity, so nothing is evicted.
+    let progress = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let p2 = progress.clone();
     let writer = std::thread::spawn(move || {
         let mut c = ReplayClient::connect(&url).unwrap();
         let mut acked: Vec<(u64, usize)> = Vec::new();
         let mut next = 0u64;
         let t0 = Instant::now();
-        while t0.elapsed() < Duration::from_secs(8) {
+        while next < 190_000 && t0.elapsed() < Duration::from_secs(60) {
             let n = 64;
             match c.insert("replay", &batch(next, n), Duration::from_secs(2)) {
                 Ok(ack) => {
                     assert_eq!(ack.inserted as usize, n);
                     acked.push((next, n));
                     next += n as u64;
+                    p2.store(next as usize, std::sync::atomic::Ordering::Relaxed);
+                    std::thread::sleep(Duration::from_micros(500));
                 }
                 Err(_) => break, // the server died
             }
         }
         acked
     });
-    std::thread::sleep(Duration::from_millis(2500));
+    // Kill once a good part is acknowledged and at least one background snapshot ran.
+    let t0 = Instant::now();
+    while progress.load(std::sync::atomic::Ordering::Relaxed) < 40_000
+        || t0.elapsed() < Duration::from_millis(1500)
+    {
+        assert!(t0.elapsed() < Duration::from_secs(60), "writer made no progress");
+        std::thread::sleep(Duration::from_millis(5));
+    }
     server.kill();
     let acked = writer.join().unwrap();
     let acked_n: usize = acked.iter().map(|a| a.1).sum();
@@ -263,7 +275,13 @@ fn blocked_sample_honours_its_deadline_and_bad_input_is_rejected() {
     let dir = common::TempDir::new("replay-deadline");
     let port = free_port();
     let shm = format!("test-deadline-{}", std::process::id());
-    let server = Server::start(port, dir.path(), &["--min-size", "1000", "--shm", &shm]);
+    let metrics_port = free_port();
+    let metrics = format!("127.0.0.1:{metrics_port}");
+    let server = Server::start(
+        port,
+        dir.path(),
+        &["--min-size", "1000", "--shm", &shm, "--metrics-listen", &metrics],
+    );
     let mut grpc = ReplayClient::connect(&server.url).unwrap();
     let mut local = ReplayClient::connect(&format!("shm://{shm}")).unwrap();
     assert_deadline(&mut grpc, Duration::from_millis(300));
@@ -313,6 +331,19 @@ fn blocked_sample_honours_its_deadline_and_bad_input_is_rejected() {
         .insert("replay", &big, Duration::from_secs(10))
         .unwrap_err();
     assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+    // Garbage bytes on the shm endpoint get INVALID_ARGUMENT, not a crash.
+    {
+        use prost::Message;
+        let raw = maxent_proto::shm::ShmClient::connect(&shm, Default::default()).unwrap();
+        let bytes = raw.call(b"\xff\xfe garbage \x00", Duration::from_secs(2)).unwrap();
+        let resp = maxent_proto::v1::ShmResponse::decode(bytes.as_slice()).unwrap();
+        match resp.result {
+            Some(maxent_proto::v1::shm_response::Result::Error(e)) => {
+                assert_eq!(e.code, tonic::Code::InvalidArgument as i32, "{}", e.message)
+            }
+            other => panic!("garbage answered with {other:?}"),
+        }
+    }
     // Still serving, on both transports.
     grpc.insert("replay", &batch(0, 10), Duration::from_secs(2))
         .unwrap();

@@ -1429,6 +1429,9 @@ mod tests {
         // They end up in enums and structs of callers (clippy::large_enum_variant).
         assert!(std::mem::size_of::<ShmClient>() <= 256);
         assert!(std::mem::size_of::<ShmServer>() <= 256);
+        fn send_sync<T: Send + Sync>() {}
+        send_sync::<ShmClient>();
+        send_sync::<ShmServer>();
     }
 
     #[test]
