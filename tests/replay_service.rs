@@ -89,8 +89,8 @@ fn batch(from: u64, n: usize) -> Batch {
             action: vec![(x * 0.11).cos()],
             reward: -((i % 97) as f32),
             next_obs: vec![x + 0.5, 1.0, 2.0],
-            terminated: i % 5 == 0,
-            truncated: i % 7 == 0,
+            terminated: i.is_multiple_of(5),
+            truncated: i.is_multiple_of(7),
             actor_id: (i % 3) as u32,
             episode_id: i / 200,
             policy_version: i / 1000,
@@ -163,7 +163,10 @@ fn sigkill_mid_stream_loses_no_acknowledged_insert() {
     while progress.load(std::sync::atomic::Ordering::Relaxed) < 40_000
         || t0.elapsed() < Duration::from_millis(1500)
     {
-        assert!(t0.elapsed() < Duration::from_secs(60), "writer made no progress");
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "writer made no progress"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
     server.kill();
@@ -280,7 +283,14 @@ fn blocked_sample_honours_its_deadline_and_bad_input_is_rejected() {
     let server = Server::start(
         port,
         dir.path(),
-        &["--min-size", "1000", "--shm", &shm, "--metrics-listen", &metrics],
+        &[
+            "--min-size",
+            "1000",
+            "--shm",
+            &shm,
+            "--metrics-listen",
+            &metrics,
+        ],
     );
     let mut grpc = ReplayClient::connect(&server.url).unwrap();
     let mut local = ReplayClient::connect(&format!("shm://{shm}")).unwrap();
@@ -335,7 +345,9 @@ fn blocked_sample_honours_its_deadline_and_bad_input_is_rejected() {
     {
         use prost::Message;
         let raw = maxent_proto::shm::ShmClient::connect(&shm, Default::default()).unwrap();
-        let bytes = raw.call(b"\xff\xfe garbage \x00", Duration::from_secs(2)).unwrap();
+        let bytes = raw
+            .call(b"\xff\xfe garbage \x00", Duration::from_secs(2))
+            .unwrap();
         let resp = maxent_proto::v1::ShmResponse::decode(bytes.as_slice()).unwrap();
         match resp.result {
             Some(maxent_proto::v1::shm_response::Result::Error(e)) => {

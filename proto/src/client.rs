@@ -75,12 +75,14 @@ struct InsertStream {
     rx: tonic::Streaming<InsertResponse>,
 }
 
+struct GrpcTransport {
+    rt: tokio::runtime::Runtime,
+    client: ReplayServiceClient<Channel>,
+    insert: Option<InsertStream>,
+}
+
 enum Transport {
-    Grpc {
-        rt: tokio::runtime::Runtime,
-        client: ReplayServiceClient<Channel>,
-        insert: Option<InsertStream>,
-    },
+    Grpc(Box<GrpcTransport>),
     Shm(ShmClient),
 }
 
@@ -122,11 +124,11 @@ impl ReplayClient {
             let client = ReplayServiceClient::new(channel)
                 .max_decoding_message_size(256 << 20)
                 .max_encoding_message_size(256 << 20);
-            Transport::Grpc {
+            Transport::Grpc(Box::new(GrpcTransport {
                 rt,
                 client,
                 insert: None,
-            }
+            }))
         } else {
             return Err(ClientError::BadUrl(url.into()));
         };
@@ -207,7 +209,8 @@ impl ReplayClient {
                     "expected an insert response".into(),
                 )),
             },
-            Transport::Grpc { rt, client, insert } => {
+            Transport::Grpc(g) => {
+                let GrpcTransport { rt, client, insert } = &mut **g;
                 let res = rt.block_on(async {
                     tokio::time::timeout(timeout, async {
                         if insert.is_none() {
@@ -287,7 +290,8 @@ impl ReplayClient {
                     )),
                 }
             }
-            Transport::Grpc { rt, client, .. } => {
+            Transport::Grpc(g) => {
+                let GrpcTransport { rt, client, .. } = &mut **g;
                 let mut r = tonic::Request::new(req);
                 r.set_timeout(timeout + Duration::from_millis(500));
                 let resp = rt.block_on(client.sample(r)).map_err(status)?;
@@ -303,7 +307,8 @@ impl ReplayClient {
     ) -> Result<shm_response::Result, ClientError> {
         match &mut self.transport {
             Transport::Shm(c) => shm_call(&self.url, c, op, timeout),
-            Transport::Grpc { rt, client, .. } => rt.block_on(async {
+            Transport::Grpc(g) => g.rt.block_on(async {
+                let client = &mut g.client;
                 use shm_response::Result as R;
                 let t = timeout;
                 fn req<T>(m: T, t: Duration) -> tonic::Request<T> {
