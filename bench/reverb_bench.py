@@ -14,8 +14,9 @@ localhost (its table: uniform sampler, FIFO remover, max_size --table-size, MinS
   many items are pending. p50/p99 are over those per-transition calls; transitions_per_s
   counts items over the wall time including the final full flush.
 * sample: the table is topped up to --table-size items, then batches of --sample-batch are
-  read through the Acme-like path (an interleave of reverb.TrajectoryDataset.from_table_signature
-  readers, .batch(drop_remainder=True), .prefetch, iterated as numpy) and, as a second line,
+  read through the Acme-like path (as Acme's make_reverb_dataset builds it: --dataset-workers
+  reverb.TrajectoryDataset.from_table_signature readers, each .batch(drop_remainder=True),
+  interleaved in parallel, then .prefetch, iterated as numpy) and, as a second line,
   through the plain Python client.sample(). p50/p99 are per batch.
 
 Transition: observation float32[3], action float32[1], reward float32[], discount float32[],
@@ -175,8 +176,8 @@ def fill(client, address, target, max_seconds):
     while n < need and time.perf_counter() - t0 < max_seconds:
         writer.append(steps[n % len(steps)])
         n += 1
-        if n % 1000 == 0:
-            writer.flush(block_until_num_items=1000)
+        if n % 40 == 0:  # a full flush every 40 keeps Reverb from warning of pending items
+            writer.flush()
     writer.flush()
     elapsed = time.perf_counter() - t0
     size = table_size(client)
@@ -185,23 +186,25 @@ def fill(client, address, target, max_seconds):
         log(f"fill stopped at its {max_seconds}s cap: sampling from {size} items, not {target}")
 
 
-def make_dataset(address, batch, workers):
+def make_dataset(address, batch, workers, prefetch):
+    """Shaped like Acme's make_reverb_dataset: `workers` TrajectoryDatasets, each batched,
+    interleaved in parallel, then a prefetch."""
     def one(_):
-        return reverb.TrajectoryDataset.from_table_signature(
+        ds = reverb.TrajectoryDataset.from_table_signature(
             server_address=address,
             table=TABLE,
             max_in_flight_samples_per_worker=2 * batch,
         )
+        return ds.batch(batch, drop_remainder=True)
 
     ds = tf.data.Dataset.range(workers).interleave(
         one, cycle_length=workers, num_parallel_calls=workers, deterministic=False
     )
-    ds = ds.batch(batch, drop_remainder=True)
-    return ds.prefetch(tf.data.AUTOTUNE)
+    return ds.prefetch(prefetch) if prefetch else ds
 
 
-def bench_sample_dataset(client, address, batch, seconds, workers):
-    it = make_dataset(address, batch, workers).as_numpy_iterator()
+def bench_sample_dataset(client, address, batch, seconds, workers, prefetch):
+    it = make_dataset(address, batch, workers, prefetch).as_numpy_iterator()
     for _ in range(20):  # warm-up: graph building, streams, prefetch buffer
         next(it)
     durs = []
@@ -219,6 +222,7 @@ def bench_sample_dataset(client, address, batch, seconds, workers):
         "op": "sample",
         "path": "tf_dataset",
         "dataset_workers": workers,
+        "prefetch": prefetch,
         "writers": 1,
         "transitions_per_s": len(durs) * batch / elapsed,
         "p50_us": p50,
@@ -327,8 +331,11 @@ def main():
                     help="items in the table before sampling (also the table's max_size)")
     ap.add_argument("--fill-seconds", type=float, default=240.0,
                     help="cap on the untimed fill before sampling")
-    ap.add_argument("--dataset-workers", type=int, default=4,
-                    help="TrajectoryDatasets interleaved in the tf.data sampling path")
+    ap.add_argument("--dataset-workers", type=int, default=12,
+                    help="TrajectoryDatasets interleaved in the tf.data sampling path "
+                         "(12 is Acme's make_reverb_dataset default)")
+    ap.add_argument("--prefetch", type=int, default=4,
+                    help="batches prefetched after the interleave (0: none)")
     ap.add_argument("--no-client-sample", action="store_true",
                     help="skip the plain client.sample() measurement")
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
@@ -348,7 +355,7 @@ def main():
 
     fill(client, address, args.table_size, args.fill_seconds)
     print(json.dumps(bench_sample_dataset(client, address, args.sample_batch, args.seconds,
-                                          args.dataset_workers)), flush=True)
+                                          args.dataset_workers, args.prefetch)), flush=True)
     if not args.no_client_sample:
         print(json.dumps(bench_sample_client(client, args.sample_batch, args.seconds)),
               flush=True)

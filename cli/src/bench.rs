@@ -119,7 +119,9 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
     let mut rates = Vec::new();
     let mut rates_1t = Vec::new();
     for _ in 0..a.windows.max(1) {
-        for (mode, out) in [(parallel, &mut rates), (false, &mut rates_1t)] {
+        let modes: &[bool] = if parallel { &[true, false] } else { &[false] };
+        for &mode in modes {
+            let out = if mode { &mut rates } else { &mut rates_1t };
             sac.set_parallel(mode);
             let t = Instant::now();
             for _ in 0..a.updates {
@@ -129,12 +131,12 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
             out.push(a.updates as f64 / t.elapsed().as_secs_f64());
         }
     }
-    let (ups_2t, ups_1t) = (median(rates.clone()), median(rates_1t.clone()));
+    let ups_1t = median(rates_1t.clone());
+    let ups_2t = parallel.then(|| median(rates.clone()));
     // The headline number is the default schedule: one thread.
     let ups = ups_1t;
     let flops = sac_update_flops(3, 1, a.hidden, a.batch);
     let gflops = ups * flops / 1e9;
-    let ups_2t = if parallel { Some(ups_2t) } else { None };
 
     let x = Tensor::from_vec(rng.normal_vec_f32(256 * 256), (256, 256), &dev)?;
     let y = Tensor::from_vec(rng.normal_vec_f32(256 * 256), (256, 256), &dev)?;

@@ -104,7 +104,8 @@ impl Env for CartPole {
             obs: self.obs(),
             reward: 1.0,
             terminated,
-            truncated: truncated && !terminated,
+            // As Gymnasium's TimeLimit: the limit step is truncated even when it also terminates.
+            truncated,
         })
     }
 }
@@ -136,6 +137,16 @@ mod tests {
         assert!(c.step(&[0.0]).unwrap().terminated);
         c.reset_to(&[2.39, 1.0, 0.0, 0.0]).unwrap();
         assert!(c.step(&[1.0]).unwrap().terminated);
+    }
+
+    /// As Gymnasium's TimeLimit: a step that terminates on the limit step is also truncated.
+    #[test]
+    fn terminating_on_the_limit_step_is_also_truncated() {
+        let mut c = CartPole::default();
+        c.reset_to(&[0.0, 0.0, 0.2, 1.0]).unwrap();
+        c.limit.elapsed = MAX_STEPS - 1;
+        let s = c.step(&[0.0]).unwrap();
+        assert!(s.terminated && s.truncated);
     }
 
     #[test]

@@ -80,7 +80,8 @@ impl Env for MountainCarContinuous {
             obs: vec![position, velocity],
             reward,
             terminated,
-            truncated: truncated && !terminated,
+            // As Gymnasium's TimeLimit: the limit step is truncated even when it also terminates.
+            truncated,
         })
     }
 }
