@@ -86,7 +86,13 @@ pub fn run(a: ReplayArgs) -> Result<()> {
         snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
     };
     let res = rt.block_on(server::run(replay, opts, async {
-        let _ = tokio::signal::ctrl_c().await;
+        // Ctrl-C or SIGTERM (docker stop, Kubernetes) both stop cleanly with a last snapshot.
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("SIGTERM handler");
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
         tracing::info!("shutting down");
     }));
     if let Err(e) = res {
