@@ -98,7 +98,7 @@ impl ReplayClient {
     /// calls fail with `Unavailable` until it is up.
     pub fn connect(url: &str) -> Result<Self, ClientError> {
         let transport = if let Some(name) = url.strip_prefix("shm://") {
-            let c = ShmClient::connect(name, ShmOptions::default()).map_err(|e| {
+            let c = ShmClient::connect(name, shm_options()).map_err(|e| {
                 ClientError::Unavailable {
                     url: url.into(),
                     reason: e.to_string(),
@@ -407,5 +407,15 @@ impl ReplayClient {
                 "expected an update response".into(),
             )),
         }
+    }
+}
+
+/// The client's shm settings: as the defaults, but spinning up to 250 µs for an answer before
+/// sleeping. A replay call takes 50–200 µs to serve, and waking a sleeping vCPU costs 60–80 µs
+/// on the machines measured, so a short spin halves small-call latency (`maxent bench replay`).
+fn shm_options() -> ShmOptions {
+    ShmOptions {
+        spin: Duration::from_micros(250),
+        ..ShmOptions::default()
     }
 }
