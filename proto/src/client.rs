@@ -98,12 +98,11 @@ impl ReplayClient {
     /// calls fail with `Unavailable` until it is up.
     pub fn connect(url: &str) -> Result<Self, ClientError> {
         let transport = if let Some(name) = url.strip_prefix("shm://") {
-            let c = ShmClient::connect(name, shm_options()).map_err(|e| {
-                ClientError::Unavailable {
+            let c =
+                ShmClient::connect(name, shm_options()).map_err(|e| ClientError::Unavailable {
                     url: url.into(),
                     reason: e.to_string(),
-                }
-            })?;
+                })?;
             Transport::Shm(c)
         } else if url.starts_with("http://") || url.starts_with("https://") {
             let rt = tokio::runtime::Builder::new_current_thread()
