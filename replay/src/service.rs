@@ -118,7 +118,7 @@ impl Replay {
             report.snapshot_covered_seq = l.covered_seq;
             recover_after = Some(l.covered_seq);
             for s in l.tables {
-                let Some((tc, t, covered)) = tables.get_mut(&s.name) else {
+                let Some((_, t, covered)) = tables.get_mut(&s.name) else {
                     tracing::warn!(table = %s.name, "snapshot has a table the config no longer defines; dropped");
                     continue;
                 };
@@ -139,7 +139,6 @@ impl Replay {
                     .get("covered_seq")
                     .and_then(|v| v.as_u64())
                     .unwrap_or(l.covered_seq);
-                let _ = tc;
             }
         }
         let (wal, recovery) = Wal::open(
