@@ -2,5 +2,7 @@
 //! exploration, and transitions shipped in tagged batches.
 
 pub mod collector;
+pub mod shipper;
 
 pub use collector::{random_action, Collector, EpisodeStat};
+pub use shipper::{ShipStats, Shipper};

@@ -1,5 +1,6 @@
 //! `maxent`: one binary with a subcommand for every maxent process and tool.
 
+mod actor_cmd;
 mod bandit;
 mod bench;
 mod bench_replay;
@@ -25,6 +26,9 @@ struct Cli {
 enum Cmd {
     /// Train SAC in one process (in-process replay), write a run directory, evaluate.
     Train(train::TrainArgs),
+    /// An actor: steps environments and ships transitions to the replay service (buffered,
+    /// retried, nothing lost while the service is away).
+    Actor(actor_cmd::ActorArgs),
     /// The replay service: tables of transitions over gRPC and shared memory, durable.
     Replay(replay_cmd::ReplayArgs),
     /// Drive a built-in environment from stdin, to check it against a reference.
@@ -62,6 +66,7 @@ fn main() {
         Cmd::Train(args) => train::run(args),
         Cmd::Env { cmd } => env_cmd::run(cmd),
         Cmd::Replay(args) => replay_cmd::run(args),
+        Cmd::Actor(args) => actor_cmd::run(args),
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Bandit { cmd } => bandit::run(cmd),
     };

@@ -39,8 +39,14 @@ impl ClientError {
 }
 
 fn status(s: tonic::Status) -> ClientError {
+    // A broken connection (server killed or restarting) surfaces as UNKNOWN "transport error";
+    // report it as the UNAVAILABLE it is, so callers retry it like any outage.
+    let code = match s.code() {
+        tonic::Code::Unknown if s.message().contains("transport error") => tonic::Code::Unavailable,
+        c => c,
+    };
     ClientError::Status {
-        code: s.code(),
+        code,
         message: s.message().to_string(),
     }
 }

@@ -4,6 +4,7 @@
 pub mod client;
 pub mod convert;
 pub mod shm;
+pub mod weights;
 
 pub mod v1 {
     tonic::include_proto!("maxent.v1");

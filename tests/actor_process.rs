@@ -1,0 +1,110 @@
+//! `maxent actor` against a real replay process: the replay service is SIGKILLed and restarted
+//! while the actor runs; the actor buffers and retries, and every transition it stepped arrives.
+
+mod common;
+
+use maxent_proto::client::ReplayClient;
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn start_replay(port: u16, dir: &std::path::Path) -> std::process::Child {
+    let child = common::maxent()
+        .args([
+            "replay",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--data-dir",
+        ])
+        .arg(dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut c = ReplayClient::connect(&format!("http://127.0.0.1:{port}")).unwrap();
+    let t0 = Instant::now();
+    while c.info(Duration::from_millis(300)).is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "replay did not start"
+        );
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    child
+}
+
+#[test]
+fn actor_loses_nothing_while_replay_restarts() {
+    let dir = common::TempDir::new("actor-replay");
+    let port = free_port();
+    let url = format!("http://127.0.0.1:{port}");
+    let mut replay = start_replay(port, dir.path());
+    let steps = 30_000u64;
+    let actor = common::maxent()
+        .args([
+            "actor",
+            "--replay",
+            &url,
+            "--env",
+            "Pendulum-v1",
+            "--envs",
+            "3",
+            "--actor-id",
+            "5",
+        ])
+        .args(["--steps", &steps.to_string(), "--ship-every", "30"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Kill replay once the actor has shipped some, keep it down for a while, restart it.
+    let mut c = ReplayClient::connect(&url).unwrap();
+    let t0 = Instant::now();
+    loop {
+        let n = c
+            .info(Duration::from_secs(1))
+            .map(|i| i.tables[0].inserted)
+            .unwrap_or(0);
+        if n >= 3_000 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "actor shipped nothing"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    replay.kill().unwrap();
+    replay.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let mut replay = start_replay(port, dir.path());
+
+    let out = actor.wait_with_output().unwrap();
+    assert!(out.status.success(), "actor failed");
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    assert_eq!(summary["env_steps"], steps);
+    assert_eq!(summary["acked"], steps);
+    assert!(
+        summary["insert_failures"].as_u64().unwrap() > 0,
+        "the outage was not noticed: {summary}"
+    );
+
+    let mut c = ReplayClient::connect(&url).unwrap();
+    let info = c.info(Duration::from_secs(2)).unwrap();
+    assert_eq!(
+        info.tables[0].inserted, steps,
+        "every stepped transition arrived exactly once"
+    );
+    let s = c.sample("replay", 64, Duration::from_secs(2)).unwrap();
+    assert!(s.batch.actor_id.iter().all(|&a| a == 5));
+    replay.kill().unwrap();
+    let _ = replay.wait();
+}
