@@ -1,5 +1,6 @@
 //! `maxent actor` against a real replay process: the replay service is SIGKILLed and restarted
-//! while the actor runs; the actor buffers and retries, and every transition it stepped arrives.
+//! while the actor runs; the actor buffers and retries, and every transition it stepped arrives
+//! (at least once).
 
 mod common;
 
@@ -99,9 +100,12 @@ fn actor_loses_nothing_while_replay_restarts() {
 
     let mut c = ReplayClient::connect(&url).unwrap();
     let info = c.info(Duration::from_secs(2)).unwrap();
-    assert_eq!(
-        info.tables[0].inserted, steps,
-        "every stepped transition arrived exactly once"
+    // Every stepped transition arrived. Delivery is at least once: a batch that was durable
+    // when the server died, before its ack reached the actor, is sent again (one batch of 30).
+    let inserted = info.tables[0].inserted;
+    assert!(
+        (steps..=steps + 30).contains(&inserted),
+        "inserted {inserted} for {steps} steps"
     );
     let s = c.sample("replay", 64, Duration::from_secs(2)).unwrap();
     assert!(s.batch.actor_id.iter().all(|&a| a == 5));
