@@ -158,9 +158,15 @@ fn bad_arguments_get_clear_errors() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--ent-coef"), "{}", stderr(&o));
 
-    let o = run(&["train", "--env", "Nope-v0"], "");
+    let dir = TempDir::new("bad-env");
+    let out = dir.path().join("run");
+    let o = run(
+        &["train", "--env", "Nope-v0", "--out", out.to_str().unwrap()],
+        "",
+    );
     assert!(!o.status.success());
     assert!(stderr(&o).contains("unknown environment"), "{}", stderr(&o));
+    assert!(!out.exists(), "a failed start leaves no run directory");
 
     let o = run(&["train", "--resume", "/nonexistent/run"], "");
     assert!(!o.status.success());

@@ -223,9 +223,10 @@ pub fn run(a: TrainArgs) -> Result<()> {
 pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
     let t0 = Instant::now();
     let device = Device::Cpu;
-    let mut run = RunDir::open(dir).with_context(|| format!("run dir {}", dir.display()))?;
     let mut rng = Rng::seed(cfg.seed);
+    // The env id is checked before anything is written: a bad --env leaves no run directory.
     let mut collector = Collector::new(&cfg.env, cfg.envs, 0, &mut rng.fork(1))?;
+    let mut run = RunDir::open(dir).with_context(|| format!("run dir {}", dir.display()))?;
     let mut sac = Sac::new(
         cfg.sac.clone(),
         &collector.observation_space(),
