@@ -1,7 +1,8 @@
 //! `maxent actor`: steps K environments and ships every transition to the replay service,
 //! buffering (bounded) and retrying while the service is away, so nothing is lost when it comes
-//! back. Until policy weights are wired in (the cluster issue), it acts uniformly at random, as
-//! SAC does before learning starts.
+//! back. With `--weights NAME` it acts with the newest policy the learner broadcast on
+//! `NAME` (iceoryx2 publish-subscribe), picked up between steps; until the first one arrives it
+//! acts uniformly at random, as SAC does before learning starts.
 
 use anyhow::{bail, Result};
 use maxent_actor::{Collector, EpisodeStat, Shipper};
@@ -37,6 +38,9 @@ pub struct ActorArgs {
     /// Transitions held while the replay service is away; when full, stepping pauses.
     #[arg(long, default_value_t = 100_000)]
     pub buffer: usize,
+    /// Policy weights endpoint (shm name the learner publishes on); none = random actions.
+    #[arg(long)]
+    pub weights: Option<String>,
 }
 
 pub fn run(a: ActorArgs) -> Result<()> {
@@ -50,6 +54,24 @@ pub fn run(a: ActorArgs) -> Result<()> {
     let mut finished: Vec<EpisodeStat> = Vec::new();
     let space = collector.action_space().clone();
     let obs_dim = collector.spec().obs_dim;
+    let mut weights = match &a.weights {
+        Some(name) => Some(maxent_proto::weights::WeightSubscriber::connect(name)?),
+        None => None,
+    };
+    // The policy network, shaped by the env's preset (the learner uses the same one).
+    let preset = maxent_learner::preset::embedded(&a.env)
+        .transpose()
+        .map_err(anyhow::Error::msg)?
+        .map(|p| p.sac)
+        .unwrap_or_default();
+    let mut policy = maxent_core::sac::Sac::new(
+        preset,
+        &collector.observation_space(),
+        &space,
+        &mut rng.fork(99),
+        &candle_core::Device::Cpu,
+    )?;
+    let mut version: Option<u64> = None;
     let t0 = Instant::now();
     let mut last_report = Instant::now();
     let mut episodes = 0u64;
@@ -62,14 +84,23 @@ pub fn run(a: ActorArgs) -> Result<()> {
             std::thread::sleep(Duration::from_millis(5));
             continue;
         }
+        if let Some(w) = weights.as_mut() {
+            if let Some((v, bytes)) = w.latest()? {
+                policy.load_policy_bytes(&bytes)?;
+                version = Some(v);
+            }
+        }
         collector.step::<anyhow::Error>(
-            |obs| {
-                let n = obs.len() / obs_dim;
-                Ok((0..n)
-                    .flat_map(|_| maxent_actor::random_action(&space, &mut rng))
-                    .collect())
+            |obs| match version {
+                Some(_) => Ok(policy.act(obs, false, &mut rng)?),
+                None => {
+                    let n = obs.len() / obs_dim;
+                    Ok((0..n)
+                        .flat_map(|_| maxent_actor::random_action(&space, &mut rng))
+                        .collect())
+                }
             },
-            0,
+            version.unwrap_or(0),
             &mut batch,
             &mut finished,
         )?;
@@ -113,6 +144,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
         serde_json::json!({
             "actor_id": a.actor_id, "env_steps": collector.env_steps, "episodes": episodes,
             "acked": shipper.stats.acked, "insert_failures": shipper.stats.failures,
+            "policy_version": version,
             "wall_s": t0.elapsed().as_secs_f64(),
         })
     );

@@ -5,6 +5,7 @@ mod bandit;
 mod bench;
 mod bench_replay;
 mod env_cmd;
+mod learner_cmd;
 mod plot;
 mod replay_cmd;
 mod train;
@@ -29,6 +30,8 @@ enum Cmd {
     /// An actor: steps environments and ships transitions to the replay service (buffered,
     /// retried, nothing lost while the service is away).
     Actor(actor_cmd::ActorArgs),
+    /// The learner: samples from replay, runs SAC, broadcasts policy weights to actors.
+    Learner(learner_cmd::LearnerArgs),
     /// The replay service: tables of transitions over gRPC and shared memory, durable.
     Replay(replay_cmd::ReplayArgs),
     /// Drive a built-in environment from stdin, to check it against a reference.
@@ -67,6 +70,7 @@ fn main() {
         Cmd::Env { cmd } => env_cmd::run(cmd),
         Cmd::Replay(args) => replay_cmd::run(args),
         Cmd::Actor(args) => actor_cmd::run(args),
+        Cmd::Learner(args) => learner_cmd::run(args),
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Bandit { cmd } => bandit::run(cmd),
     };

@@ -38,6 +38,9 @@ pub struct ReplayArgs {
     /// Samples per insert the default table's limiter holds (unset: only --min-size).
     #[arg(long, conflicts_with = "config")]
     pub samples_per_insert: Option<f64>,
+    /// Slack of the samples-per-insert ratio, in samples (default: 10 × --samples-per-insert).
+    #[arg(long, conflicts_with = "config")]
+    pub error_buffer: Option<f64>,
     /// Prometheus metrics endpoint.
     #[arg(long)]
     pub metrics_listen: Option<SocketAddr>,
@@ -60,6 +63,9 @@ fn config(a: &ReplayArgs) -> Result<ReplayConfig> {
     t.capacity = a.capacity;
     t.min_size_to_sample = a.min_size;
     t.samples_per_insert = a.samples_per_insert;
+    if let Some(spi) = a.samples_per_insert {
+        t.error_buffer = a.error_buffer.unwrap_or(10.0 * spi);
+    }
     let c = ReplayConfig::single(t);
     c.validate().map_err(anyhow::Error::msg)?;
     Ok(c)

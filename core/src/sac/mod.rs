@@ -154,6 +154,35 @@ impl Sac {
         }
     }
 
+    /// The policy alone (`actor.*` tensors in checkpoint layout, plus the metadata), as
+    /// safetensors bytes: what the learner broadcasts to actors and clients.
+    pub fn policy_bytes(&self) -> Result<Vec<u8>> {
+        let tensors: Vec<(String, Tensor)> = self
+            .named_tensors()?
+            .into_iter()
+            .filter(|(k, _)| k.starts_with("actor."))
+            .map(|(k, t)| Ok((k, t.to_device(&Device::Cpu)?)))
+            .collect::<Result<_>>()?;
+        let mut meta = self.metadata();
+        meta.insert("format".into(), checkpoint::FORMAT.into());
+        meta.insert("contents".into(), "policy".into());
+        safetensors::serialize(tensors, Some(meta)).map_err(|e| SacError::Checkpoint(e.to_string()))
+    }
+
+    /// Replaces the policy network with one from [`Sac::policy_bytes`] (dims must match).
+    pub fn load_policy_bytes(&mut self, bytes: &[u8]) -> Result<()> {
+        let device = match self {
+            Sac::Continuous(s) => s.device.clone(),
+            Sac::Discrete(s) => s.device.clone(),
+        };
+        let tensors = candle_core::safetensors::load_buffer(bytes, &device)?;
+        let actor = match self {
+            Sac::Continuous(s) => &mut s.actor,
+            Sac::Discrete(s) => &mut s.actor,
+        };
+        checkpoint::load_mlp("actor", actor, &tensors)
+    }
+
     /// Restores the state written by [`Sac::named_tensors`] and [`Sac::metadata`].
     pub fn load_state(
         &mut self,
