@@ -382,8 +382,9 @@ struct FrameResponse {
 // iceoryx2 setup shared by both sides
 // ---------------------------------------------------------------------------------------------
 
-/// The iceoryx2 config every node of this module is built with (see the module docs).
-fn iox_config() -> &'static Config {
+/// The iceoryx2 config every node of this crate is built with (see the module docs); the
+/// weight broadcast (`crate::weights`) uses it too.
+pub(crate) fn iox_config() -> &'static Config {
     static CONFIG: OnceLock<Config> = OnceLock::new();
     CONFIG.get_or_init(|| {
         set_log_level_from_env_or(LogLevel::Warn);
@@ -413,7 +414,7 @@ fn ipc_err(name: &str, op: &'static str, e: &dyn fmt::Debug) -> ShmError {
     }
 }
 
-fn new_node(name: &str, role: &str) -> Result<Node<Ipc>, ShmError> {
+pub(crate) fn new_node(name: &str, role: &str) -> Result<Node<Ipc>, ShmError> {
     let node_name = NodeName::new(role).map_err(|e| ipc_err(name, "node name", &e))?;
     NodeBuilder::new()
         .name(&node_name)
@@ -423,7 +424,7 @@ fn new_node(name: &str, role: &str) -> Result<Node<Ipc>, ShmError> {
         .map_err(|e| ipc_err(name, "node creation", &e))
 }
 
-fn service_name(name: &str, service: &str) -> Result<ServiceName, ShmError> {
+pub(crate) fn service_name(name: &str, service: &str) -> Result<ServiceName, ShmError> {
     ServiceName::new(service).map_err(|_| ShmError::InvalidName {
         name: name.to_string(),
         reason: "not accepted by iceoryx2 as a service name",
@@ -535,7 +536,7 @@ fn open_error(name: &str, e: RequestResponseOpenOrCreateError) -> ShmError {
     }
 }
 
-fn event_open_error(name: &str, e: EventOpenOrCreateError) -> ShmError {
+pub(crate) fn event_open_error(name: &str, e: EventOpenOrCreateError) -> ShmError {
     use iceoryx2::service::builder::event::EventOpenError as E;
     let detail = format!("{e:?}");
     let name = name.to_string();

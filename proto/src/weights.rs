@@ -52,7 +52,7 @@
 
 use std::fmt;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -62,13 +62,13 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use iceoryx2::service::builder::event::{EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use crate::shm::ServiceNames;
+use crate::shm::{ServiceNames, ShmError};
 
 type Ipc = ipc_threadsafe::Service;
 type BlobFactory = publish_subscribe::PortFactory<Ipc, [u8], WeightHeader>;
@@ -153,6 +153,26 @@ pub enum WeightsError {
     },
 }
 
+/// Setup failures of the shared iceoryx2 helpers in `crate::shm`, as weights errors.
+impl From<ShmError> for WeightsError {
+    fn from(e: ShmError) -> Self {
+        match e {
+            ShmError::InvalidName { name, reason } => WeightsError::InvalidName {
+                name,
+                reason: reason.to_string(),
+            },
+            ShmError::Incompatible { name, detail } => WeightsError::Incompatible { name, detail },
+            ShmError::Capacity { name, detail } => WeightsError::Capacity { name, detail },
+            ShmError::Ipc { name, op, detail } => WeightsError::Ipc { name, op, detail },
+            other => WeightsError::Ipc {
+                name: String::new(),
+                op: "iceoryx2 setup",
+                detail: other.to_string(),
+            },
+        }
+    }
+}
+
 /// User header of a blob sample (wire format; `repr(C)`, in shared memory).
 #[derive(Debug, Default, Clone, Copy, ZeroCopySend)]
 #[type_name("maxent.weights.WeightHeader.v1")]
@@ -216,45 +236,12 @@ fn ipc_err(name: &str, op: &'static str, e: &dyn fmt::Debug) -> WeightsError {
     }
 }
 
-/// The same config policy as `crate::shm`: defaults or `MAXENT_IOX2_CONFIG`, log level from
-/// `IOX2_LOG_LEVEL` or `Warn`.
-fn iox_config() -> &'static Config {
-    static CONFIG: OnceLock<Config> = OnceLock::new();
-    CONFIG.get_or_init(|| {
-        set_log_level_from_env_or(LogLevel::Warn);
-        let Some(path) = std::env::var_os("MAXENT_IOX2_CONFIG") else {
-            return Config::default();
-        };
-        let loaded = path
-            .to_str()
-            .and_then(|p| FilePath::new(p.as_bytes()).ok())
-            .ok_or_else(|| "not a valid path".to_string())
-            .and_then(|p| Config::from_file(&p).map_err(|e| format!("{e:?}")));
-        match loaded {
-            Ok(config) => config,
-            Err(e) => {
-                tracing::warn!(?path, error = %e, "MAXENT_IOX2_CONFIG unusable, using iceoryx2 defaults");
-                Config::default()
-            }
-        }
-    })
-}
-
 fn new_node(name: &str, role: &str) -> Result<Node<Ipc>, WeightsError> {
-    let node_name = NodeName::new(role).map_err(|e| ipc_err(name, "node name", &e))?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .config(iox_config())
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .map_err(|e| ipc_err(name, "node creation", &e))
+    Ok(crate::shm::new_node(name, role)?)
 }
 
 fn service_name(name: &str, service: &str) -> Result<ServiceName, WeightsError> {
-    ServiceName::new(service).map_err(|e| WeightsError::InvalidName {
-        name: name.to_string(),
-        reason: format!("not accepted by iceoryx2: {e:?}"),
-    })
+    Ok(crate::shm::service_name(name, service)?)
 }
 
 fn max_nodes() -> usize {
@@ -335,32 +322,7 @@ fn blob_open_error(name: &str, e: PublishSubscribeOpenOrCreateError) -> WeightsE
 }
 
 fn event_open_error(name: &str, e: EventOpenOrCreateError) -> WeightsError {
-    use EventOpenError as E;
-    let detail = format!("{e:?}");
-    let name = name.to_string();
-    match e {
-        EventOpenOrCreateError::EventOpenError(E::ExceedsMaxNumberOfNodes) => {
-            WeightsError::Capacity { name, detail }
-        }
-        EventOpenOrCreateError::EventOpenError(
-            E::DoesNotSupportRequestedAmountOfNotifiers
-            | E::DoesNotSupportRequestedAmountOfListeners
-            | E::DoesNotSupportRequestedMaxEventId
-            | E::DoesNotSupportRequestedAmountOfNodes
-            | E::IncompatibleMessagingPattern
-            | E::IncompatibleAttributes
-            | E::IncompatibleDeadline
-            | E::IncompatibleNotifierCreatedEvent
-            | E::IncompatibleNotifierDroppedEvent
-            | E::IncompatibleNotifierDeadEvent
-            | E::VersionMismatch,
-        ) => WeightsError::Incompatible { name, detail },
-        _ => WeightsError::Ipc {
-            name,
-            op: "opening a weights event service",
-            detail,
-        },
-    }
+    crate::shm::event_open_error(name, e).into()
 }
 
 // ---------------------------------------------------------------------------------------------
