@@ -128,3 +128,50 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
     let actors: std::collections::HashSet<u32> = s.batch.actor_id.iter().copied().collect();
     assert_eq!(actors.len(), 2, "both actors contributed");
 }
+
+/// `maxent up` starts the processes, trains to the step budget and ends with the same summary
+/// keys as `maxent train`; a budget below learning_starts is refused.
+#[test]
+fn up_runs_a_short_cluster_and_summarises() {
+    let dir = common::TempDir::new("up");
+    let out = dir.path().join("run");
+    let o = common::run(
+        &[
+            "up",
+            "--env",
+            "Pendulum-v1",
+            "--actors",
+            "2",
+            "--steps",
+            "700",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert!(o.status.success(), "up failed: {}", common::stderr(&o));
+    let s = common::stdout_lines(&o).pop().unwrap();
+    for key in [
+        "env",
+        "steps",
+        "seed",
+        "eval_return_mean",
+        "eval_return_std",
+        "updates_per_s",
+        "wall_s",
+    ] {
+        assert!(!s[key].is_null(), "summary lacks {key}: {s}");
+    }
+    assert_eq!(s["updates"], 600);
+    assert!(s["steps"].as_u64().unwrap() >= 700, "{s}");
+    assert!(out.join("learner").join("checkpoint.safetensors").exists());
+
+    let o = common::run(&["up", "--steps", "50"], "");
+    assert!(!o.status.success());
+    assert!(
+        common::stderr(&o).contains("learning_starts"),
+        "{}",
+        common::stderr(&o)
+    );
+}

@@ -9,6 +9,7 @@ mod learner_cmd;
 mod plot;
 mod replay_cmd;
 mod train;
+mod up_cmd;
 
 use clap::{Parser, Subcommand};
 
@@ -25,6 +26,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Cmd {
+    /// The cluster on this host: replay, learner and N actors as processes on shared memory.
+    Up(up_cmd::UpArgs),
     /// Train SAC in one process (in-process replay), write a run directory, evaluate.
     Train(train::TrainArgs),
     /// An actor: steps environments and ships transitions to the replay service (buffered,
@@ -67,6 +70,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.cmd {
         Cmd::Train(args) => train::run(args),
+        Cmd::Up(args) => up_cmd::run(args),
         Cmd::Env { cmd } => env_cmd::run(cmd),
         Cmd::Replay(args) => replay_cmd::run(args),
         Cmd::Actor(args) => actor_cmd::run(args),
