@@ -16,6 +16,16 @@ fn free_port() -> u16 {
         .port()
 }
 
+/// Kills the child when dropped, so a failed assertion leaves no process behind.
+struct Guard(std::process::Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 fn start_replay(port: u16, dir: &std::path::Path) -> std::process::Child {
     let child = common::maxent()
         .args([
@@ -46,7 +56,7 @@ fn actor_loses_nothing_while_replay_restarts() {
     let dir = common::TempDir::new("actor-replay");
     let port = free_port();
     let url = format!("http://127.0.0.1:{port}");
-    let mut replay = start_replay(port, dir.path());
+    let mut replay = Guard(start_replay(port, dir.path()));
     let steps = 30_000u64;
     let actor = common::maxent()
         .args([
@@ -82,10 +92,10 @@ fn actor_loses_nothing_while_replay_restarts() {
         );
         std::thread::sleep(Duration::from_millis(10));
     }
-    replay.kill().unwrap();
-    replay.wait().unwrap();
+    replay.0.kill().unwrap();
+    replay.0.wait().unwrap();
     std::thread::sleep(Duration::from_millis(1500));
-    let mut replay = start_replay(port, dir.path());
+    let _replay = Guard(start_replay(port, dir.path()));
 
     let out = actor.wait_with_output().unwrap();
     assert!(out.status.success(), "actor failed");
@@ -109,6 +119,4 @@ fn actor_loses_nothing_while_replay_restarts() {
     );
     let s = c.sample("replay", 64, Duration::from_secs(2)).unwrap();
     assert!(s.batch.actor_id.iter().all(|&a| a == 5));
-    replay.kill().unwrap();
-    let _ = replay.wait();
 }
