@@ -8,14 +8,6 @@ use maxent_proto::client::ReplayClient;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// Kills the child when dropped, so a failed assertion leaves no process behind.
 struct Guard(std::process::Child);
 
@@ -39,22 +31,14 @@ fn start_replay(port: u16, dir: &std::path::Path) -> std::process::Child {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let mut c = ReplayClient::connect(&format!("http://127.0.0.1:{port}")).unwrap();
-    let t0 = Instant::now();
-    while c.info(Duration::from_millis(300)).is_err() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "replay did not start"
-        );
-        std::thread::sleep(Duration::from_millis(30));
-    }
+    common::wait_replay(&format!("http://127.0.0.1:{port}"));
     child
 }
 
 #[test]
 fn actor_loses_nothing_while_replay_restarts() {
     let dir = common::TempDir::new("actor-replay");
-    let port = free_port();
+    let port = common::free_port();
     let url = format!("http://127.0.0.1:{port}");
     let mut replay = Guard(start_replay(port, dir.path()));
     let steps = 30_000u64;

@@ -6,7 +6,7 @@ mod common;
 
 use maxent_proto::client::ReplayClient;
 use std::process::{Child, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 struct Procs(Vec<Child>);
 
@@ -28,11 +28,7 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
         format!("t-cluster-w-{id}"),
     );
     let replay_url = format!("shm://{replay_name}");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = common::free_port();
     let mut procs = Procs(Vec::new());
     procs.0.push(
         common::maxent()
@@ -56,15 +52,9 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
             .spawn()
             .unwrap(),
     );
-    let mut c = ReplayClient::connect(&format!("http://127.0.0.1:{port}")).unwrap();
-    let t0 = Instant::now();
-    while c.info(Duration::from_millis(300)).is_err() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "replay did not start"
-        );
-        std::thread::sleep(Duration::from_millis(30));
-    }
+    let url = format!("http://127.0.0.1:{port}");
+    common::wait_replay(&url);
+    let mut c = ReplayClient::connect(&url).unwrap();
     let updates = 1200u64;
     let learner = common::maxent()
         .args([

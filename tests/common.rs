@@ -60,3 +60,25 @@ impl Drop for TempDir {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+/// A loopback port that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Waits (at most 20 s) until the replay service at `url` answers `Info`.
+pub fn wait_replay(url: &str) {
+    let mut c = maxent_proto::client::ReplayClient::connect(url).unwrap();
+    let t0 = std::time::Instant::now();
+    while c.info(std::time::Duration::from_millis(300)).is_err() {
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(20),
+            "replay at {url} did not come up"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(30));
+    }
+}

@@ -11,14 +11,6 @@ use std::collections::HashMap;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 struct Server {
     child: Child,
     url: String,
@@ -49,15 +41,7 @@ impl Server {
     }
 
     fn wait_ready(&self) {
-        let mut c = ReplayClient::connect(&self.url).unwrap();
-        let t0 = Instant::now();
-        while c.info(Duration::from_millis(500)).is_err() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(20),
-                "replay did not come up"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        common::wait_replay(&self.url);
     }
 
     fn kill(&mut self) {
@@ -130,7 +114,7 @@ fn table_info(c: &mut ReplayClient) -> maxent_proto::v1::TableInfo {
 #[test]
 fn sigkill_mid_stream_loses_no_acknowledged_insert() {
     let dir = common::TempDir::new("replay-kill");
-    let port = free_port();
+    let port = common::free_port();
     let mut server = Server::start(port, dir.path(), &["--snapshot-every", "1"]);
     let url = server.url.clone();
 
@@ -224,7 +208,7 @@ fn sigkill_mid_stream_loses_no_acknowledged_insert() {
 #[test]
 fn sampling_and_limiter_counters_survive_restart() {
     let dir = common::TempDir::new("replay-restore");
-    let port = free_port();
+    let port = common::free_port();
     let mut server = Server::start(port, dir.path(), &["--min-size", "100"]);
     let mut c = ReplayClient::connect(&server.url).unwrap();
     for k in 0..10 {
@@ -276,9 +260,9 @@ fn assert_deadline(c: &mut ReplayClient, timeout: Duration) {
 #[test]
 fn blocked_sample_honours_its_deadline_and_bad_input_is_rejected() {
     let dir = common::TempDir::new("replay-deadline");
-    let port = free_port();
+    let port = common::free_port();
     let shm = format!("test-deadline-{}", std::process::id());
-    let metrics_port = free_port();
+    let metrics_port = common::free_port();
     let metrics = format!("127.0.0.1:{metrics_port}");
     let server = Server::start(
         port,

@@ -59,11 +59,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
         None => None,
     };
     // The policy network, shaped by the env's preset (the learner uses the same one).
-    let preset = maxent_learner::preset::embedded(&a.env)
-        .transpose()
-        .map_err(anyhow::Error::msg)?
-        .map(|p| p.sac)
-        .unwrap_or_default();
+    let preset = maxent_learner::preset::sac_for(&a.env).map_err(anyhow::Error::msg)?;
     let mut policy = maxent_core::sac::Sac::new(
         preset,
         &collector.observation_space(),

@@ -48,11 +48,7 @@ pub struct LearnerArgs {
 pub fn run(a: LearnerArgs) -> Result<()> {
     let t0 = Instant::now();
     let env = maxent_core::env::make(&a.env)?;
-    let cfg = preset::embedded(&a.env)
-        .transpose()
-        .map_err(anyhow::Error::msg)?
-        .map(|p| p.sac)
-        .unwrap_or_default();
+    let cfg = preset::sac_for(&a.env).map_err(anyhow::Error::msg)?;
     let batch = cfg.batch_size;
     let mut rng = Rng::seed(a.seed);
     let mut sac = Sac::new(
@@ -87,7 +83,8 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         let stats = sac.update(&s.batch, &mut rng)?;
         update_time += tu.elapsed().as_secs_f64();
         if let Some(p) = publisher.as_mut() {
-            if sac.updates() % a.publish_every == 1 || a.publish_every == 1 {
+            // Versions 1, 1 + K, 1 + 2K, …: actors get a policy after the first update.
+            if (sac.updates() - 1) % a.publish_every.max(1) == 0 {
                 p.publish(sac.updates(), &sac.policy_bytes()?)?;
             }
         }

@@ -191,11 +191,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         None => {
             let cfg = config_from_args(&a)?;
             let dir = a.out.clone().unwrap_or_else(|| {
-                let t = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map(|d| d.as_secs())
-                    .unwrap_or(0);
-                PathBuf::from(format!("runs/train-{}-s{}-{t}", cfg.env, cfg.seed))
+                maxent_learner::run_dir::default_path("train", &cfg.env, cfg.seed)
             });
             (cfg, dir, false)
         }

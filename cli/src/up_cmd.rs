@@ -72,13 +72,10 @@ pub fn run(a: UpArgs) -> Result<()> {
     if steps <= starts {
         bail!("--steps must exceed the preset's learning_starts ({starts})");
     }
-    let dir = a.out.clone().unwrap_or_else(|| {
-        let t = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        PathBuf::from(format!("runs/up-{}-s{}-{t}", a.env, a.seed))
-    });
+    let dir = a
+        .out
+        .clone()
+        .unwrap_or_else(|| maxent_learner::run_dir::default_path("up", &a.env, a.seed));
     std::fs::create_dir_all(&dir)?;
     let tag = format!("up-{}", std::process::id());
     let (replay_shm, weights) = (format!("{tag}-replay"), format!("{tag}-weights"));

@@ -39,6 +39,14 @@ pub fn embedded(env_id: &str) -> Option<Result<Preset, String>> {
         .map(|(id, text)| parse(text).map_err(|e| format!("embedded preset {id}: {e}")))
 }
 
+/// The SAC config for `env_id`: its embedded preset's, else the defaults.
+pub fn sac_for(env_id: &str) -> Result<SacConfig, String> {
+    Ok(embedded(env_id)
+        .transpose()?
+        .map(|p| p.sac)
+        .unwrap_or_default())
+}
+
 /// Parses a preset from TOML text.
 pub fn parse(text: &str) -> Result<Preset, String> {
     let p: Preset = toml::from_str(text).map_err(|e| e.to_string())?;

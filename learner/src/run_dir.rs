@@ -12,6 +12,15 @@ pub const METRICS: &str = "metrics.jsonl";
 pub const CHECKPOINT: &str = "checkpoint.safetensors";
 pub const REPLAY: &str = "replay.safetensors";
 
+/// `runs/KIND-ENV-sSEED-UNIXTIME`: the default run directory of a process.
+pub fn default_path(kind: &str, env: &str, seed: u64) -> PathBuf {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    PathBuf::from(format!("runs/{kind}-{env}-s{seed}-{t}"))
+}
+
 /// An open run directory.
 pub struct RunDir {
     path: PathBuf,
