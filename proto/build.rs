@@ -7,12 +7,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // SAFETY: build scripts are single-threaded at this point.
         std::env::set_var("PROTOC", protoc);
     }
-    tonic_prost_build::configure().compile_protos(
-        &[
-            "proto/maxent/v1/common.proto",
-            "proto/maxent/v1/replay.proto",
-        ],
-        &["proto"],
-    )?;
+    tonic_prost_build::configure()
+        // Weights go to every subscriber: `Bytes` shares one buffer instead of copying it.
+        .bytes(".maxent.v1.PolicyWeights.safetensors")
+        .compile_protos(
+            &[
+                "proto/maxent/v1/common.proto",
+                "proto/maxent/v1/replay.proto",
+                "proto/maxent/v1/policy.proto",
+                "proto/maxent/v1/learner.proto",
+            ],
+            &["proto"],
+        )?;
     Ok(())
 }

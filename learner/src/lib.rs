@@ -4,6 +4,8 @@
 pub mod eval;
 pub mod preset;
 pub mod run_dir;
+pub mod server;
+pub mod tensorboard;
 
 pub use eval::{evaluate, EvalResult};
 pub use preset::Preset;

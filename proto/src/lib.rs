@@ -5,6 +5,7 @@ pub mod client;
 pub mod convert;
 pub mod shm;
 pub mod weights;
+pub mod weights_grpc;
 
 pub mod v1 {
     tonic::include_proto!("maxent.v1");

@@ -142,6 +142,43 @@ impl ContinuousSac {
             .collect())
     }
 
+    /// Actions in env space for `obs` (`n × obs_dim`) with the policy's Gaussian noise scaled:
+    /// u = μ + scale·σ·ε, a = tanh(u), i.e. σ multiplied by `scale` (after the log σ clamp).
+    /// `scale` 1 is exactly [`ContinuousSac::act`]'s sample (the same draws from `rng`), 0 the
+    /// deterministic tanh(μ) (no draws), larger values explore more widely. Used by actors'
+    /// exploration arms; `scale` must be finite and ≥ 0.
+    pub fn act_scaled(&self, obs: &[f32], scale: f64, rng: &mut Rng) -> Result<Vec<f32>> {
+        if !(scale.is_finite() && scale >= 0.0) {
+            return Err(SacError::Config(format!(
+                "noise scale {scale} must be finite and >= 0"
+            )));
+        }
+        if scale == 0.0 {
+            return self.act(obs, true, rng);
+        }
+        let n = obs.len() / self.obs_dim;
+        let x = Tensor::from_slice(obs, (n, self.obs_dim), &self.device)?;
+        let head = host(&self.actor.forward(&x)?)?;
+        // σ·(scale·ε) = (scale·σ)·ε: scaling the standard normal draws scales σ. Only the action
+        // of the sample is used (its log-probability is that of the unscaled policy).
+        let eps: Vec<f32> = rng
+            .normal_vec_f32(n * self.act_dim)
+            .into_iter()
+            .map(|e| (e as f64 * scale) as f32)
+            .collect();
+        let a = squash::sample(
+            &head,
+            self.act_dim,
+            (self.cfg.log_std_min, self.cfg.log_std_max),
+            eps,
+        )
+        .action;
+        Ok(a.iter()
+            .enumerate()
+            .map(|(k, &v)| self.unscale(v, k % self.act_dim))
+            .collect())
+    }
+
     fn critic_input(&self, obs: &Tensor, act: &[f32], n: usize) -> Result<Tensor> {
         let a = Tensor::from_slice(act, (n, self.act_dim), &self.device)?;
         Ok(Tensor::cat(&[obs, &a], 1)?)
@@ -460,6 +497,38 @@ mod tests {
         );
         assert_eq!(s.updates, 201);
         assert!(last.alpha < 1.0, "α moves from its initial 1.0");
+    }
+
+    /// Noise scale 1 is the policy's own sample, 0 the deterministic action, and the spread of
+    /// the actions around the mean grows with the scale.
+    #[test]
+    fn scaled_actions_interpolate_between_mean_and_samples() {
+        let s = agent(SacConfig::default());
+        let obs: Vec<f32> = Rng::seed(9).normal_vec_f32(3 * 200);
+        let det = s.act(&obs, true, &mut Rng::seed(0)).unwrap();
+        let mut r = Rng::seed(4);
+        assert_eq!(s.act_scaled(&obs, 0.0, &mut r).unwrap(), det);
+        assert_eq!(r, Rng::seed(4), "scale 0 draws nothing");
+        assert_eq!(
+            s.act_scaled(&obs, 1.0, &mut Rng::seed(4)).unwrap(),
+            s.act(&obs, false, &mut Rng::seed(4)).unwrap()
+        );
+        let spread = |scale: f64| -> f64 {
+            let a = s.act_scaled(&obs, scale, &mut Rng::seed(6)).unwrap();
+            a.iter()
+                .zip(&det)
+                .map(|(x, m)| ((x - m) as f64).abs())
+                .sum()
+        };
+        let (s_half, s_one, s_two) = (spread(0.5), spread(1.0), spread(2.0));
+        assert!(
+            0.0 < s_half && s_half < s_one && s_one < s_two,
+            "{s_half} {s_one} {s_two}"
+        );
+        let wide = s.act_scaled(&obs, 50.0, &mut Rng::seed(6)).unwrap();
+        assert!(wide.iter().all(|v| (-2.0..=2.0).contains(v)));
+        assert!(s.act_scaled(&obs, -1.0, &mut r).is_err());
+        assert!(s.act_scaled(&obs, f64::NAN, &mut r).is_err());
     }
 
     #[test]

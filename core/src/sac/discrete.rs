@@ -110,17 +110,37 @@ impl DiscreteSac {
                 let a = if deterministic {
                     argmax(row)
                 } else {
-                    let u = rng.uniform() as f32;
-                    let mut acc = 0.0;
-                    row.iter()
-                        .position(|&pa| {
-                            acc += pa;
-                            u < acc
-                        })
-                        .unwrap_or(self.n_actions - 1)
+                    draw(row, rng)
                 };
                 a as f32
             })
+            .collect())
+    }
+
+    /// Action indices (as f32) for `obs` drawn from the softmax at temperature `temperature`:
+    /// π_T(a|s) ∝ exp(z_a / T) for logits z. T = 1 is exactly [`DiscreteSac::act`]'s draw (the
+    /// same draws from `rng`), T = 0 the argmax (no draws), T > 1 flatter, T < 1 greedier. Used
+    /// by actors' exploration arms; `temperature` must be finite and ≥ 0.
+    pub fn act_scaled(&self, obs: &[f32], temperature: f64, rng: &mut Rng) -> Result<Vec<f32>> {
+        if !(temperature.is_finite() && temperature >= 0.0) {
+            return Err(SacError::Config(format!(
+                "temperature {temperature} must be finite and >= 0"
+            )));
+        }
+        if temperature == 0.0 {
+            return self.act(obs, true, rng);
+        }
+        let b = obs.len() / self.obs_dim;
+        let x = Tensor::from_slice(obs, (b, self.obs_dim), &self.device)?;
+        let mut logits = host(&self.actor.forward(&x)?)?;
+        if temperature != 1.0 {
+            logits
+                .iter_mut()
+                .for_each(|z| *z = (*z as f64 / temperature) as f32);
+        }
+        let (p, _) = log_softmax_rows(&logits, self.n_actions);
+        Ok(p.chunks(self.n_actions)
+            .map(|row| draw(row, rng) as f32)
             .collect())
     }
 
@@ -304,6 +324,18 @@ impl DiscreteSac {
     }
 }
 
+/// An index drawn from the probabilities `row` by inverse CDF (one uniform draw).
+fn draw(row: &[f32], rng: &mut Rng) -> usize {
+    let u = rng.uniform() as f32;
+    let mut acc = 0.0;
+    row.iter()
+        .position(|&pa| {
+            acc += pa;
+            u < acc
+        })
+        .unwrap_or(row.len() - 1)
+}
+
 fn argmax(xs: &[f32]) -> usize {
     xs.iter()
         .enumerate()
@@ -320,6 +352,41 @@ fn argmax(xs: &[f32]) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Temperature 1 is the policy's own draw, 0 the argmax, and a high temperature spreads the
+    /// draws over all actions.
+    #[test]
+    fn temperature_scaled_actions() {
+        let mut rng = Rng::seed(0);
+        let s = DiscreteSac::new(
+            SacConfig::default(),
+            4,
+            3,
+            &mut rng,
+            &candle_core::Device::Cpu,
+        )
+        .unwrap();
+        let obs: Vec<f32> = Rng::seed(2).normal_vec_f32(4 * 300);
+        let greedy = s.act(&obs, true, &mut Rng::seed(0)).unwrap();
+        let mut r = Rng::seed(7);
+        assert_eq!(s.act_scaled(&obs, 0.0, &mut r).unwrap(), greedy);
+        assert_eq!(r, Rng::seed(7), "temperature 0 draws nothing");
+        assert_eq!(
+            s.act_scaled(&obs, 1.0, &mut Rng::seed(7)).unwrap(),
+            s.act(&obs, false, &mut Rng::seed(7)).unwrap()
+        );
+        let agree = |t: f64| -> usize {
+            let a = s.act_scaled(&obs, t, &mut Rng::seed(8)).unwrap();
+            a.iter().zip(&greedy).filter(|(x, g)| x == g).count()
+        };
+        // Near-zero temperature is almost greedy; a very high one is almost uniform (1/3).
+        assert!(agree(1e-4) >= 295, "{}", agree(1e-4));
+        let hot = agree(1e4);
+        assert!((60..140).contains(&hot), "{hot}");
+        let a = s.act_scaled(&obs, 1e4, &mut Rng::seed(8)).unwrap();
+        assert!((0..3).all(|k| a.contains(&(k as f32))));
+        assert!(s.act_scaled(&obs, -0.5, &mut r).is_err());
+    }
 
     #[test]
     fn log_softmax_rows_sum_to_one_and_are_stable() {

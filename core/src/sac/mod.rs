@@ -98,6 +98,16 @@ impl Sac {
         }
     }
 
+    /// Actions with the policy's exploration noise scaled by `scale` (finite, ≥ 0): the Gaussian
+    /// σ multiplied by `scale` for a box, the softmax temperature for discrete actions. 1 is
+    /// exactly `act(obs, false, rng)`, 0 exactly `act(obs, true, rng)` (and draws nothing).
+    pub fn act_scaled(&self, obs: &[f32], scale: f64, rng: &mut Rng) -> Result<Vec<f32>> {
+        match self {
+            Sac::Continuous(s) => s.act_scaled(obs, scale, rng),
+            Sac::Discrete(s) => s.act_scaled(obs, scale, rng),
+        }
+    }
+
     /// One gradient step on `batch` (actions in the env's action space).
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateStats> {
         match self {

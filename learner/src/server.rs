@@ -1,0 +1,419 @@
+//! The learner's gRPC server: `PolicyService` (the policy's spec, and its weights streamed to
+//! actors on other hosts) and `LearnerService` (what the learner is doing, for `maxent status`).
+//!
+//! The SAC loop is synchronous, so the server runs on a tokio runtime of its own, on one
+//! thread. The loop talks to it through a [`LearnerHandle`]: [`LearnerHandle::publish`] puts
+//! new weights into a `tokio::sync::watch` channel (latest-value: each stream sends the newest
+//! version when its client can take it, skipping versions a slow client had no time for, and
+//! nothing queues up), [`LearnerHandle::update_info`] changes what `Info` reports.
+//!
+//! # Shutdown
+//!
+//! [`LearnerHandle::shutdown`], or dropping the last handle, ends every weight stream, stops
+//! accepting connections and waits for the server thread (at most [`SHUTDOWN_GRACE`] for
+//! connections to drain), so the port is free when it returns.
+
+use maxent_proto::v1::learner_service_server::{LearnerService, LearnerServiceServer};
+use maxent_proto::v1::policy_service_server::{PolicyService, PolicyServiceServer};
+use maxent_proto::v1::{
+    GetSpecRequest, LearnerInfo, LearnerInfoRequest, PolicySpec, PolicyWeights,
+    StreamWeightsRequest,
+};
+use maxent_proto::weights_grpc::{KEEPALIVE, MAX_MESSAGE_BYTES, MAX_WEIGHTS_BYTES};
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use tokio::sync::watch;
+use tokio_stream::wrappers::WatchStream;
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status};
+
+/// How long shutdown waits for open connections to drain before closing them. Short: weight
+/// streams end at once, unary calls take microseconds, and an idle connection of a blocking
+/// client (whose runtime runs only during its calls) never answers HTTP/2's graceful-shutdown
+/// ping, so it is closed when this passes.
+pub const SHUTDOWN_GRACE: Duration = Duration::from_millis(500);
+
+/// The values of [`LearnerInfo::state`] the maxent learner reports.
+pub mod state {
+    /// The server is up; training has not begun.
+    pub const STARTING: &str = "starting";
+    /// The replay service has too little data (or is away).
+    pub const WAITING_FOR_DATA: &str = "waiting for data";
+    /// SAC updates are running.
+    pub const TRAINING: &str = "training";
+    /// The deterministic policy is being evaluated.
+    pub const EVALUATING: &str = "evaluating";
+    /// Training has ended.
+    pub const DONE: &str = "done";
+}
+
+/// What can go wrong starting the server or publishing.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    /// Binding the address or building the runtime failed.
+    #[error("learner server on {addr}: {source}")]
+    Io {
+        /// The address asked for.
+        addr: SocketAddr,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// `publish` was called with a version not above the previous one.
+    #[error("weights version {version} does not increase on {last}")]
+    VersionNotIncreasing {
+        /// The version given.
+        version: u64,
+        /// The last version published.
+        last: u64,
+    },
+    /// The weights do not fit in one gRPC message.
+    #[error("weights blob of {len} bytes exceeds the limit of {max} bytes")]
+    TooLarge {
+        /// Length of the blob.
+        len: usize,
+        /// The limit.
+        max: usize,
+    },
+}
+
+/// What the weight streams watch: the latest weights, and whether the server is closing.
+#[derive(Clone, Debug, Default)]
+struct Published {
+    latest: Option<PolicyWeights>,
+    closed: bool,
+}
+
+/// State shared by the handles and the services.
+struct State {
+    /// Wall-clock nanoseconds when the server started; tags every weights message.
+    epoch: u64,
+    started: Instant,
+    spec: PolicySpec,
+    info: Mutex<LearnerInfo>,
+    weights: watch::Sender<Published>,
+}
+
+impl State {
+    fn info(&self) -> MutexGuard<'_, LearnerInfo> {
+        self.info.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn version(&self) -> u64 {
+        self.weights
+            .borrow()
+            .latest
+            .as_ref()
+            .map_or(0, |w| w.version)
+    }
+
+    fn close(&self) {
+        self.weights.send_modify(|p| p.closed = true);
+    }
+}
+
+/// The learner's gRPC server. See the module docs.
+pub struct LearnerServer;
+
+impl LearnerServer {
+    /// Binds `addr` (port 0 picks a free port, see [`LearnerHandle::local_addr`]) and serves
+    /// `PolicyService` and `LearnerService` on a thread of its own until the last handle is
+    /// dropped or [`LearnerHandle::shutdown`] is called. `spec.policy_version` is ignored: the
+    /// server reports the latest published version.
+    pub fn start(addr: SocketAddr, spec: PolicySpec) -> Result<LearnerHandle, ServerError> {
+        let io = |source| ServerError::Io { addr, source };
+        let std_listener = std::net::TcpListener::bind(addr).map_err(io)?;
+        std_listener.set_nonblocking(true).map_err(io)?;
+        let local = std_listener.local_addr().map_err(io)?;
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(io)?;
+        let listener = {
+            let _g = rt.enter();
+            tokio::net::TcpListener::from_std(std_listener).map_err(io)?
+        };
+        // TCP_NODELAY: small answers otherwise wait for delayed ACKs.
+        let incoming =
+            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
+        let epoch = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(1)
+            .max(1);
+        let info = LearnerInfo {
+            env: spec.env_id.clone(),
+            state: state::STARTING.into(),
+            pid: std::process::id(),
+            ..LearnerInfo::default()
+        };
+        let (weights, _) = watch::channel(Published::default());
+        let shared = Arc::new(State {
+            epoch,
+            started: Instant::now(),
+            spec,
+            info: Mutex::new(info),
+            weights,
+        });
+        let thread = {
+            let shared = Arc::clone(&shared);
+            std::thread::Builder::new()
+                .name("learner-grpc".into())
+                .spawn(move || {
+                    rt.block_on(serve(shared, incoming, local));
+                    rt.shutdown_timeout(Duration::from_millis(200));
+                })
+                .map_err(io)?
+        };
+        tracing::info!(addr = %local, "learner gRPC listening");
+        Ok(LearnerHandle {
+            inner: Arc::new(Inner {
+                addr: local,
+                state: shared,
+                thread: Mutex::new(Some(thread)),
+            }),
+        })
+    }
+}
+
+/// Serves until the state is closed, then drains for at most [`SHUTDOWN_GRACE`].
+async fn serve(
+    shared: Arc<State>,
+    incoming: tonic::transport::server::TcpIncoming,
+    addr: SocketAddr,
+) {
+    let mut closed = shared.weights.subscribe();
+    let mut closed_too = shared.weights.subscribe();
+    let policy = PolicyServiceServer::new(PolicyGrpc(Arc::clone(&shared)))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let learner = LearnerServiceServer::new(LearnerGrpc(Arc::clone(&shared)));
+    drop(shared);
+    let server = tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(KEEPALIVE))
+        .http2_keepalive_timeout(Some(KEEPALIVE))
+        .add_service(policy)
+        .add_service(learner)
+        .serve_with_incoming_shutdown(incoming, async move {
+            let _ = closed.wait_for(|p| p.closed).await;
+        });
+    tokio::pin!(server);
+    tokio::select! {
+        r = &mut server => {
+            if let Err(e) = r {
+                tracing::error!(%addr, "learner gRPC server failed: {e}");
+            }
+        }
+        _ = async {
+            let _ = closed_too.wait_for(|p| p.closed).await;
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        } => tracing::warn!(%addr, "learner gRPC connections did not drain; closing them"),
+    }
+    tracing::info!(%addr, "learner gRPC stopped");
+}
+
+struct Inner {
+    addr: SocketAddr,
+    state: Arc<State>,
+    thread: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl Inner {
+    fn shutdown(&self) {
+        self.state.close();
+        let thread = self.thread.lock().unwrap_or_else(|e| e.into_inner()).take();
+        if let Some(t) = thread {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Inner {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// The learner loop's end of the server: cheap to clone and to call from any thread.
+#[derive(Clone)]
+pub struct LearnerHandle {
+    inner: Arc<Inner>,
+}
+
+impl std::fmt::Debug for LearnerHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LearnerHandle")
+            .field("addr", &self.inner.addr)
+            .field("epoch", &self.inner.state.epoch)
+            .field("policy_version", &self.inner.state.version())
+            .finish_non_exhaustive()
+    }
+}
+
+impl LearnerHandle {
+    /// The address the server is bound to (the real port when started on port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.inner.addr
+    }
+
+    /// `http://ADDR` of the server, for clients.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.inner.addr)
+    }
+
+    /// This server's epoch (wall-clock nanoseconds at start), carried by every weights message.
+    pub fn epoch(&self) -> u64 {
+        self.inner.state.epoch
+    }
+
+    /// The latest published version (0 = none yet).
+    pub fn policy_version(&self) -> u64 {
+        self.inner.state.version()
+    }
+
+    /// Makes `bytes` (a safetensors file) the current policy as `version`, which must exceed
+    /// the previous one, and wakes every weight stream. Cheap: no copy, never blocks on clients.
+    pub fn publish(&self, version: u64, bytes: Vec<u8>) -> Result<(), ServerError> {
+        if bytes.len() > MAX_WEIGHTS_BYTES {
+            return Err(ServerError::TooLarge {
+                len: bytes.len(),
+                max: MAX_WEIGHTS_BYTES,
+            });
+        }
+        let epoch = self.inner.state.epoch;
+        let mut result = Ok(());
+        self.inner.state.weights.send_if_modified(|p| {
+            if let Some(last) = p.latest.as_ref().map(|w| w.version) {
+                if version <= last {
+                    result = Err(ServerError::VersionNotIncreasing { version, last });
+                    return false;
+                }
+            }
+            p.latest = Some(PolicyWeights {
+                version,
+                safetensors: bytes.into(),
+                epoch,
+            });
+            true
+        });
+        if result.is_ok() {
+            self.inner.state.info().policy_version = version;
+        }
+        result
+    }
+
+    /// Changes what `Info` reports. `pid`, `uptime_s` and `policy_version` are filled in by
+    /// the server at each call, whatever `f` sets them to.
+    pub fn update_info(&self, f: impl FnOnce(&mut LearnerInfo)) {
+        f(&mut self.inner.state.info());
+    }
+
+    /// Sets [`LearnerInfo::state`] (see [`state`]).
+    pub fn set_state(&self, s: &str) {
+        self.update_info(|i| i.state = s.to_string());
+    }
+
+    /// What `Info` would answer now.
+    pub fn info(&self) -> LearnerInfo {
+        info_now(&self.inner.state)
+    }
+
+    /// Ends every weight stream, stops the server and waits for its thread, so the port is
+    /// free on return. Every clone of this handle is affected; later publishes are kept but
+    /// go nowhere. Dropping the last handle does the same.
+    pub fn shutdown(&self) {
+        self.inner.shutdown();
+    }
+}
+
+fn info_now(state: &State) -> LearnerInfo {
+    let mut info = state.info().clone();
+    info.pid = std::process::id();
+    info.uptime_s = state.started.elapsed().as_secs_f64();
+    info.policy_version = state.version();
+    info
+}
+
+// ---------------------------------------------------------------------------------------------
+// Services
+// ---------------------------------------------------------------------------------------------
+
+struct PolicyGrpc(Arc<State>);
+
+type WeightStream = Pin<Box<dyn Stream<Item = Result<PolicyWeights, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl PolicyService for PolicyGrpc {
+    type StreamWeightsStream = WeightStream;
+
+    async fn get_spec(&self, _: Request<GetSpecRequest>) -> Result<Response<PolicySpec>, Status> {
+        let mut spec = self.0.spec.clone();
+        spec.policy_version = self.0.version();
+        Ok(Response::new(spec))
+    }
+
+    async fn stream_weights(
+        &self,
+        req: Request<StreamWeightsRequest>,
+    ) -> Result<Response<Self::StreamWeightsStream>, Status> {
+        let r = req.into_inner();
+        // The newest version the client has of *this* server's weights, if any: an epoch of 0
+        // means "this server's" (from_version 0 then means none); another epoch means the
+        // client's versions belong to an earlier learner and say nothing about this one's.
+        let same_server = r.from_epoch == self.0.epoch || (r.from_epoch == 0 && r.from_version > 0);
+        let mut floor = same_server.then_some(r.from_version);
+        // WatchStream yields the current value first, then the newest value after each change
+        // (whatever changed in between while the client was slow is skipped).
+        let stream = WatchStream::new(self.0.weights.subscribe())
+            .take_while(|p| !p.closed)
+            .filter_map(move |p| {
+                let w = p.latest?;
+                if floor.is_some_and(|f| w.version <= f) {
+                    return None;
+                }
+                floor = Some(w.version);
+                Some(Ok(w))
+            });
+        Ok(Response::new(Box::pin(stream)))
+    }
+}
+
+struct LearnerGrpc(Arc<State>);
+
+#[tonic::async_trait]
+impl LearnerService for LearnerGrpc {
+    async fn info(&self, _: Request<LearnerInfoRequest>) -> Result<Response<LearnerInfo>, Status> {
+        Ok(Response::new(info_now(&self.0)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn handle_is_send_and_sync() {
+        fn send_sync<T: Send + Sync + Clone>() {}
+        send_sync::<LearnerHandle>();
+    }
+
+    #[test]
+    fn publish_rejects_non_increasing_versions() {
+        let h = LearnerServer::start("127.0.0.1:0".parse().unwrap(), PolicySpec::default())
+            .expect("start");
+        h.publish(3, vec![1, 2, 3]).expect("first publish");
+        assert!(matches!(
+            h.publish(3, vec![]),
+            Err(ServerError::VersionNotIncreasing {
+                version: 3,
+                last: 3
+            })
+        ));
+        assert_eq!(h.policy_version(), 3);
+        assert_eq!(h.info().policy_version, 3);
+        h.shutdown();
+        h.shutdown();
+    }
+}
