@@ -18,14 +18,14 @@ impl Drop for Guard {
     }
 }
 
-fn start_replay(port: u16, dir: &std::path::Path) -> std::process::Child {
-    let child = common::maxent()
-        .args([
-            "replay",
-            "--listen",
-            &format!("127.0.0.1:{port}"),
-            "--data-dir",
-        ])
+fn start_replay(port: u16, dir: &std::path::Path, shm: Option<&str>) -> std::process::Child {
+    let mut cmd = common::maxent();
+    cmd.args(["replay", "--listen", &format!("127.0.0.1:{port}")]);
+    if let Some(name) = shm {
+        cmd.args(["--shm", name]);
+    }
+    let child = cmd
+        .arg("--data-dir")
         .arg(dir)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -36,17 +36,30 @@ fn start_replay(port: u16, dir: &std::path::Path) -> std::process::Child {
 }
 
 #[test]
-fn actor_loses_nothing_while_replay_restarts() {
-    let dir = common::TempDir::new("actor-replay");
+fn actor_loses_nothing_while_replay_restarts_grpc() {
+    actor_loses_nothing_while_replay_restarts(false);
+}
+
+#[test]
+fn actor_loses_nothing_while_replay_restarts_shm() {
+    actor_loses_nothing_while_replay_restarts(true);
+}
+
+fn actor_loses_nothing_while_replay_restarts(over_shm: bool) {
+    let tag = if over_shm { "shm" } else { "grpc" };
+    let dir = common::TempDir::new(&format!("actor-replay-{tag}"));
     let port = common::free_port();
     let url = format!("http://127.0.0.1:{port}");
-    let mut replay = Guard(start_replay(port, dir.path()));
+    let shm = format!("t-actor-replay-{}", std::process::id());
+    let shm = over_shm.then_some(shm.as_str());
+    let actor_url = shm.map_or(url.clone(), |n| format!("shm://{n}"));
+    let mut replay = Guard(start_replay(port, dir.path(), shm));
     let steps = 30_000u64;
     let actor = common::maxent()
         .args([
             "actor",
             "--replay",
-            &url,
+            &actor_url,
             "--env",
             "Pendulum-v1",
             "--envs",
@@ -79,7 +92,7 @@ fn actor_loses_nothing_while_replay_restarts() {
     replay.0.kill().unwrap();
     replay.0.wait().unwrap();
     std::thread::sleep(Duration::from_millis(1500));
-    let _replay = Guard(start_replay(port, dir.path()));
+    let _replay = Guard(start_replay(port, dir.path(), shm));
 
     let out = actor.wait_with_output().unwrap();
     assert!(out.status.success(), "actor failed");

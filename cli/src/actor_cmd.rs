@@ -2,12 +2,22 @@
 //! buffering (bounded) and retrying while the service is away, so nothing is lost when it comes
 //! back. With `--weights NAME` it acts with the newest policy the learner broadcast on
 //! `NAME` (iceoryx2 publish-subscribe), picked up between steps; until the first one arrives it
-//! acts uniformly at random, as SAC does before learning starts.
+//! acts uniformly at random, as SAC does before learning starts. `--explore` chooses how it
+//! explores once it has a policy (see `maxent_actor::exploration` for the spec grammar): the
+//! policy's own sampling (default), ε-greedy, the Ape-X per-actor ε (with `--num-actors`), or a
+//! bandit meta-controller picking an exploration arm per episode.
+//!
+//! Weights come over shared memory (`--weights shm://NAME`, or a bare NAME) on one host, or as
+//! a gRPC stream from the learner's PolicyService (`--weights http://HOST:PORT`) across hosts.
+//! SIGTERM or Ctrl-C stops stepping and ships what is buffered before exiting.
 
 use anyhow::{bail, Result};
-use maxent_actor::{Collector, EpisodeStat, Shipper};
+use maxent_actor::{Collector, EpisodeStat, Exploration, ExplorationSpec, Shipper};
 use maxent_core::batch::Batch;
 use maxent_core::rng::Rng;
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 #[derive(clap::Args, Debug)]
@@ -38,9 +48,24 @@ pub struct ActorArgs {
     /// Transitions held while the replay service is away; when full, stepping pauses.
     #[arg(long, default_value_t = 100_000)]
     pub buffer: usize,
-    /// Policy weights endpoint (shm name the learner publishes on); none = random actions.
+    /// Policy weights: shm://NAME (or NAME) the learner publishes on, or http://HOST:PORT of
+    /// the learner's gRPC server; none = random actions.
     #[arg(long)]
     pub weights: Option<String>,
+    /// Prometheus metrics endpoint (env steps, episodes, policy version, queue, failures).
+    #[arg(long)]
+    pub metrics_listen: Option<SocketAddr>,
+    /// Append "VERSION MONOTONIC_NS" to this file each time new weights are applied (for
+    /// `maxent bench cluster`'s broadcast latency).
+    #[arg(long, hide = true)]
+    pub weights_log: Option<PathBuf>,
+    /// Exploration once weights arrived: policy | eps:0.1 | eps:start=1,end=0.05,steps=20000 |
+    /// apex[:eps=0.4,alpha=7] | bandit:sw-ucb | bandit:thompson[,arms=eps0|eps0.1|scale2].
+    #[arg(long, default_value = "policy")]
+    pub explore: ExplorationSpec,
+    /// Number of actors in the fleet (Ape-X's N; --actor-id must be below it for apex).
+    #[arg(long, default_value_t = 1)]
+    pub num_actors: usize,
 }
 
 pub fn run(a: ActorArgs) -> Result<()> {
@@ -48,16 +73,61 @@ pub fn run(a: ActorArgs) -> Result<()> {
         bail!("--envs and --ship-every must be at least 1");
     }
     let mut rng = Rng::seed(a.seed).fork(a.actor_id as u64 + 1);
+    // Checked before anything connects. A bandit forks its stream off a copy of `rng`, so the
+    // choice of exploration leaves the env and policy draws as they were.
+    let mut exploration = Exploration::new(
+        &a.explore,
+        a.actor_id as usize,
+        a.num_actors,
+        a.envs,
+        &mut rng.clone(),
+    )?;
     let mut collector = Collector::new(&a.env, a.envs, a.actor_id, &mut rng)?;
     let mut shipper = Shipper::new(&a.replay, &a.table, a.buffer)?;
     let mut batch = Batch::with_capacity(collector.spec(), a.ship_every + a.envs);
     let mut finished: Vec<EpisodeStat> = Vec::new();
     let space = collector.action_space().clone();
-    let obs_dim = collector.spec().obs_dim;
     let mut weights = match &a.weights {
-        Some(name) => Some(maxent_proto::weights::WeightSubscriber::connect(name)?),
+        Some(url) => Some(Weights::connect(url)?),
         None => None,
     };
+    let mut weights_log = match &a.weights_log {
+        Some(p) => Some(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(p)?,
+        ),
+        None => None,
+    };
+    let registry = crate::metrics::Registry::with_labels(&[("actor_id", &a.actor_id.to_string())]);
+    let m_steps = registry.counter("maxent_actor_env_steps_total", "Env steps taken.");
+    let m_sps = registry.gauge(
+        "maxent_actor_env_steps_per_second",
+        "Env steps per second since this process started.",
+    );
+    let m_episodes = registry.counter("maxent_actor_episodes_total", "Episodes finished.");
+    let m_return = registry.gauge(
+        "maxent_actor_episode_return",
+        "Return of the last finished episode.",
+    );
+    let m_version = registry.gauge(
+        "maxent_actor_policy_version",
+        "Version of the policy acting (0: random warm-up).",
+    );
+    let m_queued = registry.gauge(
+        "maxent_actor_queued_transitions",
+        "Transitions buffered, not yet acknowledged by replay.",
+    );
+    let m_failures = registry.counter(
+        "maxent_actor_insert_failures_total",
+        "Inserts that failed and were retried.",
+    );
+    if let Some(addr) = a.metrics_listen {
+        let bound = crate::metrics::serve(addr, registry.clone())?;
+        tracing::info!("metrics at http://{bound}/metrics");
+    }
+    crate::signals::install();
     // The policy network, shaped by the env's preset (the learner uses the same one).
     let preset = maxent_learner::preset::sac_for(&a.env).map_err(anyhow::Error::msg)?;
     let mut policy = maxent_core::sac::Sac::new(
@@ -71,7 +141,12 @@ pub fn run(a: ActorArgs) -> Result<()> {
     let t0 = Instant::now();
     let mut last_report = Instant::now();
     let mut episodes = 0u64;
+    let mut failures_seen = 0;
     while a.steps == 0 || collector.env_steps < a.steps {
+        if crate::signals::stop_requested() {
+            tracing::info!("stopping: shipping what is buffered");
+            break;
+        }
         if shipper.is_full() {
             // Backpressure: hold the buffer, retry, step again once there is room.
             if let Some(e) = shipper.flush() {
@@ -84,23 +159,31 @@ pub fn run(a: ActorArgs) -> Result<()> {
             if let Some((v, bytes)) = w.latest()? {
                 policy.load_policy_bytes(&bytes)?;
                 version = Some(v);
+                m_version.set(v as f64);
+                if let Some(f) = weights_log.as_mut() {
+                    writeln!(f, "{v} {}", monotonic_ns())?;
+                }
             }
         }
         collector.step::<anyhow::Error>(
             |obs| match version {
-                Some(_) => Ok(policy.act(obs, false, &mut rng)?),
-                None => {
-                    let n = obs.len() / obs_dim;
-                    Ok((0..n)
-                        .flat_map(|_| maxent_actor::random_action(&space, &mut rng))
-                        .collect())
-                }
+                Some(_) => Ok(exploration.actions(obs, &policy, &space, &mut rng)?),
+                None => Ok(exploration.warmup_actions(&space, &mut rng)),
             },
             version.unwrap_or(0),
             &mut batch,
             &mut finished,
         )?;
-        episodes += finished.drain(..).count() as u64;
+        if !finished.is_empty() {
+            // This step's transitions are the batch's last `envs`, in env order.
+            exploration.episodes_finished(&batch.episode_id[batch.len() - a.envs..], &finished);
+        }
+        m_steps.inc_by(a.envs as u64);
+        for e in finished.drain(..) {
+            episodes += 1;
+            m_episodes.inc();
+            m_return.set(e.ret);
+        }
         if batch.len() >= a.ship_every {
             shipper.push(&mut batch);
         } else if let Some(e) = shipper.flush() {
@@ -108,25 +191,35 @@ pub fn run(a: ActorArgs) -> Result<()> {
         }
         if last_report.elapsed() >= Duration::from_secs(2) {
             last_report = Instant::now();
+            m_sps.set(collector.env_steps as f64 / t0.elapsed().as_secs_f64().max(1e-9));
+            m_queued.set(shipper.queued() as f64);
+            m_failures.inc_by(shipper.stats.failures - failures_seen);
+            failures_seen = shipper.stats.failures;
             tracing::info!(
                 env_steps = collector.env_steps,
                 episodes,
                 acked = shipper.stats.acked,
                 queued = shipper.queued(),
                 failures = shipper.stats.failures,
+                explore = %exploration.summary(),
                 "actor {}",
                 a.actor_id
             );
         }
     }
     // Ship the tail, waiting for the service as long as it takes to come back (bounded by a
-    // generous limit so a gone service does not hang us forever).
+    // generous limit so a gone service does not hang us forever; shorter when asked to stop).
     shipper.push(&mut batch);
-    let deadline = Instant::now() + Duration::from_secs(300);
+    let wait = if crate::signals::stop_requested() {
+        5
+    } else {
+        300
+    };
+    let deadline = Instant::now() + Duration::from_secs(wait);
     while shipper.queued() > 0 {
         if Instant::now() > deadline {
             bail!(
-                "replay did not come back within 300 s; {} transitions not shipped",
+                "replay did not come back within {wait} s; {} transitions not shipped",
                 shipper.queued()
             );
         }
@@ -140,9 +233,128 @@ pub fn run(a: ActorArgs) -> Result<()> {
         serde_json::json!({
             "actor_id": a.actor_id, "env_steps": collector.env_steps, "episodes": episodes,
             "acked": shipper.stats.acked, "insert_failures": shipper.stats.failures,
-            "policy_version": version,
+            "policy_version": version, "exploration": exploration.describe(),
             "wall_s": t0.elapsed().as_secs_f64(),
         })
     );
     Ok(())
+}
+
+/// Where new policy weights come from.
+enum Weights {
+    Shm(Box<maxent_proto::weights::WeightSubscriber>),
+    Grpc(maxent_proto::weights_grpc::GrpcWeightSubscriber),
+}
+
+impl Weights {
+    fn connect(url: &str) -> Result<Self> {
+        if url.starts_with("http://") || url.starts_with("https://") {
+            return Ok(Self::Grpc(
+                maxent_proto::weights_grpc::GrpcWeightSubscriber::connect(url)?,
+            ));
+        }
+        let name = url.strip_prefix("shm://").unwrap_or(url);
+        Ok(Self::Shm(Box::new(
+            maxent_proto::weights::WeightSubscriber::connect(name)?,
+        )))
+    }
+
+    /// Newer weights than those last returned, if any (never blocks).
+    fn latest(&mut self) -> Result<Option<(u64, Vec<u8>)>> {
+        Ok(match self {
+            Self::Shm(w) => w.latest()?,
+            Self::Grpc(w) => w.latest()?,
+        })
+    }
+}
+
+/// CLOCK_MONOTONIC in nanoseconds: one clock for every process on the host.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the struct we pass and nothing else.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+    use maxent_core::sac::Sac;
+    use maxent_core::space::Space;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        actor: ActorArgs,
+    }
+
+    fn parse(args: &[&str]) -> Result<ActorArgs, clap::Error> {
+        Cli::try_parse_from(["actor", "--replay", "shm://r"].iter().chain(args)).map(|c| c.actor)
+    }
+
+    #[test]
+    fn explore_flags_parse_with_defaults_and_clear_errors() {
+        let a = parse(&[]).unwrap();
+        assert_eq!(a.explore, ExplorationSpec::Policy);
+        assert_eq!(a.num_actors, 1);
+        let a = parse(&["--explore", "apex", "--num-actors", "8", "--actor-id", "7"]).unwrap();
+        assert_eq!(a.explore, "apex:eps=0.4,alpha=7".parse().unwrap());
+        assert_eq!(a.num_actors, 8);
+        let e = parse(&["--explore", "eps:2"]).err().unwrap().to_string();
+        assert!(
+            e.contains("--explore") && e.contains("not a probability"),
+            "{e}"
+        );
+    }
+
+    /// A Pendulum policy shaped by its preset, as the actor builds it.
+    fn pendulum_policy() -> (Sac, Space) {
+        let mut rng = Rng::seed(0);
+        let c = Collector::new("Pendulum-v1", 1, 0, &mut rng).unwrap();
+        let sac = Sac::new(
+            maxent_learner::preset::sac_for("Pendulum-v1").unwrap(),
+            &c.observation_space(),
+            c.action_space(),
+            &mut rng,
+            &candle_core::Device::Cpu,
+        )
+        .unwrap();
+        (sac, c.action_space().clone())
+    }
+
+    /// With the real SAC policy: the default and ε = 0 are the policy's own samples, ε = 1 only
+    /// random actions in bounds, and a noise-scale-0 arm the deterministic action.
+    #[test]
+    fn exploration_with_the_sac_policy() {
+        let (sac, space) = pendulum_policy();
+        let k = 4;
+        let obs = Rng::seed(1).normal_vec_f32(k * 3);
+        for text in ["policy", "eps:0"] {
+            let mut ex =
+                Exploration::new(&text.parse().unwrap(), 0, 1, k, &mut Rng::seed(0)).unwrap();
+            let a = ex.actions(&obs, &sac, &space, &mut Rng::seed(2)).unwrap();
+            assert_eq!(
+                a,
+                sac.act(&obs, false, &mut Rng::seed(2)).unwrap(),
+                "{text}"
+            );
+        }
+        let mut ex =
+            Exploration::new(&"eps:1".parse().unwrap(), 0, 1, k, &mut Rng::seed(0)).unwrap();
+        let mut rng = Rng::seed(3);
+        for _ in 0..200 {
+            let a = ex.actions(&obs, &sac, &space, &mut rng).unwrap();
+            assert!(a.chunks(1).all(|x| space.contains(x)), "{a:?}");
+        }
+        let spec = "bandit:sw-ucb,arms=scale0".parse().unwrap();
+        let mut ex = Exploration::new(&spec, 0, 1, k, &mut Rng::seed(0)).unwrap();
+        let a = ex.actions(&obs, &sac, &space, &mut Rng::seed(4)).unwrap();
+        assert_eq!(a, sac.act(&obs, true, &mut Rng::seed(0)).unwrap());
+    }
 }

@@ -4,10 +4,14 @@ mod actor_cmd;
 mod bandit;
 mod bench;
 mod bench_replay;
+mod curve;
 mod env_cmd;
 mod learner_cmd;
+mod metrics;
 mod plot;
 mod replay_cmd;
+mod signals;
+mod status_cmd;
 mod train;
 mod up_cmd;
 
@@ -37,6 +41,9 @@ enum Cmd {
     Learner(learner_cmd::LearnerArgs),
     /// The replay service: tables of transitions over gRPC and shared memory, durable.
     Replay(replay_cmd::ReplayArgs),
+    /// What the replay service and the learner are doing (their Info RPCs); non-zero exit when
+    /// one does not answer.
+    Status(status_cmd::StatusArgs),
     /// Drive a built-in environment from stdin, to check it against a reference.
     Env {
         #[command(subcommand)]
@@ -73,6 +80,7 @@ fn main() {
         Cmd::Up(args) => up_cmd::run(args),
         Cmd::Env { cmd } => env_cmd::run(cmd),
         Cmd::Replay(args) => replay_cmd::run(args),
+        Cmd::Status(args) => status_cmd::run(args),
         Cmd::Actor(args) => actor_cmd::run(args),
         Cmd::Learner(args) => learner_cmd::run(args),
         Cmd::Bench { cmd } => bench::run(cmd),

@@ -1,12 +1,14 @@
 //! `maxent train`: SAC in one process — the actor's collector, a replay table and the SAC
 //! update, the same code the cluster's processes run — with a run directory and a summary.
 
+use crate::curve::LearningCurve;
 use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
 use maxent_actor::{Collector, EpisodeStat};
 use maxent_core::batch::Batch;
 use maxent_core::rng::Rng;
 use maxent_core::sac::{checkpoint, EntCoef, Sac, SacConfig};
+use maxent_learner::tensorboard::EventWriter;
 use maxent_learner::{evaluate, preset, run_dir, RunDir};
 use maxent_replay::Table;
 use serde::{Deserialize, Serialize};
@@ -257,12 +259,14 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
             progress.env_steps
         );
     }
+    // Every process run writes its own event file; TensorBoard reads them all from `dir`.
+    let mut tb = EventWriter::create(dir).context("TensorBoard event file")?;
     let mut step_batch = Batch::with_capacity(collector.spec(), cfg.envs);
     let mut sample = Batch::with_capacity(collector.spec(), cfg.sac.batch_size);
     let mut finished: Vec<EpisodeStat> = Vec::new();
     let mut recent: std::collections::VecDeque<f64> = Default::default();
     let mut last_eval: Option<f64> = None;
-    let mut curve = Curve::default();
+    let mut curve = LearningCurve::default();
     let mut last_report = Instant::now();
     let start_steps = progress.env_steps;
     let start_time = Instant::now();
@@ -318,19 +322,21 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
                 cfg.seed.wrapping_add(1_000_003),
             )?;
             last_eval = Some(r.mean);
-            curve.eval.push((progress.env_steps as f64, r.mean));
+            curve.push_eval(progress.env_steps, r.mean);
             run.log(&serde_json::json!({
                 "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
                 "eval_return_mean": r.mean, "eval_return_std": r.std,
                 "wall_s": t0.elapsed().as_secs_f64(),
             }))?;
+            let eval = [("eval/mean_reward", r.mean), ("eval/std_reward", r.std)];
+            scalars(&mut tb, progress.env_steps, &eval)?;
         }
         if last_report.elapsed().as_secs_f64() >= 2.0 || done {
             last_report = Instant::now();
             let ups = sac.updates() as f64 / progress.update_seconds.max(1e-9);
             let ep = recent.iter().sum::<f64>() / recent.len().max(1) as f64;
             if !recent.is_empty() {
-                curve.train.push((progress.env_steps as f64, ep));
+                curve.push_train(progress.env_steps, ep);
             }
             run.log(&serde_json::json!({
                 "kind": "train", "step": progress.env_steps, "updates": sac.updates(),
@@ -350,6 +356,27 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
                 last_eval.map_or("-".into(), |v| format!("{v:.1}")),
                 stats.alpha
             );
+            let fps = (progress.env_steps - start_steps) as f64
+                / start_time.elapsed().as_secs_f64().max(1e-9);
+            let mut tags = vec![
+                ("time/fps", fps),
+                ("time/episodes", progress.episodes as f64),
+            ];
+            if !recent.is_empty() {
+                tags.push(("rollout/ep_rew_mean", ep));
+            }
+            if sac.updates() > 0 {
+                tags.extend([
+                    ("train/critic_loss", stats.critic_loss),
+                    ("train/actor_loss", stats.actor_loss),
+                    ("train/ent_coef", stats.alpha),
+                    ("train/entropy", stats.entropy),
+                    ("train/q_mean", stats.q_mean),
+                    ("train/n_updates", sac.updates() as f64),
+                    ("train/updates_per_s", ups),
+                ]);
+            }
+            scalars(&mut tb, progress.env_steps, &tags)?;
         }
         if progress.env_steps >= next_ckpt && !done {
             next_ckpt += cfg.checkpoint_every;
@@ -368,7 +395,9 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
         "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
         "eval_return_mean": r.mean, "eval_return_std": r.std, "final": true, "wall_s": wall,
     }))?;
-    curve.eval.push((progress.env_steps as f64, r.mean));
+    let eval = [("eval/mean_reward", r.mean), ("eval/std_reward", r.std)];
+    scalars(&mut tb, progress.env_steps, &eval)?;
+    curve.push_eval(progress.env_steps, r.mean);
     if let Err(e) = curve.write(&run.file("learning_curve.png"), &cfg.env) {
         tracing::warn!("learning curve not written: {e:#}");
     }
@@ -387,33 +416,14 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
     })
 }
 
-/// The points of the learning-curve PNG (this process's part of the run).
-#[derive(Default)]
-struct Curve {
-    train: Vec<(f64, f64)>,
-    eval: Vec<(f64, f64)>,
-}
-
-impl Curve {
-    fn write(&self, path: &Path, env: &str) -> Result<()> {
-        let series = [
-            crate::plot::Series {
-                label: "episode return (mean of last 10)".into(),
-                points: self.train.clone(),
-            },
-            crate::plot::Series {
-                label: "deterministic eval return".into(),
-                points: self.eval.clone(),
-            },
-        ];
-        crate::plot::line_plot(
-            path,
-            &format!("SAC on {env}"),
-            "env steps",
-            "return",
-            &series,
-        )
+/// Writes TensorBoard scalars at env step `step` and flushes them, so a running TensorBoard
+/// sees each record as it is made.
+fn scalars(tb: &mut EventWriter, step: u64, tags: &[(&str, f64)]) -> Result<()> {
+    for &(tag, value) in tags {
+        tb.scalar(tag, step as i64, value as f32)?;
     }
+    tb.flush()?;
+    Ok(())
 }
 
 fn collector_random(obs_len: usize, sac: &Sac, rng: &mut Rng) -> Vec<f32> {

@@ -1,17 +1,18 @@
 //! `maxent up`: the cluster on one host — a replay service, a learner and N actors as separate
-//! processes of this binary on shared memory — with a progress line, restarts of crashed
-//! actors, a clean stop on Ctrl-C, and the learner's summary at the end.
+//! processes of this binary on shared memory — supervised: a process that dies is restarted
+//! with backoff (the replay restores from its log and snapshots, the learner resumes from its
+//! checkpoint, actors start new episodes while their peers go on). It shows a progress line,
+//! stops everything in order on Ctrl-C or SIGTERM, and ends with the learner's summary.
 //!
-//! First version: the learner is not restarted (it cannot resume from its checkpoint yet), and
-//! the run directory holds each process's own output (replay data, learner metrics and
-//! checkpoint).
+//! The run directory holds `replay/` (log and snapshots), `learner/` (metrics, checkpoint,
+//! learning curve) and one log per process. Running `maxent up` again with the same `--out`
+//! continues the run: replay and learner resume from what is there.
 
 use anyhow::{bail, Context, Result};
 use maxent_proto::client::ReplayClient;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 #[derive(clap::Args, Debug)]
@@ -27,35 +28,237 @@ pub struct UpArgs {
     pub steps: Option<u64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Run directory (default: runs/up-ENV-sSEED-UNIXTIME).
+    /// Run directory (default: runs/up-ENV-sSEED-UNIXTIME). An existing one is continued.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// End with one JSON summary line on stdout (the same keys as `maxent train`).
     #[arg(long)]
     pub json: bool,
+    /// Give up when one process has been restarted this many times.
+    #[arg(long, default_value_t = 20)]
+    pub max_restarts: u32,
+    /// Each actor's exploration (see `maxent actor --help`); `apex` gives actor i of N
+    /// ε_i = 0.4^(1 + 7 i / (N − 1)).
+    #[arg(long, default_value = "policy")]
+    pub explore: maxent_actor::ExplorationSpec,
+    /// Environments each actor steps together.
+    #[arg(long, default_value_t = 1)]
+    pub envs: usize,
+    /// Env steps between the learner's evaluations (default: a tenth of the run).
+    #[arg(long)]
+    pub eval_every: Option<u64>,
 }
 
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum Kind {
+    Replay,
+    Learner,
+    Actor(usize),
+}
+
+/// One supervised child process.
+struct Proc {
+    kind: Kind,
+    name: String,
+    child: Option<Child>,
+    started: Instant,
+    restarts: u32,
+    /// When a dead process may be started again.
+    restart_at: Option<Instant>,
+}
+
+/// Everything `up` needs to start a process again.
+struct Spec {
+    exe: PathBuf,
+    dir: PathBuf,
+    env: String,
+    seed: u64,
+    port: u16,
+    replay_shm: String,
+    weights: String,
+    min_size: u64,
+    samples_per_insert: usize,
+    updates: u64,
+    learner_port: u16,
+    eval_every: Option<u64>,
+    actors: usize,
+    envs: usize,
+    explore: String,
+    /// Prometheus port of each process, by name.
+    metrics: std::collections::BTreeMap<String, u16>,
+}
+
+impl Spec {
+    fn log(&self, name: &str) -> Result<Stdio> {
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join(format!("{name}.log")))?;
+        Ok(f.into())
+    }
+
+    fn command(&self, kind: Kind, name: &str) -> Command {
+        let mut c = Command::new(&self.exe);
+        let shm = format!("shm://{}", self.replay_shm);
+        match kind {
+            Kind::Replay => {
+                c.args(["replay", "--env", &self.env])
+                    .args(["--listen", &format!("127.0.0.1:{}", self.port)])
+                    .args(["--shm", &self.replay_shm])
+                    .args(["--min-size", &self.min_size.to_string()])
+                    .args(["--samples-per-insert", &self.samples_per_insert.to_string()])
+                    .arg("--data-dir")
+                    .arg(self.dir.join("replay"));
+                if let Some(p) = self.metrics.get(name) {
+                    c.args(["--metrics-listen", &format!("127.0.0.1:{p}")]);
+                }
+            }
+            Kind::Learner => {
+                c.args(["learner", "--replay", &shm, "--weights", &self.weights])
+                    .args(["--env", &self.env, "--json"])
+                    .args(["--updates", &self.updates.to_string()])
+                    .args(["--seed", &self.seed.to_string()])
+                    .args(["--listen", &format!("127.0.0.1:{}", self.learner_port)]);
+                // One update per env step: the learner counts evaluations in updates.
+                if let Some(e) = self.eval_every {
+                    c.args(["--eval-every", &e.to_string()]);
+                }
+                c.arg("--out").arg(self.dir.join("learner"));
+            }
+            Kind::Actor(i) => {
+                c.args(["actor", "--replay", &shm, "--weights", &self.weights])
+                    .args(["--env", &self.env, "--actor-id", &i.to_string()])
+                    .args(["--seed", &self.seed.to_string(), "--ship-every", "1"])
+                    .args(["--envs", &self.envs.to_string()])
+                    .args(["--explore", &self.explore])
+                    .args(["--num-actors", &self.actors.to_string()]);
+            }
+        }
+        if kind != Kind::Replay {
+            if let Some(p) = self.metrics.get(name) {
+                c.args(["--metrics-listen", &format!("127.0.0.1:{p}")]);
+            }
+        }
+        // Their own process group: a Ctrl-C in the terminal reaches `up` alone, which then
+        // stops the children in order.
+        c.process_group(0);
+        c
+    }
+
+    fn spawn(&self, kind: Kind, name: &str) -> Result<Child> {
+        let stdout = if kind == Kind::Learner {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        };
+        self.command(kind, name)
+            .stdout(stdout)
+            .stderr(self.log(name)?)
+            .spawn()
+            .with_context(|| format!("starting {name}"))
+    }
+}
+
+/// The children; dropping it stops them (SIGTERM, a grace period, then SIGKILL).
 struct Cluster {
-    children: Vec<(String, Child)>,
+    procs: Vec<Proc>,
 }
 
-impl Drop for Cluster {
-    fn drop(&mut self) {
-        for (_, c) in &mut self.children {
-            let _ = c.kill();
-            let _ = c.wait();
+impl Cluster {
+    /// `procs.json` in the run dir: each process's current pid and the endpoints (for
+    /// `maxent status`, scripts and the fault tests).
+    fn write_pids(&self, spec: &Spec) -> Result<()> {
+        let pids: serde_json::Map<String, serde_json::Value> = self
+            .procs
+            .iter()
+            .map(|p| {
+                let pid = p.child.as_ref().map(|c| c.id());
+                (p.name.clone(), serde_json::json!(pid))
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "up_pid": std::process::id(), "pids": pids,
+            "replay": format!("http://127.0.0.1:{}", spec.port),
+            "replay_shm": format!("shm://{}", spec.replay_shm), "weights_shm": spec.weights,
+            "learner": format!("http://127.0.0.1:{}", spec.learner_port),
+            "metrics": spec.metrics.iter()
+                .map(|(n, p)| (n.clone(), serde_json::json!(format!("http://127.0.0.1:{p}/metrics"))))
+                .collect::<serde_json::Map<_, _>>(),
+        });
+        let text = serde_json::to_string_pretty(&doc)?;
+        maxent_core::sac::checkpoint::write_atomic(&spec.dir.join("procs.json"), text.as_bytes())?;
+        Ok(())
+    }
+
+    fn get(&mut self, kind: Kind) -> &mut Proc {
+        self.procs.iter_mut().find(|p| p.kind == kind).unwrap()
+    }
+
+    /// SIGTERM to every child, in three waves — the actors together, then the learner, then
+    /// replay, so the actors' last shipments and the learner's last checkpoint happen while
+    /// replay is up — each wave with its grace period, then SIGKILL for stragglers.
+    fn stop(&mut self, actor_grace: Duration, grace: Duration) {
+        let wave = |k: Kind| match k {
+            Kind::Actor(_) => 0,
+            Kind::Learner => 1,
+            Kind::Replay => 2,
+        };
+        for w in 0..3 {
+            let mut procs: Vec<&mut Proc> = self
+                .procs
+                .iter_mut()
+                .filter(|p| wave(p.kind) == w)
+                .collect();
+            for p in procs.iter_mut() {
+                if let Some(c) = p.child.as_mut() {
+                    if matches!(c.try_wait(), Ok(None)) {
+                        crate::signals::terminate(c.id());
+                    }
+                }
+            }
+            let t0 = Instant::now();
+            let grace = if w == 0 { actor_grace } else { grace };
+            for p in procs.iter_mut() {
+                if let Some(c) = p.child.as_mut() {
+                    while matches!(c.try_wait(), Ok(None)) && t0.elapsed() < grace {
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                    let _ = c.kill();
+                    let _ = c.wait();
+                }
+                p.child = None;
+            }
         }
     }
 }
 
-fn free_port() -> Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(6), Duration::from_secs(10));
+    }
+}
+
+/// The restart delay after the n-th consecutive quick death: 0.5 s doubling to 10 s.
+fn backoff(n: u32) -> Duration {
+    Duration::from_millis((500u64 << n.min(5)).min(10_000))
+}
+
+fn wait_replay(info: &mut ReplayClient, t0: Instant, dir: &Path) -> Result<()> {
+    while info.info(Duration::from_millis(300)).is_err() {
+        if t0.elapsed() > Duration::from_secs(30) {
+            bail!(
+                "replay did not start; see {}",
+                dir.join("replay.log").display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    Ok(())
 }
 
 pub fn run(a: UpArgs) -> Result<()> {
     let t0 = Instant::now();
+    crate::signals::install();
     let exe = std::env::current_exe().context("locating the maxent binary")?;
     let preset = maxent_learner::preset::embedded(&a.env)
         .transpose()
@@ -78,151 +281,210 @@ pub fn run(a: UpArgs) -> Result<()> {
         .unwrap_or_else(|| maxent_learner::run_dir::default_path("up", &a.env, a.seed));
     std::fs::create_dir_all(&dir)?;
     let tag = format!("up-{}", std::process::id());
-    let (replay_shm, weights) = (format!("{tag}-replay"), format!("{tag}-weights"));
-    let port = free_port()?;
-    let log = |name: &str| -> Result<Stdio> {
-        Ok(std::fs::File::create(dir.join(format!("{name}.log")))?.into())
+    if a.envs == 0 {
+        bail!("--envs must be at least 1");
+    }
+    // Fails here, before any process starts, if an actor id would not fit the spec.
+    for i in 0..a.actors {
+        maxent_actor::Exploration::new(
+            &a.explore,
+            i,
+            a.actors,
+            a.envs,
+            &mut maxent_core::rng::Rng::seed(0),
+        )
+        .map_err(|e| anyhow::anyhow!("--explore {}: {e}", a.explore))?;
+    }
+    // Ports for every server, held together so they differ, released just before the start.
+    let mut held = Vec::new();
+    let mut free = || -> Result<u16> {
+        let l = std::net::TcpListener::bind("127.0.0.1:0")?;
+        let p = l.local_addr()?.port();
+        held.push(l);
+        Ok(p)
     };
-    let mut cluster = Cluster {
-        children: Vec::new(),
-    };
+    let (port, learner_port) = (free()?, free()?);
+    let mut metrics = std::collections::BTreeMap::new();
+    metrics.insert("replay".to_string(), free()?);
+    metrics.insert("learner".to_string(), free()?);
+    for i in 0..a.actors {
+        metrics.insert(format!("actor{i}"), free()?);
+    }
+    drop(held);
     // One update (batch_size samples) per env step once learning starts, as `maxent train`.
-    let spi = sac.batch_size.to_string();
-    let replay = Command::new(&exe)
-        .args([
-            "replay",
-            "--env",
-            &a.env,
-            "--listen",
-            &format!("127.0.0.1:{port}"),
-        ])
-        .args(["--shm", &replay_shm, "--min-size", &starts.to_string()])
-        .args(["--samples-per-insert", &spi, "--data-dir"])
-        .arg(dir.join("replay"))
-        .stdout(Stdio::null())
-        .stderr(log("replay")?)
-        .spawn()?;
-    cluster.children.push(("replay".into(), replay));
+    let spec = Spec {
+        exe,
+        dir: dir.clone(),
+        env: a.env.clone(),
+        seed: a.seed,
+        port,
+        replay_shm: format!("{tag}-replay"),
+        weights: format!("{tag}-weights"),
+        min_size: starts,
+        samples_per_insert: sac.batch_size,
+        updates: steps - starts,
+        learner_port,
+        eval_every: a.eval_every,
+        actors: a.actors,
+        envs: a.envs,
+        explore: a.explore.to_string(),
+        metrics,
+    };
+    let mut kinds = vec![Kind::Replay, Kind::Learner];
+    kinds.extend((0..a.actors).map(Kind::Actor));
+    let mut cluster = Cluster {
+        procs: kinds
+            .into_iter()
+            .map(|kind| Proc {
+                kind,
+                name: match kind {
+                    Kind::Replay => "replay".into(),
+                    Kind::Learner => "learner".into(),
+                    Kind::Actor(i) => format!("actor{i}"),
+                },
+                child: None,
+                started: Instant::now(),
+                restarts: 0,
+                restart_at: Some(Instant::now()),
+            })
+            .collect(),
+    };
+    // Replay first: the others need it.
+    let p = cluster.get(Kind::Replay);
+    p.child = Some(spec.spawn(Kind::Replay, "replay")?);
+    p.restart_at = None;
+    cluster.write_pids(&spec)?;
     let mut info = ReplayClient::connect(&format!("http://127.0.0.1:{port}"))?;
-    while info.info(Duration::from_millis(300)).is_err() {
-        if t0.elapsed() > Duration::from_secs(30) {
+    wait_replay(&mut info, t0, &dir)?;
+    let mut learner_info = maxent_proto::weights_grpc::LearnerClient::connect(&format!(
+        "http://127.0.0.1:{learner_port}"
+    ))?;
+
+    let mut last = Instant::now();
+    let learner_out = loop {
+        if crate::signals::stop_requested() {
+            eprintln!("stopping…");
+            drop(info);
+            drop(learner_info);
+            cluster.stop(Duration::from_secs(6), Duration::from_secs(10));
             bail!(
-                "replay did not start; see {}",
-                dir.join("replay.log").display()
+                "interrupted; `maxent up --out {}` continues the run",
+                dir.display()
             );
         }
-        std::thread::sleep(Duration::from_millis(30));
-    }
-    let updates = steps - starts;
-    let mut learner = Command::new(&exe)
-        .args([
-            "learner",
-            "--replay",
-            &format!("shm://{replay_shm}"),
-            "--weights",
-            &weights,
-        ])
-        .args(["--env", &a.env, "--updates", &updates.to_string(), "--json"])
-        .args(["--seed", &a.seed.to_string(), "--out"])
-        .arg(dir.join("learner"))
-        .stdout(Stdio::piped())
-        .stderr(log("learner")?)
-        .spawn()?;
-    let actor_cmd = |i: usize| -> Result<Child> {
-        Ok(Command::new(&exe)
-            .args([
-                "actor",
-                "--replay",
-                &format!("shm://{replay_shm}"),
-                "--weights",
-                &weights,
-            ])
-            .args([
-                "--env",
-                &a.env,
-                "--actor-id",
-                &i.to_string(),
-                "--seed",
-                &a.seed.to_string(),
-            ])
-            .args(["--ship-every", "1"])
-            .stdout(Stdio::null())
-            .stderr(log(&format!("actor{i}"))?)
-            .spawn()?)
-    };
-    for i in 0..a.actors {
-        cluster.children.push((format!("actor{i}"), actor_cmd(i)?));
-    }
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let rt = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build();
-            if let Ok(rt) = rt {
-                rt.block_on(async {
-                    let _ = tokio::signal::ctrl_c().await;
-                });
-                stop.store(true, Ordering::Relaxed);
+        let mut finished: Option<(Child, ExitStatus)> = None;
+        let mut started = false;
+        for p in &mut cluster.procs {
+            let exited = match p.child.as_mut() {
+                Some(c) => c.try_wait()?,
+                None => None,
+            };
+            if let Some(status) = exited {
+                if p.kind == Kind::Learner && status.success() {
+                    finished = Some((p.child.take().unwrap(), status));
+                    break;
+                }
+                p.child = None; // reaped by try_wait
+                if p.restarts >= a.max_restarts {
+                    bail!(
+                        "{} died ({status}) after {} restarts; see {}",
+                        p.name,
+                        p.restarts,
+                        dir.join(format!("{}.log", p.name)).display()
+                    );
+                }
+                // A process that ran a while is restarted quickly; one that keeps dying
+                // waits longer each time.
+                let quick = p.started.elapsed() < Duration::from_secs(30);
+                let delay = if quick {
+                    backoff(p.restarts)
+                } else {
+                    backoff(0)
+                };
+                eprintln!(
+                    "{} exited ({status}); restarting in {:.1} s",
+                    p.name,
+                    delay.as_secs_f64()
+                );
+                p.restart_at = Some(Instant::now() + delay);
+                p.restarts += 1;
             }
-        });
-    }
-    let mut restarts = 0u64;
-    let mut last = Instant::now();
-    let status = loop {
-        if stop.load(Ordering::Relaxed) {
-            let _ = learner.kill();
-            bail!("interrupted; partial results in {}", dir.display());
-        }
-        if let Some(s) = learner.try_wait()? {
-            break s;
-        }
-        // Supervise the actors: restart one that died.
-        for (i, (name, c)) in cluster.children.iter_mut().enumerate().skip(1) {
-            if let Some(s) = c.try_wait()? {
-                tracing::warn!(%name, %s, "actor exited; restarting");
-                *c = actor_cmd(i - 1)?;
-                restarts += 1;
+            if p.child.is_none() && p.restart_at.is_some_and(|t| Instant::now() >= t) {
+                p.child = Some(spec.spawn(p.kind, &p.name)?);
+                p.started = Instant::now();
+                p.restart_at = None;
+                started = true;
             }
+        }
+        if started {
+            cluster.write_pids(&spec)?;
+        }
+        if let Some(f) = finished {
+            break f;
         }
         if last.elapsed() >= Duration::from_secs(2) {
             last = Instant::now();
-            if let Ok(i) = info.info(Duration::from_secs(1)) {
-                let t = &i.tables[0];
-                eprintln!(
-                    "[{:>6.1}s] env steps {}/{} | updates {}/{} | actors {} (restarts {restarts})",
-                    t0.elapsed().as_secs_f64(),
-                    t.inserted,
-                    steps,
-                    t.sampled / sac.batch_size as u64,
-                    updates,
-                    a.actors
-                );
-            }
+            let restarts: u32 = cluster.procs.iter().map(|p| p.restarts).sum();
+            let env_steps = match info.info(Duration::from_millis(500)) {
+                Ok(i) => format!("{}/{steps}", i.tables[0].inserted),
+                Err(_) => "? (replay unreachable)".into(),
+            };
+            let learner = match learner_info.info(Duration::from_millis(500)) {
+                Ok(l) => format!(
+                    "updates {}/{} ({:.0}/s) | policy lag {:.0} | eval {} | {}",
+                    l.updates,
+                    spec.updates,
+                    l.updates_per_s,
+                    l.policy_lag_mean,
+                    l.last_eval_return.map_or("-".into(), |r| format!("{r:.1}")),
+                    l.state
+                ),
+                Err(_) => "learner unreachable".into(),
+            };
+            eprintln!(
+                "[{:>6.1}s] env steps {env_steps} | {learner} | actors {} | restarts {restarts}",
+                t0.elapsed().as_secs_f64(),
+                a.actors
+            );
         }
         std::thread::sleep(Duration::from_millis(100));
     };
+    let (mut learner, _) = learner_out;
     let mut out = String::new();
     if let Some(mut o) = learner.stdout.take() {
         use std::io::Read;
         o.read_to_string(&mut out)?;
     }
-    if !status.success() {
-        bail!(
-            "learner failed ({status}); see {}",
-            dir.join("learner.log").display()
-        );
-    }
     let inserted = info.info(Duration::from_secs(2))?.tables[0].inserted;
-    drop(cluster);
+    let restarts: Vec<(String, u32)> = cluster
+        .procs
+        .iter()
+        .map(|p| (p.name.clone(), p.restarts))
+        .collect();
+    // Our own connections would hold replay's graceful drain open.
+    drop(info);
+    drop(learner_info);
+    // The run is over: what the actors still hold is not needed.
+    cluster.stop(Duration::from_secs(1), Duration::from_secs(10));
+    // The learner's curve is the run's.
+    let _ = std::fs::copy(
+        dir.join("learner").join("learning_curve.png"),
+        dir.join("learning_curve.png"),
+    );
     let learner: serde_json::Value =
         serde_json::from_str(out.lines().last().unwrap_or("{}")).context("learner summary")?;
+    let actor_restarts: u32 = restarts
+        .iter()
+        .filter(|(n, _)| n.starts_with("actor"))
+        .map(|(_, r)| r)
+        .sum();
+    let by_name = |n: &str| restarts.iter().find(|(m, _)| m == n).map_or(0, |r| r.1);
     let summary = serde_json::json!({
         "env": a.env, "steps": inserted, "seed": a.seed,
         "eval_return_mean": learner["eval_return_mean"], "eval_return_std": learner["eval_return_std"],
         "updates_per_s": learner["updates_per_s"], "wall_s": t0.elapsed().as_secs_f64(),
-        "updates": learner["updates"], "actors": a.actors, "actor_restarts": restarts,
+        "updates": learner["updates"], "actors": a.actors, "actor_restarts": actor_restarts,
+        "learner_restarts": by_name("learner"), "replay_restarts": by_name("replay"),
         "run_dir": dir.display().to_string(),
     });
     if a.json {

@@ -117,6 +117,9 @@ pub async fn serve_metrics(replay: Arc<Replay>, addr: SocketAddr) -> std::io::Re
     }
 }
 
+/// How long a stopping server waits for gRPC connections to close by themselves.
+const DRAIN_LIMIT: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// Runs every server of the process until `shutdown` completes, then snapshots and closes.
 pub async fn run(
     replay: Arc<Replay>,
@@ -177,14 +180,25 @@ pub async fn run(
         tonic::transport::server::TcpIncoming::bind(opts.listen)?.with_nodelay(Some(true));
     tracing::info!(addr = %incoming.local_addr()?, "replay gRPC listening");
     let r = replay.clone();
-    tonic::transport::Server::builder()
+    let (draining_tx, draining_rx) = tokio::sync::oneshot::channel::<()>();
+    let serve = tonic::transport::Server::builder()
         .add_service(grpc)
         .serve_with_incoming_shutdown(incoming, async move {
             shutdown.await;
             // Blocked calls return UNAVAILABLE so the server can drain.
             r.close();
-        })
-        .await?;
+            let _ = draining_tx.send(());
+        });
+    tokio::pin!(serve);
+    // An idle client connection can hold a graceful drain open for good: give it a bound, so
+    // the final snapshot below always happens.
+    tokio::select! {
+        res = &mut serve => res?,
+        _ = async {
+            let _ = draining_rx.await;
+            tokio::time::sleep(DRAIN_LIMIT).await;
+        } => tracing::warn!("gRPC connections did not drain in {DRAIN_LIMIT:?}; closing them"),
+    }
     let _ = stop_tx.send(true);
     for t in tasks {
         t.abort();
