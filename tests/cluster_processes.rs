@@ -1,6 +1,9 @@
-//! Replay, learner and two actors as separate processes on shared memory: the learner's weight
-//! broadcasts reach the actors (their transitions carry policy versions > 0), and the replay's
-//! samples-per-insert limiter holds updates per env step at 1, however the actors are scheduled.
+//! Replay, learner and two actors as separate processes: the learner's weight broadcasts reach
+//! both actors — one over shared memory, one over the learner's gRPC stream — (their
+//! transitions carry policy versions > 0), and the replay's samples-per-insert limiter holds
+//! updates per env step at 1, however the actors are scheduled. `maxent up` end to end,
+//! `maxent status` against it, a Ctrl-C that stops every process and a rerun that continues;
+//! and `maxent bench cluster` at its smallest.
 
 mod common;
 
@@ -56,6 +59,7 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
     common::wait_replay(&url);
     let mut c = ReplayClient::connect(&url).unwrap();
     let updates = 1200u64;
+    let learner_port = common::free_port();
     let learner = common::maxent()
         .args([
             "learner",
@@ -65,6 +69,7 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
             &weights_name,
             "--json",
         ])
+        .args(["--listen", &format!("127.0.0.1:{learner_port}")])
         .args([
             "--updates",
             &updates.to_string(),
@@ -79,10 +84,11 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    for i in 0..2 {
+    let grpc_weights = format!("http://127.0.0.1:{learner_port}");
+    for (i, weights) in [&weights_name, &grpc_weights].into_iter().enumerate() {
         procs.0.push(
             common::maxent()
-                .args(["actor", "--replay", &replay_url, "--weights", &weights_name])
+                .args(["actor", "--replay", &replay_url, "--weights", weights])
                 .args(["--actor-id", &i.to_string(), "--ship-every", "1"])
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
@@ -110,13 +116,17 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
         "updates per env step {per_step} ({t:?})"
     );
     let s = c.sample("replay", 1024, Duration::from_secs(2)).unwrap();
-    let newest = s.batch.policy_version.iter().max().copied().unwrap_or(0);
-    assert!(
-        newest > 0,
-        "no transition was collected with broadcast weights"
-    );
-    let actors: std::collections::HashSet<u32> = s.batch.actor_id.iter().copied().collect();
-    assert_eq!(actors.len(), 2, "both actors contributed");
+    for actor in 0..2u32 {
+        let newest = (0..s.batch.len())
+            .filter(|&k| s.batch.actor_id[k] == actor)
+            .map(|k| s.batch.policy_version[k])
+            .max();
+        assert!(
+            newest.is_some_and(|v| v > 0),
+            "actor {actor} (weights over {}) collected nothing with broadcast weights: {newest:?}",
+            ["shm", "gRPC"][actor as usize]
+        );
+    }
 }
 
 /// `maxent up` starts the processes, trains to the step budget and ends with the same summary
@@ -164,4 +174,161 @@ fn up_runs_a_short_cluster_and_summarises() {
         "{}",
         common::stderr(&o)
     );
+}
+
+/// `maxent status` against a running `up`; Ctrl-C (SIGINT to `up`) stops every process and
+/// keeps the run; `up` again with the same `--out` continues it (the learner resumes).
+#[test]
+fn up_reports_status_stops_on_ctrl_c_and_continues() {
+    let dir = common::TempDir::new("up-ctrl-c");
+    let out = dir.path().join("run");
+    let args = |steps: &str| -> Vec<String> {
+        ["up", "--actors", "2", "--steps", steps, "--json", "--out"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain([out.display().to_string()])
+            .collect()
+    };
+    let mut up = common::maxent()
+        .args(args("100000"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let _guard = Procs(Vec::new());
+    // Wait until the learner has checkpointed once (1000 updates).
+    let t0 = std::time::Instant::now();
+    while !out.join("learner").join("checkpoint.safetensors").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(120), "no checkpoint");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let procs: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("procs.json")).unwrap()).unwrap();
+    let o = common::run(
+        &[
+            "status",
+            "--replay",
+            procs["replay"].as_str().unwrap(),
+            "--learner",
+            procs["learner"].as_str().unwrap(),
+            "--json",
+        ],
+        "",
+    );
+    assert!(o.status.success(), "status: {}", common::stderr(&o));
+    let st = common::stdout_lines(&o).pop().unwrap();
+    assert_eq!(st["replay"]["ok"], true, "{st}");
+    assert_eq!(st["learner"]["ok"], true, "{st}");
+    assert!(
+        st["learner"]["info"]["policy_version"].as_u64().unwrap() >= 1000,
+        "{st}"
+    );
+
+    let pids: Vec<u32> = procs["pids"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|p| p.as_u64().unwrap() as u32)
+        .collect();
+    assert_eq!(pids.len(), 4);
+    let ok = std::process::Command::new("kill")
+        .args(["-INT", &up.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let t0 = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = up.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > Duration::from_secs(60) {
+            let _ = up.kill();
+            panic!("up did not stop within 60 s of SIGINT");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut up.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(!status.success());
+    assert!(err.contains("interrupted"), "{err}");
+    for pid in pids {
+        assert!(
+            !std::path::Path::new(&format!("/proc/{pid}")).exists()
+                || std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                    .is_ok_and(|s| s.contains(") Z ")),
+            "process {pid} still runs after up stopped"
+        );
+    }
+    // The learner stopped on SIGTERM with a checkpoint, replay with a snapshot.
+    let records = std::fs::read_to_string(out.join("learner").join("metrics.jsonl")).unwrap();
+    let logged: u64 = records
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|r| r["updates"].as_u64())
+        .max()
+        .unwrap();
+
+    // Continue to a budget just past where it stopped.
+    let inserted_before = logged + 100;
+    let steps = (inserted_before + 300).to_string();
+    let o = common::run(
+        &args(&steps).iter().map(String::as_str).collect::<Vec<_>>(),
+        "",
+    );
+    assert!(o.status.success(), "rerun: {}", common::stderr(&o));
+    let s = common::stdout_lines(&o).pop().unwrap();
+    let records = std::fs::read_to_string(out.join("learner").join("metrics.jsonl")).unwrap();
+    let resume = records
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|r| r["kind"] == "resume")
+        .expect("the rerun's learner resumed");
+    // SIGTERM made the learner checkpoint where it was: nothing lost.
+    assert!(
+        resume["updates"].as_u64().unwrap() >= logged,
+        "resumed at {resume} but had logged {logged} updates"
+    );
+    assert_eq!(
+        s["updates"].as_u64().unwrap(),
+        inserted_before + 300 - 100,
+        "{s}"
+    );
+}
+
+/// The cluster benchmark at its smallest: one actor, a short window, a few versions.
+#[test]
+fn bench_cluster_runs_and_reports() {
+    let o = common::run(
+        &[
+            "bench",
+            "cluster",
+            "--json",
+            "--actors",
+            "1",
+            "--window",
+            "0.5",
+            "--versions",
+            "5",
+        ],
+        "",
+    );
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let lines = common::stdout_lines(&o);
+    let collect = lines
+        .iter()
+        .find(|l| l["bench"] == "cluster_collect")
+        .unwrap();
+    assert!(
+        collect["env_steps_per_s"].as_f64().unwrap() > 0.0,
+        "{collect}"
+    );
+    for t in ["shm", "grpc"] {
+        let b = lines
+            .iter()
+            .find(|l| l["bench"] == "weight_broadcast" && l["transport"] == t)
+            .unwrap();
+        assert!(b["applied_by_all"].as_u64().unwrap() >= 1, "{b}");
+        assert!(b["all_p50_ms"].as_f64().unwrap() >= 0.0, "{b}");
+    }
 }

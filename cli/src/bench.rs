@@ -20,6 +20,9 @@ pub enum BenchCmd {
     Sac(SacBenchArgs),
     /// Replay service insert/sample throughput and latency over shm and gRPC, and snapshot time.
     Replay(crate::bench_replay::ReplayBenchArgs),
+    /// Cluster plumbing with real processes: env steps/s collected by 1, 2, 4, 8 actors and
+    /// weight broadcast latency to every actor over shm and gRPC.
+    Cluster(crate::bench_cluster::ClusterBenchArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -48,6 +51,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Sac(a) => bench_sac(a),
         BenchCmd::Replay(a) => crate::bench_replay::run(a),
+        BenchCmd::Cluster(a) => crate::bench_cluster::run(a),
     }
 }
 

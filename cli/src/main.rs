@@ -3,6 +3,7 @@
 mod actor_cmd;
 mod bandit;
 mod bench;
+mod bench_cluster;
 mod bench_replay;
 mod curve;
 mod env_cmd;
