@@ -26,7 +26,9 @@ impl LearningCurve {
 
     /// Writes the curve to `path` as a PNG titled with the env id.
     pub fn write(&self, path: &Path, env: &str) -> Result<()> {
-        let series = [
+        // A series with no points (the cluster's learner sees no training episodes) is left
+        // out of the legend.
+        let series: Vec<crate::plot::Series> = [
             crate::plot::Series {
                 label: "episode return (mean of last 10)".into(),
                 points: self.train.clone(),
@@ -35,7 +37,10 @@ impl LearningCurve {
                 label: "deterministic eval return".into(),
                 points: self.eval.clone(),
             },
-        ];
+        ]
+        .into_iter()
+        .filter(|s| !s.points.is_empty())
+        .collect();
         crate::plot::line_plot(
             path,
             &format!("SAC on {env}"),
