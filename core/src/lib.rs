@@ -4,8 +4,10 @@
 //! networks and the SAC update, exploration strategies and bandits.
 
 pub mod batch;
+pub mod demos;
 pub mod env;
 pub mod explore;
+pub mod irl;
 pub mod nn;
 pub mod rng;
 pub mod sac;

@@ -143,3 +143,29 @@ impl TabularMdp {
         Self::new(n_states, n_actions, p, p0)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gridworld_moves_and_slips() {
+        let g = TabularMdp::gridworld(3, 0.2).unwrap();
+        assert_eq!((g.n_states, g.n_actions), (9, 5));
+        // From the centre (4), "up" reaches 1 with 1 − 0.2 + 0.2/5.
+        assert!((g.next_dist(4, 0)[1] - 0.84).abs() < 1e-12);
+        assert!((g.next_dist(4, 0)[7] - 0.04).abs() < 1e-12);
+        // From the corner (0), "up" and "left" bump into walls: stay.
+        assert!((g.next_dist(0, 0)[0] - (0.8 + 3.0 * 0.04)).abs() < 1e-12);
+        assert!(TabularMdp::gridworld(3, 0.0).unwrap().is_deterministic());
+        assert!(!g.is_deterministic());
+    }
+
+    #[test]
+    fn random_mdps_are_valid() {
+        let mut rng = Rng::seed(1);
+        let m = TabularMdp::random(7, 3, 2, &mut rng).unwrap();
+        assert!(TabularMdp::new(7, 3, m.transitions.clone(), m.initial.clone()).is_ok());
+        assert!(TabularMdp::new(7, 3, vec![0.0; 7 * 3 * 7], m.initial).is_err());
+    }
+}

@@ -198,7 +198,7 @@ pub fn soft_value_iteration(
                                 .filter(|(p, _)| **p > 0.0)
                                 .map(|(p, v)| p.ln() + cfg.gamma * v / alpha),
                         );
-                        // α log Σ P exp(γV/α), written as γ·(...) for the causal comparison.
+                        // α log Σ_{s'} P(s'|s,a) exp(γ V_{t+1}(s')/α), already discounted.
                         alpha * logsumexp(&terms)
                     }
                 };
@@ -333,5 +333,35 @@ pub fn occupancy(mdp: &TabularMdp, policy: &Policy, gamma: f64) -> Occupancy {
 
 /// `J = Σ_{s,a} D(s,a) r(s,a) = E[Σ_t γ^t r(s_t,a_t)]`, exactly.
 pub fn expected_return(occ: &Occupancy, reward: &[f64]) -> f64 {
-    occ.state_action.iter().zip(reward).map(|(d, r)| d * r).sum()
+    occ.state_action
+        .iter()
+        .zip(reward)
+        .map(|(d, r)| d * r)
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_step_soft_vi_is_a_softmax() {
+        // One state, two actions, H = 1: at the last step π = softmax(r/α), V = α logsumexp(r/α).
+        let mdp = TabularMdp::new(1, 2, vec![1.0, 1.0], vec![1.0]).unwrap();
+        let cfg = SoftConfig {
+            horizon: 1,
+            gamma: 1.0,
+            temperature: 0.5,
+        };
+        let sol = soft_value_iteration(&mdp, &[1.0, 0.0], &cfg, Backward::Causal).unwrap();
+        let p1 = 1.0 / (1.0 + (-2.0f64).exp());
+        assert!((sol.policy.row(1, 0)[0] - p1).abs() < 1e-12);
+        let v1 = 0.5 * ((2.0f64).exp() + 1.0).ln();
+        assert!((sol.v[1] - v1).abs() < 1e-12);
+        assert!(
+            (sol.v[0] - 0.5 * ((2.0 * (1.0 + v1)).exp() + (2.0 * v1).exp()).ln()).abs() < 1e-12
+        );
+        let occ = occupancy(&mdp, &sol.policy, 1.0);
+        assert!((occ.state[0] - 2.0).abs() < 1e-12);
+    }
 }
