@@ -1,4 +1,5 @@
-//! Compiles `proto/*.proto` with the protoc that `protoc-bin-vendored` ships, unless `PROTOC` is set.
+//! Compiles `proto/*.proto` with the protoc that `protoc-bin-vendored` ships, unless `PROTOC` is set,
+//! and writes the file descriptor set that server reflection serves (`OUT_DIR/maxent_v1.bin`).
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("cargo:rerun-if-env-changed=PROTOC");
     println!("cargo:rerun-if-changed=proto");
@@ -7,7 +8,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // SAFETY: build scripts are single-threaded at this point.
         std::env::set_var("PROTOC", protoc);
     }
+    let out_dir = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
     tonic_prost_build::configure()
+        .file_descriptor_set_path(out_dir.join("maxent_v1.bin"))
         // Weights go to every subscriber: `Bytes` shares one buffer instead of copying it.
         .bytes(".maxent.v1.PolicyWeights.safetensors")
         .compile_protos(

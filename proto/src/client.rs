@@ -1,14 +1,22 @@
 //! `ReplayClient`: one blocking client for the replay service over either transport, chosen by
 //! URL — `shm://NAME` (iceoryx2, same host) or `http://HOST:PORT` (gRPC). Every call takes a
 //! timeout and returns an error when it passes; nothing waits forever on a dead server.
+//!
+//! Security (gRPC only; shm is same-host and unauthenticated, see `serving`):
+//! `ReplayClient::connect(url)` reads `MAXENT_AUTH_TOKEN` (bearer token sent on every call) and
+//! `MAXENT_TLS_CA` (CA file for `https://`) from the environment when they are set, so a
+//! secured cluster needs no code change; `ReplayClient::connect_with(url, &ClientSecurity)`
+//! takes them explicitly and ignores the environment.
 
 use crate::convert::{from_wire, to_wire};
+use crate::serving::{BearerToken, ClientSecurity};
 use crate::shm::{ShmClient, ShmOptions};
 use crate::v1::replay_service_client::ReplayServiceClient;
 use crate::v1::{shm_request, shm_response, *};
 use maxent_core::batch::Batch;
 use prost::Message;
 use std::time::{Duration, Instant};
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
 /// Why a call failed.
@@ -24,6 +32,9 @@ pub enum ClientError {
     BadUrl(String),
     #[error("malformed response: {0}")]
     BadResponse(String),
+    /// The client's TLS or token settings are unusable (unreadable CA file, bad token).
+    #[error("client security settings: {0}")]
+    Security(String),
 }
 
 impl ClientError {
@@ -34,6 +45,7 @@ impl ClientError {
             ClientError::Unavailable { .. } => tonic::Code::Unavailable,
             ClientError::BadUrl(_) => tonic::Code::InvalidArgument,
             ClientError::BadResponse(_) => tonic::Code::Internal,
+            ClientError::Security(_) => tonic::Code::InvalidArgument,
         }
     }
 }
@@ -83,7 +95,7 @@ struct InsertStream {
 
 struct GrpcTransport {
     rt: tokio::runtime::Runtime,
-    client: ReplayServiceClient<Channel>,
+    client: ReplayServiceClient<InterceptedService<Channel, BearerToken>>,
     insert: Option<InsertStream>,
 }
 
@@ -101,8 +113,15 @@ pub struct ReplayClient {
 
 impl ReplayClient {
     /// A client for `url`. Connecting is lazy: this succeeds while the service is down, and
-    /// calls fail with `Unavailable` until it is up.
+    /// calls fail with `Unavailable` until it is up. Token and CA come from the environment
+    /// (`MAXENT_AUTH_TOKEN`, `MAXENT_TLS_CA`) when set.
     pub fn connect(url: &str) -> Result<Self, ClientError> {
+        Self::connect_with(url, &ClientSecurity::from_env())
+    }
+
+    /// As [`ReplayClient::connect`], with the token and TLS settings given (the environment is
+    /// not read). `https://` URLs trust `sec.ca_cert`, else the host's CA store.
+    pub fn connect_with(url: &str, sec: &ClientSecurity) -> Result<Self, ClientError> {
         let transport = if let Some(name) = url.strip_prefix("shm://") {
             let c =
                 ShmClient::connect(name, shm_options()).map_err(|e| ClientError::Unavailable {
@@ -118,15 +137,21 @@ impl ReplayClient {
                     url: url.into(),
                     reason: e.to_string(),
                 })?;
-            let endpoint = Channel::from_shared(url.to_string())
-                .map_err(|_| ClientError::BadUrl(url.into()))?
+            if Channel::from_shared(url.to_string()).is_err() {
+                return Err(ClientError::BadUrl(url.into()));
+            }
+            let endpoint = crate::serving::endpoint(url, sec)
+                .map_err(|e| ClientError::Security(e.to_string()))?
                 .connect_timeout(Duration::from_secs(2))
                 .tcp_nodelay(true);
             let channel = {
                 let _g = rt.enter();
                 endpoint.connect_lazy()
             };
-            let client = ReplayServiceClient::new(channel)
+            let bearer = sec
+                .interceptor()
+                .map_err(|e| ClientError::Security(e.to_string()))?;
+            let client = ReplayServiceClient::with_interceptor(channel, bearer)
                 .max_decoding_message_size(256 << 20)
                 .max_encoding_message_size(256 << 20);
             Transport::Grpc(Box::new(GrpcTransport {

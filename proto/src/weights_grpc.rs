@@ -2,7 +2,8 @@
 //! containers: [`GrpcWeightSubscriber`] follows `PolicyService.StreamWeights` and hands out
 //! the newest policy weights, with the same contract as the shared-memory
 //! [`crate::weights::WeightSubscriber`]; [`LearnerClient`] asks `LearnerService.Info` and
-//! `PolicyService.GetSpec`. Both are blocking and run their own tokio runtime.
+//! `PolicyService.GetSpec`; [`PolicyClient`] asks `PolicyService.Act` for actions. All are
+//! blocking and run their own tokio runtime.
 //!
 //! # Ordering and restarts
 //!
@@ -22,8 +23,8 @@
 use crate::v1::learner_service_client::LearnerServiceClient;
 use crate::v1::policy_service_client::PolicyServiceClient;
 use crate::v1::{
-    space, BoxSpace, DiscreteSpace, GetSpecRequest, LearnerInfo, LearnerInfoRequest, PolicySpec,
-    StreamWeightsRequest,
+    space, ActRequest, ActResponse, BoxSpace, DiscreteSpace, GetSpecRequest, LearnerInfo,
+    LearnerInfoRequest, PolicySpec, StreamWeightsRequest,
 };
 use maxent_core::space::Space;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -504,6 +505,83 @@ impl LearnerClient {
             timeout,
             client.info(request(LearnerInfoRequest {}, timeout)),
         ))
+    }
+
+    /// The policy's environment, spaces and current version.
+    pub fn spec(&mut self, timeout: Duration) -> Result<PolicySpec, GrpcError> {
+        let url = &self.url;
+        let client = &mut self.policy;
+        self.rt.block_on(unary(
+            url,
+            timeout,
+            client.get_spec(request(GetSpecRequest {}, timeout)),
+        ))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Policy client
+// ---------------------------------------------------------------------------------------------
+
+/// A blocking client of `PolicyService`'s unary calls (`Act`, `GetSpec`), for clients that ask
+/// a learner or `maxent serve` for actions. One connection, its own tokio runtime.
+pub struct PolicyClient {
+    url: String,
+    rt: tokio::runtime::Runtime,
+    policy: PolicyServiceClient<Channel>,
+}
+
+impl std::fmt::Debug for PolicyClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PolicyClient")
+            .field("url", &self.url)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PolicyClient {
+    /// A client for the policy server at `url` (`http://HOST:PORT`). Connecting is lazy: this
+    /// succeeds while the server is down, and calls fail with `Unavailable` until it is up.
+    pub fn connect(url: &str) -> Result<Self, GrpcError> {
+        let ep = endpoint(url)?;
+        let rt = runtime(url)?;
+        let channel = {
+            let _g = rt.enter();
+            ep.connect_lazy()
+        };
+        Ok(Self {
+            url: url.to_string(),
+            rt,
+            policy: PolicyServiceClient::new(channel)
+                .max_decoding_message_size(MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(MAX_MESSAGE_BYTES),
+        })
+    }
+
+    /// The server's URL.
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
+    /// Actions for `batch_size` observation rows `observations` (row-major): the policy's mode
+    /// when `deterministic`, else a sample. A bad request is a [`GrpcError::Status`] with code
+    /// `InvalidArgument` and the server's message.
+    pub fn act(
+        &mut self,
+        observations: &[f32],
+        batch_size: u32,
+        deterministic: bool,
+        timeout: Duration,
+    ) -> Result<ActResponse, GrpcError> {
+        let req = ActRequest {
+            observations: observations.to_vec(),
+            batch_size,
+            deterministic,
+        };
+        let url = &self.url;
+        let client = &mut self.policy;
+        self.rt
+            .block_on(unary(url, timeout, client.act(request(req, timeout))))
     }
 
     /// The policy's environment, spaces and current version.

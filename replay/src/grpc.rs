@@ -1,11 +1,20 @@
 //! The gRPC face of the replay service (`maxent.v1.ReplayService`): each RPC converts and checks
 //! its input, runs the blocking [`Replay`] operation on tokio's blocking pool, and maps errors
 //! to statuses that say what was wrong.
+//!
+//! Auth: when the server has a bearer token ([`Security`]), every RPC except `Info` needs it
+//! (`UNAUTHENTICATED` otherwise, with a message saying what was missing or wrong). `Insert`,
+//! `UpdatePriorities`, `Checkpoint` and `SetLimits` change state plainly; `Sample` and
+//! `SampleStream` do too — each sample advances the rate limiter's samples-per-insert count,
+//! so an anonymous sampler could stall the learner or unblock inserters, and it reads the
+//! stored data. `Info` only reads counters and stays open, like health and reflection, so
+//! `maxent status` and probes work without credentials. The shm transport has no auth.
 
 use crate::error::{effective_timeout, ReplayError};
 use crate::limiter::RateLimiterConfig;
 use crate::service::{Replay, Sampled};
 use maxent_proto::convert::{f32_to_bytes, from_wire, to_wire};
+use maxent_proto::serving::Security;
 use maxent_proto::v1::replay_service_server::ReplayService;
 use maxent_proto::v1::*;
 use std::pin::Pin;
@@ -24,14 +33,28 @@ pub const MAX_INFLIGHT_INSERTS: usize = 256;
 pub struct ReplayGrpc {
     replay: Arc<Replay>,
     inflight: Arc<tokio::sync::Semaphore>,
+    security: Arc<Security>,
 }
 
 impl ReplayGrpc {
+    /// An open service (no token).
     pub fn new(replay: Arc<Replay>) -> Self {
         Self {
             replay,
             inflight: Arc::new(tokio::sync::Semaphore::new(MAX_INFLIGHT_INSERTS)),
+            security: Arc::new(Security::default()),
         }
+    }
+
+    /// Requiring `sec.token` (when set) on every RPC but `Info`.
+    pub fn with_security(mut self, sec: Security) -> Self {
+        self.security = Arc::new(sec);
+        self
+    }
+
+    #[allow(clippy::result_large_err)]
+    fn authorize<T>(&self, req: &Request<T>) -> Result<(), Status> {
+        self.security.check(req)
     }
 }
 
@@ -140,6 +163,7 @@ impl ReplayService for ReplayGrpc {
         &self,
         req: Request<Streaming<InsertRequest>>,
     ) -> Result<Response<Self::InsertStream>, Status> {
+        self.authorize(&req)?;
         let grpc = grpc_timeout(&req);
         let mut input = req.into_inner();
         let replay = self.replay.clone();
@@ -182,6 +206,7 @@ impl ReplayService for ReplayGrpc {
         &self,
         req: Request<SampleRequest>,
     ) -> Result<Response<SampleResponse>, Status> {
+        self.authorize(&req)?;
         let timeout = effective_timeout(req.get_ref().timeout_ms, grpc_timeout(&req));
         let r = req.into_inner();
         let replay = self.replay.clone();
@@ -193,6 +218,7 @@ impl ReplayService for ReplayGrpc {
         &self,
         req: Request<SampleStreamRequest>,
     ) -> Result<Response<Self::SampleStreamStream>, Status> {
+        self.authorize(&req)?;
         let r = req.into_inner();
         if r.batch_size == 0 {
             return Err(Status::invalid_argument("batch_size must be at least 1"));
@@ -238,6 +264,7 @@ impl ReplayService for ReplayGrpc {
         &self,
         req: Request<UpdatePrioritiesRequest>,
     ) -> Result<Response<UpdatePrioritiesResponse>, Status> {
+        self.authorize(&req)?;
         let r = req.into_inner();
         let replay = self.replay.clone();
         let updated =
@@ -253,8 +280,9 @@ impl ReplayService for ReplayGrpc {
 
     async fn checkpoint(
         &self,
-        _req: Request<CheckpointRequest>,
+        req: Request<CheckpointRequest>,
     ) -> Result<Response<CheckpointResponse>, Status> {
+        self.authorize(&req)?;
         let replay = self.replay.clone();
         let done = blocking(move || replay.checkpoint(true)).await?;
         let (covered_seq, path) = done.unwrap_or_default();
@@ -268,6 +296,7 @@ impl ReplayService for ReplayGrpc {
         &self,
         req: Request<SetLimitsRequest>,
     ) -> Result<Response<SetLimitsResponse>, Status> {
+        self.authorize(&req)?;
         let r = req.into_inner();
         let cfg = limits_from(&r)?;
         let replay = self.replay.clone();

@@ -1,9 +1,15 @@
 //! Runs the replay service as a process: the gRPC server, the shared-memory server, a
 //! Prometheus metrics endpoint, periodic snapshots and log syncs, and a clean shutdown that
 //! writes a last snapshot.
+//!
+//! Next to `maxent.v1.ReplayService` the gRPC port serves the standard health service
+//! (`grpc.health.v1.Health`: `""` and `maxent.v1.ReplayService` SERVING, NOT_SERVING once
+//! shutdown starts) and server reflection (v1 and v1alpha), so grpcurl and probes can list and
+//! call it. [`run_with_security`] adds a bearer token (see `grpc`) and TLS; [`run`] is open.
 
 use crate::grpc::ReplayGrpc;
 use crate::service::Replay;
+use maxent_proto::serving::{self, Security, ServingStatus};
 use maxent_proto::v1::replay_service_server::ReplayServiceServer;
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -120,12 +126,32 @@ pub async fn serve_metrics(replay: Arc<Replay>, addr: SocketAddr) -> std::io::Re
 /// How long a stopping server waits for gRPC connections to close by themselves.
 const DRAIN_LIMIT: std::time::Duration = std::time::Duration::from_secs(2);
 
+/// The gRPC service name health reports for.
+pub const SERVICE_NAME: &str = "maxent.v1.ReplayService";
+
 /// Runs every server of the process until `shutdown` completes, then snapshots and closes.
+/// No token, plain TCP: [`run_with_security`] with `Security::default()`.
 pub async fn run(
     replay: Arc<Replay>,
     opts: ServerOptions,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow_like::Result<()> {
+    run_with_security(replay, opts, Security::default(), shutdown).await
+}
+
+/// As [`run`], with the gRPC port secured by `sec`: TLS when `sec.tls` is set, and
+/// `sec.token` required by every replay RPC but `Info` when set. The shm server is unchanged
+/// (same host only; no auth).
+pub async fn run_with_security(
+    replay: Arc<Replay>,
+    opts: ServerOptions,
+    sec: Security,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow_like::Result<()> {
+    // Settings first: a bad certificate fails the start, before anything is spawned.
+    let mut builder = serving::builder(&sec)?;
+    serving::warn_if_exposed(opts.listen, &sec);
+    let tls = sec.tls.is_some();
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let mut tasks = Vec::new();
     if let Some(addr) = opts.metrics {
@@ -172,19 +198,28 @@ pub async fn run(
         Some(name) => Some(crate::shm_server::spawn(replay.clone(), name)?),
         None => None,
     };
-    let grpc = ReplayServiceServer::new(ReplayGrpc::new(replay.clone()))
+    let grpc = ReplayServiceServer::new(ReplayGrpc::new(replay.clone()).with_security(sec))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     // TCP_NODELAY: without it, small acks wait for delayed ACKs (~40 ms per call on Linux).
     let incoming =
         tonic::transport::server::TcpIncoming::bind(opts.listen)?.with_nodelay(Some(true));
-    tracing::info!(addr = %incoming.local_addr()?, "replay gRPC listening");
+    tracing::info!(addr = %incoming.local_addr()?, tls, "replay gRPC listening");
+    let (health_reporter, health) = serving::health(&[SERVICE_NAME]).await;
     let r = replay.clone();
     let (draining_tx, draining_rx) = tokio::sync::oneshot::channel::<()>();
-    let serve = tonic::transport::Server::builder()
+    let serve = builder
+        .add_service(health)
+        .add_service(serving::reflection())
+        .add_service(serving::reflection_v1alpha())
         .add_service(grpc)
         .serve_with_incoming_shutdown(incoming, async move {
             shutdown.await;
+            for name in ["", SERVICE_NAME] {
+                health_reporter
+                    .set_service_status(name, ServingStatus::NotServing)
+                    .await;
+            }
             // Blocked calls return UNAVAILABLE so the server can drain.
             r.close();
             let _ = draining_tx.send(());
