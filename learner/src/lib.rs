@@ -2,6 +2,7 @@
 //! presets, run directories; (to come) batch prefetching, weight publishing and PolicyService.
 
 pub mod eval;
+pub mod inference;
 pub mod preset;
 pub mod run_dir;
 pub mod server;

@@ -13,11 +13,13 @@
 //! accepting connections and waits for the server thread (at most [`SHUTDOWN_GRACE`] for
 //! connections to drain), so the port is free when it returns.
 
+use crate::inference::{Engine, InferenceConfig, InferenceStats};
+use maxent_proto::serving::{self, Security};
 use maxent_proto::v1::learner_service_server::{LearnerService, LearnerServiceServer};
 use maxent_proto::v1::policy_service_server::{PolicyService, PolicyServiceServer};
 use maxent_proto::v1::{
-    GetSpecRequest, LearnerInfo, LearnerInfoRequest, PolicySpec, PolicyWeights,
-    StreamWeightsRequest,
+    ActRequest, ActResponse, GetSpecRequest, LearnerInfo, LearnerInfoRequest, PolicySpec,
+    PolicyWeights, StreamWeightsRequest,
 };
 use maxent_proto::weights_grpc::{KEEPALIVE, MAX_MESSAGE_BYTES, MAX_WEIGHTS_BYTES};
 use std::net::SocketAddr;
@@ -28,6 +30,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::watch;
 use tokio_stream::wrappers::WatchStream;
 use tokio_stream::{Stream, StreamExt};
+use tonic::codegen::Bytes;
 use tonic::{Request, Response, Status};
 
 /// How long shutdown waits for open connections to drain before closing them. Short: weight
@@ -50,6 +53,19 @@ pub mod state {
     pub const DONE: &str = "done";
 }
 
+/// How a [`LearnerServer`] is set up beyond its address and spec.
+#[derive(Clone, Debug, Default)]
+pub struct ServerOptions {
+    /// `Act`'s batching.
+    pub inference: InferenceConfig,
+    /// TLS for the server (see `maxent_proto::serving`).
+    pub security: Security,
+    /// Threads of the server's tokio runtime; 0 or 1 (the default): one thread, which leaves
+    /// the other cores to the SAC loop. A server that does nothing else (`maxent serve`) can
+    /// handle more calls with more.
+    pub threads: usize,
+}
+
 /// What can go wrong starting the server or publishing.
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
@@ -60,6 +76,14 @@ pub enum ServerError {
         addr: SocketAddr,
         /// The I/O error.
         source: std::io::Error,
+    },
+    /// The TLS settings could not be applied.
+    #[error("learner server on {addr}: {reason}")]
+    Security {
+        /// The address asked for.
+        addr: SocketAddr,
+        /// What was wrong.
+        reason: String,
     },
     /// `publish` was called with a version not above the previous one.
     #[error("weights version {version} does not increase on {last}")]
@@ -94,6 +118,8 @@ struct State {
     spec: PolicySpec,
     info: Mutex<LearnerInfo>,
     weights: watch::Sender<Published>,
+    /// Answers `Act` from the latest published policy.
+    engine: Engine,
 }
 
 impl State {
@@ -123,14 +149,35 @@ impl LearnerServer {
     /// dropped or [`LearnerHandle::shutdown`] is called. `spec.policy_version` is ignored: the
     /// server reports the latest published version.
     pub fn start(addr: SocketAddr, spec: PolicySpec) -> Result<LearnerHandle, ServerError> {
+        Self::start_with(addr, spec, ServerOptions::default())
+    }
+
+    /// [`LearnerServer::start`] with `Act`'s batching and the server's security (TLS; the
+    /// token is not checked: none of these services' calls changes state) configured.
+    pub fn start_with(
+        addr: SocketAddr,
+        spec: PolicySpec,
+        opts: ServerOptions,
+    ) -> Result<LearnerHandle, ServerError> {
+        let builder = serving::builder(&opts.security).map_err(|e| ServerError::Security {
+            addr,
+            reason: e.to_string(),
+        })?;
         let io = |source| ServerError::Io { addr, source };
         let std_listener = std::net::TcpListener::bind(addr).map_err(io)?;
         std_listener.set_nonblocking(true).map_err(io)?;
         let local = std_listener.local_addr().map_err(io)?;
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .map_err(io)?;
+        let rt = match opts.threads {
+            0 | 1 => tokio::runtime::Builder::new_current_thread(),
+            n => {
+                let mut b = tokio::runtime::Builder::new_multi_thread();
+                b.worker_threads(n);
+                b
+            }
+        }
+        .enable_all()
+        .build()
+        .map_err(io)?;
         let listener = {
             let _g = rt.enter();
             tokio::net::TcpListener::from_std(std_listener).map_err(io)?
@@ -150,19 +197,21 @@ impl LearnerServer {
             ..LearnerInfo::default()
         };
         let (weights, _) = watch::channel(Published::default());
+        let engine = Engine::start(opts.inference.clone()).map_err(io)?;
         let shared = Arc::new(State {
             epoch,
             started: Instant::now(),
             spec,
             info: Mutex::new(info),
             weights,
+            engine,
         });
         let thread = {
             let shared = Arc::clone(&shared);
             std::thread::Builder::new()
                 .name("learner-grpc".into())
                 .spawn(move || {
-                    rt.block_on(serve(shared, incoming, local));
+                    rt.block_on(serve(shared, builder, incoming, local));
                     rt.shutdown_timeout(Duration::from_millis(200));
                 })
                 .map_err(io)?
@@ -181,6 +230,7 @@ impl LearnerServer {
 /// Serves until the state is closed, then drains for at most [`SHUTDOWN_GRACE`].
 async fn serve(
     shared: Arc<State>,
+    builder: tonic::transport::Server,
     incoming: tonic::transport::server::TcpIncoming,
     addr: SocketAddr,
 ) {
@@ -191,9 +241,15 @@ async fn serve(
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let learner = LearnerServiceServer::new(LearnerGrpc(Arc::clone(&shared)));
     drop(shared);
-    let server = tonic::transport::Server::builder()
+    // grpc.health.v1 ("" and both services SERVING) and server reflection, for generic tools.
+    let (_health_reporter, health) =
+        serving::health(&["maxent.v1.PolicyService", "maxent.v1.LearnerService"]).await;
+    let server = builder
         .http2_keepalive_interval(Some(KEEPALIVE))
         .http2_keepalive_timeout(Some(KEEPALIVE))
+        .add_service(health)
+        .add_service(serving::reflection())
+        .add_service(serving::reflection_v1alpha())
         .add_service(policy)
         .add_service(learner)
         .serve_with_incoming_shutdown(incoming, async move {
@@ -227,6 +283,7 @@ impl Inner {
         if let Some(t) = thread {
             let _ = t.join();
         }
+        self.state.engine.shutdown();
     }
 }
 
@@ -283,6 +340,7 @@ impl LearnerHandle {
             });
         }
         let epoch = self.inner.state.epoch;
+        let bytes = Bytes::from(bytes);
         let mut result = Ok(());
         self.inner.state.weights.send_if_modified(|p| {
             if let Some(last) = p.latest.as_ref().map(|w| w.version) {
@@ -293,15 +351,23 @@ impl LearnerHandle {
             }
             p.latest = Some(PolicyWeights {
                 version,
-                safetensors: bytes.into(),
+                safetensors: bytes.clone(),
                 epoch,
             });
             true
         });
         if result.is_ok() {
             self.inner.state.info().policy_version = version;
+            if let Err(e) = self.inner.state.engine.publish(version, bytes) {
+                tracing::warn!(version, "weights published, but Act cannot use them: {e}");
+            }
         }
         result
+    }
+
+    /// What `Act`'s batching engine has done so far.
+    pub fn inference_stats(&self) -> InferenceStats {
+        self.inner.state.engine.stats()
     }
 
     /// Changes what `Info` reports. `pid`, `uptime_s` and `policy_version` are filled in by
@@ -347,6 +413,10 @@ type WeightStream = Pin<Box<dyn Stream<Item = Result<PolicyWeights, Status>> + S
 #[tonic::async_trait]
 impl PolicyService for PolicyGrpc {
     type StreamWeightsStream = WeightStream;
+
+    async fn act(&self, req: Request<ActRequest>) -> Result<Response<ActResponse>, Status> {
+        self.0.engine.act(req.into_inner()).await.map(Response::new)
+    }
 
     async fn get_spec(&self, _: Request<GetSpecRequest>) -> Result<Response<PolicySpec>, Status> {
         let mut spec = self.0.spec.clone();
@@ -397,6 +467,52 @@ mod tests {
     fn handle_is_send_and_sync() {
         fn send_sync<T: Send + Sync + Clone>() {}
         send_sync::<LearnerHandle>();
+    }
+
+    /// The server answers the standard health check for its services, and Act before the
+    /// first publish says there is no policy yet.
+    #[test]
+    fn health_is_served_and_act_waits_for_a_policy() {
+        use maxent_proto::serving::health_pb;
+        use maxent_proto::v1::policy_service_client::PolicyServiceClient;
+        let h = LearnerServer::start("127.0.0.1:0".parse().unwrap(), PolicySpec::default())
+            .expect("start");
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let ch = tonic::transport::Endpoint::from_shared(h.url())
+                .unwrap()
+                .connect()
+                .await
+                .unwrap();
+            let mut c = health_pb::health_client::HealthClient::new(ch.clone());
+            for service in ["", "maxent.v1.PolicyService", "maxent.v1.LearnerService"] {
+                let r = c
+                    .check(health_pb::HealthCheckRequest {
+                        service: service.into(),
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner();
+                assert_eq!(
+                    r.status,
+                    health_pb::health_check_response::ServingStatus::Serving as i32
+                );
+            }
+            let e = PolicyServiceClient::new(ch)
+                .act(ActRequest {
+                    observations: vec![0.0; 3],
+                    batch_size: 1,
+                    deterministic: true,
+                })
+                .await
+                .unwrap_err();
+            assert_eq!(e.code(), tonic::Code::FailedPrecondition);
+            assert!(e.message().contains("no policy"), "{}", e.message());
+        });
+        h.shutdown();
     }
 
     #[test]

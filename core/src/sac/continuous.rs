@@ -142,6 +142,39 @@ impl ContinuousSac {
             .collect())
     }
 
+    /// [`ContinuousSac::act`] together with log π(a|s) per row (length `n`) of the actions
+    /// returned: the same draws from `rng` and the same actions as `act`. The log-probability
+    /// is the one SAC's losses use, of the tanh-squashed action in [−1, 1] (Gaussian density of
+    /// u minus log(1 − tanh² u), in the stable form), no term for the affine map to the env's
+    /// bounds. Deterministic: the density at the mode, u = μ (ε = 0).
+    pub fn act_with_log_prob(
+        &self,
+        obs: &[f32],
+        deterministic: bool,
+        rng: &mut Rng,
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
+        let n = obs.len() / self.obs_dim;
+        let x = Tensor::from_slice(obs, (n, self.obs_dim), &self.device)?;
+        let head = host(&self.actor.forward(&x)?)?;
+        let s = if deterministic {
+            squash::sample(
+                &head,
+                self.act_dim,
+                (self.cfg.log_std_min, self.cfg.log_std_max),
+                vec![0.0; n * self.act_dim],
+            )
+        } else {
+            self.sample_head(&head, rng)
+        };
+        let a = s
+            .action
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| self.unscale(v, k % self.act_dim))
+            .collect();
+        Ok((a, s.log_prob))
+    }
+
     /// Actions in env space for `obs` (`n × obs_dim`) with the policy's Gaussian noise scaled:
     /// u = μ + scale·σ·ε, a = tanh(u), i.e. σ multiplied by `scale` (after the log σ clamp).
     /// `scale` 1 is exactly [`ContinuousSac::act`]'s sample (the same draws from `rng`), 0 the
@@ -529,6 +562,43 @@ mod tests {
         assert!(wide.iter().all(|v| (-2.0..=2.0).contains(v)));
         assert!(s.act_scaled(&obs, -1.0, &mut r).is_err());
         assert!(s.act_scaled(&obs, f64::NAN, &mut r).is_err());
+    }
+
+    /// The log-probs of `act_with_log_prob` are the update's formula on the same pre-tanh
+    /// sample, its actions are `act`'s, and the deterministic one is the density at the mode.
+    #[test]
+    fn act_with_log_prob_matches_the_update_formula() {
+        let s = agent(SacConfig::default());
+        let obs: Vec<f32> = Rng::seed(11).normal_vec_f32(3 * 50);
+        let (a, lp) = s
+            .act_with_log_prob(&obs, false, &mut Rng::seed(12))
+            .unwrap();
+        assert_eq!(a, s.act(&obs, false, &mut Rng::seed(12)).unwrap());
+        assert_eq!(lp.len(), 50);
+        // The update's path: head → sample_head with the same RNG state.
+        let x = Tensor::from_slice(&obs, (50, 3), &s.device).unwrap();
+        let head = host(&s.actor.forward(&x).unwrap()).unwrap();
+        let pi = s.sample_head(&head, &mut Rng::seed(12));
+        for i in 0..50 {
+            // And by hand from the pre-tanh value u = μ + σ·ε.
+            let ls = head[2 * i + 1].clamp(s.cfg.log_std_min, s.cfg.log_std_max) as f64;
+            let e = pi.eps[i] as f64;
+            let u = head[2 * i] as f64 + ls.exp() * e;
+            let want = squash::log_prob_dim(e, ls, u);
+            assert!((lp[i] as f64 - want).abs() < 1e-4, "{} vs {want}", lp[i]);
+            assert!((lp[i] - pi.log_prob[i]).abs() < 1e-6);
+            assert!((a[i] as f64 - 2.0 * u.tanh()).abs() < 1e-5);
+        }
+        let mut r = Rng::seed(3);
+        let (ad, lpd) = s.act_with_log_prob(&obs, true, &mut r).unwrap();
+        assert_eq!(r, Rng::seed(3), "deterministic draws nothing");
+        assert_eq!(ad, s.act(&obs, true, &mut Rng::seed(0)).unwrap());
+        for i in 0..50 {
+            let ls = head[2 * i + 1].clamp(s.cfg.log_std_min, s.cfg.log_std_max) as f64;
+            let want = squash::log_prob_dim(0.0, ls, head[2 * i] as f64);
+            assert!((lpd[i] as f64 - want).abs() < 1e-4);
+            assert!(lpd[i].is_finite());
+        }
     }
 
     #[test]

@@ -117,6 +117,34 @@ impl DiscreteSac {
             .collect())
     }
 
+    /// [`DiscreteSac::act`] together with log π(a|s) per row of the chosen indices (the log
+    /// softmax of the logits): the same draws from `rng` and the same actions as `act`.
+    pub fn act_with_log_prob(
+        &self,
+        obs: &[f32],
+        deterministic: bool,
+        rng: &mut Rng,
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
+        let b = obs.len() / self.obs_dim;
+        let na = self.n_actions;
+        let x = Tensor::from_slice(obs, (b, self.obs_dim), &self.device)?;
+        let logits = host(&self.actor.forward(&x)?)?;
+        let (p, lp) = log_softmax_rows(&logits, na);
+        let mut actions = Vec::with_capacity(b);
+        let mut log_probs = Vec::with_capacity(b);
+        for i in 0..b {
+            let row = &p[i * na..(i + 1) * na];
+            let a = if deterministic {
+                argmax(row)
+            } else {
+                draw(row, rng)
+            };
+            actions.push(a as f32);
+            log_probs.push(lp[i * na + a]);
+        }
+        Ok((actions, log_probs))
+    }
+
     /// Action indices (as f32) for `obs` drawn from the softmax at temperature `temperature`:
     /// π_T(a|s) ∝ exp(z_a / T) for logits z. T = 1 is exactly [`DiscreteSac::act`]'s draw (the
     /// same draws from `rng`), T = 0 the argmax (no draws), T > 1 flatter, T < 1 greedier. Used
@@ -386,6 +414,46 @@ mod tests {
         let a = s.act_scaled(&obs, 1e4, &mut Rng::seed(8)).unwrap();
         assert!((0..3).all(|k| a.contains(&(k as f32))));
         assert!(s.act_scaled(&obs, -0.5, &mut r).is_err());
+    }
+
+    /// The log-probs are those of the chosen indices, the actions `act`'s, and the
+    /// probabilities of all actions (the chosen log-prob for each forced choice) sum to 1.
+    #[test]
+    fn act_with_log_prob_is_the_log_softmax_of_the_choice() {
+        let s = DiscreteSac::new(
+            SacConfig::default(),
+            4,
+            3,
+            &mut Rng::seed(1),
+            &candle_core::Device::Cpu,
+        )
+        .unwrap();
+        let obs: Vec<f32> = Rng::seed(2).normal_vec_f32(4 * 40);
+        for det in [false, true] {
+            let (a, lp) = s.act_with_log_prob(&obs, det, &mut Rng::seed(5)).unwrap();
+            assert_eq!(a, s.act(&obs, det, &mut Rng::seed(5)).unwrap());
+            assert_eq!(lp.len(), 40);
+            assert!(lp.iter().all(|l| l.is_finite() && *l <= 0.0));
+        }
+        let x = Tensor::from_slice(&obs, (40, 4), &s.device).unwrap();
+        let logits = host(&s.actor.forward(&x).unwrap()).unwrap();
+        let (_, lp_all) = log_softmax_rows(&logits, 3);
+        let (a, lp) = s.act_with_log_prob(&obs, false, &mut Rng::seed(6)).unwrap();
+        for i in 0..40 {
+            assert_eq!(lp[i], lp_all[i * 3 + a[i] as usize]);
+            let total: f64 = (0..3).map(|k| (lp_all[i * 3 + k] as f64).exp()).sum();
+            assert!((total - 1.0).abs() < 1e-5, "{total}");
+        }
+        // Every index drawn at some point: sum exp(log π) over the distinct choices of one row.
+        let row = &obs[..4];
+        let mut seen = [None::<f32>; 3];
+        let mut r = Rng::seed(7);
+        for _ in 0..500 {
+            let (a, lp) = s.act_with_log_prob(row, false, &mut r).unwrap();
+            seen[a[0] as usize] = Some(lp[0]);
+        }
+        let total: f64 = seen.iter().map(|l| (l.expect("drawn") as f64).exp()).sum();
+        assert!((total - 1.0).abs() < 1e-5, "{total}");
     }
 
     #[test]

@@ -90,11 +90,92 @@ impl Sac {
         })
     }
 
+    /// A fresh agent shaped as the checkpoint or policy metadata `meta` says (`kind`, dims,
+    /// action bounds or count, `sac_config`), its weights not loaded yet: the agent to call
+    /// [`Sac::load_state`] or [`Sac::load_policy_bytes`] on. Initialised from a fixed seed.
+    pub fn from_metadata(meta: &HashMap<String, String>, device: &Device) -> Result<Self> {
+        let r = checkpoint::MetaReader(meta);
+        let cfg: SacConfig = serde_json::from_str(r.get("sac_config")?)
+            .map_err(|e| SacError::Checkpoint(format!("sac_config: {e}")))?;
+        let obs_dim: usize = checkpoint::parse_meta(&r, "obs_dim")?;
+        let obs_space = Space::Box {
+            low: vec![f32::NEG_INFINITY; obs_dim],
+            high: vec![f32::INFINITY; obs_dim],
+        };
+        let bounds = |key: &str| -> Result<Vec<f32>> {
+            serde_json::from_str(r.get(key)?)
+                .map_err(|e| SacError::Checkpoint(format!("{key}: {e}")))
+        };
+        let act_space = match r.get("kind")? {
+            "continuous" => Space::Box {
+                low: bounds("action_low")?,
+                high: bounds("action_high")?,
+            },
+            "discrete" => Space::Discrete {
+                n: checkpoint::parse_meta(&r, "n_actions")?,
+            },
+            other => {
+                return Err(SacError::Checkpoint(format!(
+                    "unknown agent kind {other:?}"
+                )))
+            }
+        };
+        Sac::new(cfg, &obs_space, &act_space, &mut Rng::seed(0), device)
+    }
+
+    /// The policy of [`Sac::policy_bytes`] as an agent that can act (its critics are fresh
+    /// and untrained: use it for acting only). Also takes a whole checkpoint file's bytes.
+    pub fn from_policy_bytes(bytes: &[u8], device: &Device) -> Result<Self> {
+        let meta = policy_metadata(bytes)?;
+        let mut sac = Sac::from_metadata(&meta, device)?;
+        sac.load_policy_bytes(bytes)?;
+        if let Ok(updates) =
+            checkpoint::parse_meta::<u64>(&checkpoint::MetaReader(&meta), "updates")
+        {
+            match &mut sac {
+                Sac::Continuous(s) => s.updates = updates,
+                Sac::Discrete(s) => s.updates = updates,
+            }
+        }
+        Ok(sac)
+    }
+
     /// Actions (`n × act_dim`, in the env's action space) for `n` observations `obs` (`n × obs_dim`).
     pub fn act(&self, obs: &[f32], deterministic: bool, rng: &mut Rng) -> Result<Vec<f32>> {
         match self {
             Sac::Continuous(s) => s.act(obs, deterministic, rng),
             Sac::Discrete(s) => s.act(obs, deterministic, rng),
+        }
+    }
+
+    /// [`Sac::act`] (the same actions from the same draws) together with log π(a|s) per row:
+    /// for a box, the tanh-squashed Gaussian log-density SAC's losses use (of the action in
+    /// [−1, 1]; at the mode when deterministic); for discrete, the log softmax of the index.
+    pub fn act_with_log_prob(
+        &self,
+        obs: &[f32],
+        deterministic: bool,
+        rng: &mut Rng,
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
+        match self {
+            Sac::Continuous(s) => s.act_with_log_prob(obs, deterministic, rng),
+            Sac::Discrete(s) => s.act_with_log_prob(obs, deterministic, rng),
+        }
+    }
+
+    /// Flat dimension of one observation row.
+    pub fn obs_dim(&self) -> usize {
+        match self {
+            Sac::Continuous(s) => s.obs_dim,
+            Sac::Discrete(s) => s.obs_dim,
+        }
+    }
+
+    /// Flat dimension of one action row as `act` returns it (1 for a discrete index).
+    pub fn act_dim(&self) -> usize {
+        match self {
+            Sac::Continuous(s) => s.act_dim,
+            Sac::Discrete(_) => 1,
         }
     }
 
@@ -206,6 +287,14 @@ impl Sac {
     }
 }
 
+/// The metadata of a safetensors file (policy bytes or a whole checkpoint) without loading
+/// its tensors: cheap, it reads the header alone.
+pub fn policy_metadata(bytes: &[u8]) -> Result<HashMap<String, String>> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| SacError::Checkpoint(format!("policy weights: {e}")))?;
+    Ok(header.metadata().clone().unwrap_or_default())
+}
+
 /// α and its learning rule, shared by both variants.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Temperature {
@@ -285,6 +374,39 @@ pub(crate) fn host(t: &Tensor) -> Result<Vec<f32>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An agent rebuilt from its policy bytes acts exactly as the original.
+    #[test]
+    fn from_policy_bytes_acts_like_the_original() {
+        let cfg = SacConfig {
+            hidden: vec![16, 8],
+            ..Default::default()
+        };
+        let obs = Space::Box {
+            low: vec![-1.0; 3],
+            high: vec![1.0; 3],
+        };
+        for act in [
+            Space::Box {
+                low: vec![-2.0],
+                high: vec![2.0],
+            },
+            Space::Discrete { n: 3 },
+        ] {
+            let s = Sac::new(cfg.clone(), &obs, &act, &mut Rng::seed(4), &Device::Cpu).unwrap();
+            let bytes = s.policy_bytes().unwrap();
+            let t = Sac::from_policy_bytes(&bytes, &Device::Cpu).unwrap();
+            assert_eq!((t.obs_dim(), t.act_dim()), (s.obs_dim(), s.act_dim()));
+            let x = Rng::seed(5).normal_vec_f32(3 * 7);
+            for det in [true, false] {
+                assert_eq!(
+                    s.act_with_log_prob(&x, det, &mut Rng::seed(6)).unwrap(),
+                    t.act_with_log_prob(&x, det, &mut Rng::seed(6)).unwrap()
+                );
+            }
+        }
+        assert!(Sac::from_policy_bytes(b"not safetensors", &Device::Cpu).is_err());
+    }
 
     #[test]
     fn alpha_rises_when_entropy_is_below_target() {

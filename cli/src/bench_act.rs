@@ -1,0 +1,240 @@
+//! `maxent bench act`: `PolicyService.Act` throughput and latency on loopback with 1, 16 and 64
+//! concurrent clients (by default). Each client is a tokio task with a connection of its own
+//! that calls `Act` back to back with `--batch` observations per call; after a warm-up, each
+//! client count is measured for `--seconds`. Reported per client count: actions/s (rows acted
+//! on per second, over all clients), p50/p99 of the call latency in µs, and, for the in-process
+//! server, the mean rows per forward pass (how well concurrent calls were batched).
+//!
+//! Without `--addr` it starts a server in this process, on a port of its own, serving a fresh
+//! (untrained) Pendulum-v1 policy of the preset's shape.
+
+use anyhow::{Context, Result};
+use maxent_core::rng::Rng;
+use maxent_core::sac::Sac;
+use maxent_learner::inference::InferenceConfig;
+use maxent_proto::v1::policy_service_client::PolicyServiceClient;
+use maxent_proto::v1::ActRequest;
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct ActBenchArgs {
+    /// A running policy server (http://HOST:PORT) instead of one in this process.
+    #[arg(long)]
+    pub addr: Option<String>,
+    /// Concurrent clients, comma-separated.
+    #[arg(long, default_value = "1,16,64", value_delimiter = ',')]
+    pub clients: Vec<usize>,
+    /// Observations per Act call.
+    #[arg(long, default_value_t = 1)]
+    pub batch: u32,
+    /// Seconds measured per client count (after a warm-up of a quarter of it).
+    #[arg(long, default_value_t = 3.0)]
+    pub seconds: f64,
+    /// Deterministic actions instead of samples.
+    #[arg(long)]
+    pub deterministic: bool,
+    /// Worker threads of the clients' tokio runtime.
+    #[arg(long, default_value_t = 1)]
+    pub client_threads: usize,
+    /// In-process server: threads handling gRPC calls (as `maxent serve`'s default).
+    #[arg(long, default_value_t = 2)]
+    pub server_threads: usize,
+    /// In-process server: rows one forward pass takes at most.
+    #[arg(long, default_value_t = InferenceConfig::default().max_batch)]
+    pub max_batch: usize,
+    /// In-process server: longest wait for a batch to fill, in microseconds.
+    #[arg(long, default_value_t = InferenceConfig::default().max_wait.as_micros() as u64)]
+    pub max_wait_us: u64,
+    /// One JSON line per client count.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What one client count measured.
+#[derive(Debug, serde::Serialize)]
+struct Measurement {
+    clients: usize,
+    batch: u32,
+    actions_per_s: f64,
+    calls_per_s: f64,
+    p50_us: f64,
+    p99_us: f64,
+    errors: u64,
+    /// Mean rows per forward pass on the in-process server (absent for --addr).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rows_per_forward: Option<f64>,
+}
+
+fn percentile(sorted: &[u32], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let k = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[k] as f64
+}
+
+/// One client: calls Act until `end`; returns the latencies (µs) of calls that began after
+/// `measure_from`, and the number of failed calls.
+async fn client(
+    url: String,
+    obs: Vec<f32>,
+    batch: u32,
+    deterministic: bool,
+    measure_from: Instant,
+    end: Instant,
+) -> Result<(Vec<u32>, u64)> {
+    let mut c = PolicyServiceClient::connect(url.clone())
+        .await
+        .with_context(|| format!("connecting to {url}"))?;
+    let mut lat = Vec::with_capacity(1 << 16);
+    let mut errors = 0;
+    loop {
+        let t = Instant::now();
+        if t >= end {
+            break;
+        }
+        let r = c
+            .act(ActRequest {
+                observations: obs.clone(),
+                batch_size: batch,
+                deterministic,
+            })
+            .await;
+        let us = t.elapsed().as_micros().min(u32::MAX as u128) as u32;
+        match r {
+            Ok(_) if t >= measure_from => lat.push(us),
+            Ok(_) => {}
+            Err(s) => {
+                errors += 1;
+                if errors == 1 {
+                    tracing::warn!("Act failed: {s}");
+                }
+            }
+        }
+    }
+    Ok((lat, errors))
+}
+
+pub fn run(a: ActBenchArgs) -> Result<()> {
+    let (url, server) = match &a.addr {
+        Some(u) => (u.clone(), None),
+        None => {
+            let env = "Pendulum-v1";
+            let e = maxent_core::env::make(env)?;
+            let cfg = maxent_learner::preset::sac_for(env).map_err(anyhow::Error::msg)?;
+            let sac = Sac::new(
+                cfg,
+                &e.observation_space(),
+                &e.action_space(),
+                &mut Rng::seed(0),
+                &candle_core::Device::Cpu,
+            )?;
+            let inference = InferenceConfig {
+                max_batch: a.max_batch,
+                max_wait: Duration::from_micros(a.max_wait_us),
+                ..InferenceConfig::default()
+            };
+            let opts = maxent_learner::server::ServerOptions {
+                inference,
+                threads: a.server_threads,
+                ..Default::default()
+            };
+            let h = crate::serve_cmd::serve_policy(
+                "127.0.0.1:0".parse().expect("addr"),
+                &sac,
+                env,
+                opts,
+            )?;
+            (h.url(), Some(h))
+        }
+    };
+    let obs_dim = {
+        let mut c = maxent_proto::weights_grpc::PolicyClient::connect(&url)?;
+        let spec = c.spec(Duration::from_secs(5)).context("GetSpec")?;
+        let space = spec
+            .observation_space
+            .as_ref()
+            .context("the server's spec has no observation space")?;
+        match maxent_proto::weights_grpc::space_from_wire(space).map_err(anyhow::Error::msg)? {
+            maxent_core::space::Space::Box { low, .. } => low.len(),
+            maxent_core::space::Space::Discrete { .. } => 1,
+        }
+    };
+    let mut rng = Rng::seed(1);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(a.client_threads.max(1))
+        .enable_all()
+        .build()?;
+    for &n in &a.clients {
+        let n = n.max(1);
+        let before = server.as_ref().map(|h| h.inference_stats());
+        let warm = Duration::from_secs_f64(a.seconds * 0.25);
+        let measure = Duration::from_secs_f64(a.seconds);
+        let start = Instant::now();
+        let (measure_from, end) = (start + warm, start + warm + measure);
+        let tasks: Vec<_> = (0..n)
+            .map(|_| {
+                let obs = rng.normal_vec_f32(obs_dim * a.batch as usize);
+                rt.spawn(client(
+                    url.clone(),
+                    obs,
+                    a.batch,
+                    a.deterministic,
+                    measure_from,
+                    end,
+                ))
+            })
+            .collect();
+        let mut lat = Vec::new();
+        let mut errors = 0;
+        for t in tasks {
+            let (l, e) = rt.block_on(t)??;
+            lat.extend(l);
+            errors += e;
+        }
+        let after = server.as_ref().map(|h| h.inference_stats());
+        lat.sort_unstable();
+        let calls_per_s = lat.len() as f64 / measure.as_secs_f64();
+        let rows_per_forward = match (before, after) {
+            (Some(b), Some(a)) if a.forward_passes > b.forward_passes => {
+                Some((a.rows - b.rows) as f64 / (a.forward_passes - b.forward_passes) as f64)
+            }
+            _ => None,
+        };
+        let m = Measurement {
+            clients: n,
+            batch: a.batch,
+            actions_per_s: calls_per_s * a.batch as f64,
+            calls_per_s,
+            p50_us: percentile(&lat, 0.5),
+            p99_us: percentile(&lat, 0.99),
+            errors,
+            rows_per_forward,
+        };
+        if a.json {
+            println!("{}", serde_json::to_string(&m)?);
+        } else {
+            println!(
+                "{:>3} clients × batch {}: {:>9.0} actions/s, p50 {:>6.0} µs, p99 {:>6.0} µs{}{}",
+                m.clients,
+                m.batch,
+                m.actions_per_s,
+                m.p50_us,
+                m.p99_us,
+                m.rows_per_forward
+                    .map(|r| format!(", {r:.1} rows/forward"))
+                    .unwrap_or_default(),
+                if m.errors > 0 {
+                    format!(", {} errors", m.errors)
+                } else {
+                    String::new()
+                }
+            );
+        }
+    }
+    drop(rt);
+    if let Some(h) = server {
+        h.shutdown();
+    }
+    Ok(())
+}

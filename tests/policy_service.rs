@@ -1,0 +1,275 @@
+//! `PolicyService.Act` on a real `maxent serve` process: a checkpoint from a short
+//! `maxent train`, deterministic actions equal to the checkpoint's own policy, stochastic ones
+//! in bounds with finite log-probs, each kind of bad input refused with INVALID_ARGUMENT and a
+//! message that names it (and the server answering afterwards), concurrent callers, and
+//! `maxent act`.
+
+mod common;
+use common::*;
+
+use candle_core::Device;
+use maxent_core::rng::Rng;
+use maxent_core::sac::{checkpoint, Sac};
+use maxent_proto::weights_grpc::{Code, GrpcError, PolicyClient};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+const T: Duration = Duration::from_secs(10);
+
+/// A `maxent serve` process, SIGTERMed (then killed) on drop.
+struct Server {
+    child: Child,
+    url: String,
+}
+
+impl Server {
+    fn start(checkpoint: &std::path::Path) -> Self {
+        let port = free_port();
+        let child = maxent()
+            .args([
+                "serve",
+                "--checkpoint",
+                checkpoint.to_str().unwrap(),
+                "--listen",
+                &format!("127.0.0.1:{port}"),
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("maxent serve starts");
+        let url = format!("http://127.0.0.1:{port}");
+        let mut c = PolicyClient::connect(&url).unwrap();
+        let t0 = Instant::now();
+        while c.spec(Duration::from_millis(300)).is_err() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "serve did not come up"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Self { child, url }
+    }
+
+    /// SIGTERM, and the exit status.
+    fn stop(mut self) -> std::process::ExitStatus {
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+        }
+        self.child.wait().expect("serve exits")
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn train(dir: &std::path::Path) -> std::path::PathBuf {
+    let out = dir.join("run");
+    let o = run(
+        &[
+            "train",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "300",
+            "--seed",
+            "3",
+            "--eval-episodes",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert!(o.status.success(), "train failed: {}", stderr(&o));
+    out
+}
+
+fn invalid(r: Result<maxent_proto::v1::ActResponse, GrpcError>, what: &str, want: &str) {
+    match r {
+        Err(GrpcError::Status { code, message }) => {
+            assert_eq!(code, Code::InvalidArgument, "{what}: {message}");
+            assert!(
+                message.contains(want),
+                "{what}: message {message:?} lacks {want:?}"
+            );
+        }
+        other => panic!("{what}: expected INVALID_ARGUMENT, got {other:?}"),
+    }
+}
+
+#[test]
+fn serve_answers_act_like_the_checkpoint() {
+    let dir = TempDir::new("policy-service");
+    let run_dir = train(dir.path());
+    let (tensors, meta) =
+        checkpoint::load(&run_dir.join("checkpoint.safetensors"), &Device::Cpu).unwrap();
+    let mut sac = Sac::from_metadata(&meta, &Device::Cpu).unwrap();
+    sac.load_state(&tensors, &meta).unwrap();
+
+    let server = Server::start(&run_dir);
+    let mut c = PolicyClient::connect(&server.url).unwrap();
+    let spec = c.spec(T).unwrap();
+    assert_eq!(spec.env_id, "Pendulum-v1");
+    assert_eq!(spec.policy_version, sac.updates());
+
+    // Deterministic: the checkpoint's own policy, row by row, for a batch of 5.
+    let obs: Vec<f32> = (0..5)
+        .flat_map(|i| {
+            let th = i as f32 - 2.0;
+            [th.cos(), th.sin(), 0.3 * th]
+        })
+        .collect();
+    let r = c.act(&obs, 5, true, T).unwrap();
+    let want = sac.act(&obs, true, &mut Rng::seed(0)).unwrap();
+    assert_eq!(r.action_dim, 1);
+    assert_eq!(r.policy_version, sac.updates());
+    assert_eq!(r.actions.len(), 5);
+    for (a, w) in r.actions.iter().zip(&want) {
+        assert!((a - w).abs() < 1e-5, "served {a} vs checkpoint {w}");
+    }
+    let (_, want_lp) = sac
+        .act_with_log_prob(&obs, true, &mut Rng::seed(0))
+        .unwrap();
+    for (l, w) in r.log_probs.iter().zip(&want_lp) {
+        assert!((l - w).abs() < 1e-4, "served log-prob {l} vs {w}");
+    }
+
+    // Stochastic: in bounds, finite log-probs, not all equal to the mode.
+    let many: Vec<f32> = obs.iter().cycle().take(3 * 200).copied().collect();
+    let r = c.act(&many, 200, false, T).unwrap();
+    assert_eq!((r.actions.len(), r.log_probs.len()), (200, 200));
+    assert!(r.actions.iter().all(|a| (-2.0..=2.0).contains(a)));
+    assert!(r.log_probs.iter().all(|l| l.is_finite()));
+    assert!(r
+        .actions
+        .iter()
+        .zip(want.iter().cycle())
+        .any(|(a, w)| (a - w).abs() > 1e-3));
+
+    // Bad input: each refused with a message naming it, and the server keeps answering.
+    invalid(
+        c.act(&[1.0, 0.0], 1, true, T),
+        "short row",
+        "expected batch_size 1",
+    );
+    invalid(
+        c.act(&[1.0, f32::NAN, 0.0], 1, false, T),
+        "NaN",
+        "not finite",
+    );
+    invalid(c.act(&[], 0, true, T), "empty batch", "batch_size is 0");
+    invalid(
+        c.act(&vec![0.0; 3 * 5000], 5000, true, T),
+        "oversized batch",
+        "exceeds",
+    );
+    invalid(c.act(&obs, 4, true, T), "batch_size mismatch", "15 values");
+    let again = c.act(&obs[..3], 1, true, T).unwrap();
+    assert!((again.actions[0] - want[0]).abs() < 1e-5);
+
+    // 32 concurrent callers, each its own connection, each gets its own rows back.
+    let handles: Vec<_> = (0..32)
+        .map(|k| {
+            let url = server.url.clone();
+            std::thread::spawn(move || {
+                let mut c = PolicyClient::connect(&url).unwrap();
+                let rows = 1 + k % 4;
+                let o: Vec<f32> = (0..rows * 3)
+                    .map(|j| ((j + k) as f32 * 0.37).sin())
+                    .collect();
+                let det = k % 2 == 0;
+                let mut out = Vec::new();
+                for _ in 0..20 {
+                    let r = c.act(&o, rows as u32, det, T).unwrap();
+                    assert_eq!(r.actions.len(), rows);
+                    assert_eq!(r.log_probs.len(), rows);
+                    out.push((o.clone(), det, r));
+                }
+                out
+            })
+        })
+        .collect();
+    for h in handles {
+        for (o, det, r) in h.join().expect("caller thread") {
+            assert!(r.actions.iter().all(|a| (-2.0..=2.0).contains(a)));
+            assert!(r.log_probs.iter().all(|l| l.is_finite()));
+            if det {
+                let want = sac.act(&o, true, &mut Rng::seed(0)).unwrap();
+                for (a, w) in r.actions.iter().zip(&want) {
+                    assert!((a - w).abs() < 1e-5, "batched {a} vs {w}");
+                }
+            }
+        }
+    }
+
+    // `maxent act` prints the same deterministic action.
+    let o = run(
+        &[
+            "act",
+            "--addr",
+            &server.url,
+            "--obs",
+            "1.0,0.0,0.0",
+            "--deterministic",
+            "--json",
+        ],
+        "",
+    );
+    assert!(o.status.success(), "act failed: {}", stderr(&o));
+    let v = &stdout_lines(&o)[0];
+    let want = sac.act(&[1.0, 0.0, 0.0], true, &mut Rng::seed(0)).unwrap();
+    let got = v["actions"][0][0].as_f64().unwrap() as f32;
+    assert!((got - want[0]).abs() < 1e-5, "{v}");
+    assert_eq!(v["policy_version"], sac.updates());
+    let o = run(&["act", "--addr", &server.url, "--obs", "1.0,nope"], "");
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("nope"), "{}", stderr(&o));
+
+    assert!(server.stop().success());
+}
+
+#[test]
+fn serve_without_a_checkpoint_says_so() {
+    let o = run(
+        &[
+            "serve",
+            "--checkpoint",
+            "/nonexistent/run",
+            "--listen",
+            "127.0.0.1:0",
+        ],
+        "",
+    );
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("/nonexistent/run"), "{}", stderr(&o));
+}
+
+#[test]
+fn bench_act_reports_one_json_line_per_client_count() {
+    let o = run(
+        &[
+            "bench",
+            "act",
+            "--json",
+            "--seconds",
+            "0.3",
+            "--clients",
+            "1,4",
+        ],
+        "",
+    );
+    assert!(o.status.success(), "bench act failed: {}", stderr(&o));
+    let lines = stdout_lines(&o);
+    assert_eq!(lines.len(), 2, "{lines:?}");
+    for (l, n) in lines.iter().zip([1, 4]) {
+        assert_eq!(l["clients"], n);
+        assert_eq!(l["errors"], 0);
+        assert!(l["actions_per_s"].as_f64().unwrap() > 0.0, "{l}");
+        let (p50, p99) = (l["p50_us"].as_f64().unwrap(), l["p99_us"].as_f64().unwrap());
+        assert!(0.0 < p50 && p50 <= p99, "{l}");
+    }
+}
