@@ -1,0 +1,1 @@
+"""Stubs generated from proto/proto by ../../generate.sh (protoc via grpcio-tools)."""

@@ -1,0 +1,213 @@
+"""Unit tests of the Python client against in-process fake services (no maxent binary needed).
+
+    cd clients/python && .venv/bin/python -m unittest discover -s tests -v
+"""
+
+import json
+import math
+import os
+import struct
+import subprocess
+import sys
+import threading
+import unittest
+from concurrent import futures
+
+import grpc
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+
+from maxent_client import PolicyClient, ReplayWriter, Xoshiro256pp, maxent_eval_starts, target_of  # noqa: E402
+from maxent_client._proto.maxent.v1 import (  # noqa: E402
+    common_pb2,
+    policy_pb2,
+    policy_pb2_grpc,
+    replay_pb2,
+    replay_pb2_grpc,
+)
+
+
+class FakePolicy(policy_pb2_grpc.PolicyServiceServicer):
+    """Pendulum-v1's spaces; acts with a = clip(-0.5·θ̇, ±2) (deterministic) and counts calls."""
+
+    def __init__(self):
+        self.calls = 0
+        self.rows = 0
+
+    def GetSpec(self, request, context):
+        return policy_pb2.PolicySpec(
+            env_id="Pendulum-v1",
+            observation_space=common_pb2.Space(box=common_pb2.BoxSpace(low=[-1, -1, -8], high=[1, 1, 8])),
+            action_space=common_pb2.Space(box=common_pb2.BoxSpace(low=[-2], high=[2])),
+            policy_version=7,
+        )
+
+    def Act(self, request, context):
+        obs = np.asarray(request.observations, dtype=np.float32)
+        if request.batch_size == 0 or obs.size != 3 * request.batch_size:
+            context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"{obs.size} floats for {request.batch_size} rows of 3")
+        self.calls += 1
+        self.rows += request.batch_size
+        obs = obs.reshape(-1, 3)
+        a = np.clip(-0.5 * obs[:, 2], -2, 2)
+        return policy_pb2.ActResponse(
+            actions=a.tolist(), log_probs=[0.0] * len(a), policy_version=7, action_dim=1
+        )
+
+
+class FakeReplay(replay_pb2_grpc.ReplayServiceServicer):
+    """One table 'replay' (3, 1); keeps every inserted batch and acks in order."""
+
+    def __init__(self):
+        self.batches = []
+
+    def Info(self, request, context):
+        return replay_pb2.InfoResponse(
+            tables=[replay_pb2.TableInfo(name="replay", obs_dim=3, act_dim=1, capacity=100,
+                                         size=sum(b.n for b in self.batches),
+                                         inserted=sum(b.n for b in self.batches))]
+        )
+
+    def Insert(self, request_iterator, context):
+        for r in request_iterator:
+            self.batches.append(r.batch)
+            yield replay_pb2.InsertResponse(request_id=r.request_id, seq=len(self.batches), inserted=r.batch.n)
+
+
+def serve(servicer, add):
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
+    add(servicer, server)
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    return server, f"http://127.0.0.1:{port}"
+
+
+class RngTest(unittest.TestCase):
+    def test_matches_maxent_env_step_resets(self):
+        # `maxent env step --env Pendulum-v1 --seed S` prints its reset observation first.
+        want = {
+            0: [0.574734628200531, -0.8183398842811584, -0.25309401750564575],
+            1000003: [-0.6156110167503357, 0.7880501747131348, -0.7654232978820801],
+            42: [-0.9225246906280518, 0.38593801856040955, -0.09251812100410461],
+        }
+        for seed, obs in want.items():
+            r = Xoshiro256pp(seed)
+            th, thd = r.uniform_in(-math.pi, math.pi), r.uniform_in(-1, 1)
+            got = [math.cos(th), math.sin(th), thd]
+            for g, w in zip(got, obs):
+                self.assertAlmostEqual(g, w, delta=1e-6, msg=f"seed {seed}")
+
+    def test_eval_starts_use_the_train_seed_offset(self):
+        (th, thd), = maxent_eval_starts("Pendulum-v1", 0, 1)
+        self.assertAlmostEqual(math.cos(th), -0.6156110167503357, delta=1e-6)
+        self.assertAlmostEqual(thd, -0.7654232978820801, delta=1e-6)
+        with self.assertRaises(ValueError):
+            maxent_eval_starts("CartPole-v1", 0, 1)
+
+
+class ChannelTest(unittest.TestCase):
+    def test_targets(self):
+        self.assertEqual(target_of("http://127.0.0.1:5/"), "127.0.0.1:5")
+        self.assertEqual(target_of("localhost:5"), "localhost:5")
+        with self.assertRaises(ValueError):
+            target_of("shm://replay")
+
+
+class PolicyClientTest(unittest.TestCase):
+    def setUp(self):
+        self.fake = FakePolicy()
+        self.server, self.url = serve(self.fake, policy_pb2_grpc.add_PolicyServiceServicer_to_server)
+
+    def tearDown(self):
+        self.server.stop(None)
+
+    def test_spec_and_act(self):
+        with PolicyClient(self.url) as pi:
+            s = pi.spec()
+            self.assertEqual(s.env_id, "Pendulum-v1")
+            self.assertEqual(s.observation_space.flat_dim, 3)
+            self.assertEqual(s.action_space.flat_dim, 1)
+            np.testing.assert_array_equal(s.action_space.high, [2.0])
+            r = pi.act(np.array([[1, 0, 2], [0, 1, -8]], np.float32))
+            self.assertEqual(r.actions.shape, (2, 1))
+            np.testing.assert_allclose(r.actions[:, 0], [-1.0, 2.0])
+            self.assertEqual(r.policy_version, 7)
+            self.assertEqual(pi.act([1, 0, 2]).actions.shape, (1, 1))
+            with self.assertRaises(grpc.RpcError) as e:
+                pi.act(np.zeros((2, 2), np.float32))
+            self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+
+    def test_rollout_example_drives_gymnasium(self):
+        out = subprocess.run(
+            [sys.executable, os.path.join(ROOT, "examples", "pendulum_rollout.py"),
+             "--addr", self.url, "--episodes", "3", "--seed", "0"],
+            capture_output=True, text=True, check=True,
+        )
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        self.assertEqual(r["episodes"], 3)
+        self.assertEqual(r["steps"], 600)
+        self.assertEqual(self.fake.rows, 600)
+        # The same episodes computed here, with the same start states and controller.
+        import gymnasium as gym
+        env = gym.make("Pendulum-v1")
+        want = []
+        for i, st in enumerate(maxent_eval_starts("Pendulum-v1", 0, 3)):
+            env.reset(seed=i)
+            env.unwrapped.state = np.array(st)
+            obs, ret, done = env.unwrapped._get_obs(), 0.0, False
+            while not done:
+                a = np.clip(-0.5 * np.float32(obs[2]), -2, 2).astype(np.float32)
+                obs, rew, term, trunc, _ = env.step(np.array([a], np.float32))
+                ret += float(rew)
+                done = term or trunc
+            want.append(ret)
+        np.testing.assert_allclose(r["returns"], want, rtol=1e-9)
+        self.assertAlmostEqual(r["mean_return"], sum(want) / 3, places=6)
+
+
+class ReplayWriterTest(unittest.TestCase):
+    def setUp(self):
+        self.fake = FakeReplay()
+        self.server, self.url = serve(self.fake, replay_pb2_grpc.add_ReplayServiceServicer_to_server)
+
+    def tearDown(self):
+        self.server.stop(None)
+
+    def test_batches_on_the_wire(self):
+        with ReplayWriter(self.url, actor_id=9, batch_size=4) as w:
+            self.assertEqual((w.obs_dim, w.act_dim), (3, 1))
+            for i in range(10):
+                w.add([i, 0.5, -1], [0.25 * i], -float(i), [i + 1, 2, 3],
+                      terminated=(i == 3), truncated=(i == 9), episode_id=100 + (i > 3), policy_version=i)
+        self.assertEqual(w.inserted, 10)
+        self.assertEqual([b.n for b in self.fake.batches], [4, 4, 2])
+        b = self.fake.batches[0]
+        self.assertEqual((b.obs_dim, b.act_dim), (3, 1))
+        self.assertEqual(struct.unpack("<12f", b.obs), (0, .5, -1, 1, .5, -1, 2, .5, -1, 3, .5, -1))
+        self.assertEqual(struct.unpack("<4f", b.action), (0, .25, .5, .75))
+        self.assertEqual(struct.unpack("<4f", b.reward), (0, -1, -2, -3))
+        self.assertEqual(struct.unpack("<3f", b.next_obs[:12]), (1, 2, 3))
+        self.assertEqual(b.terminated, bytes([0, 0, 0, 1]))
+        self.assertEqual(b.truncated, bytes([0, 0, 0, 0]))
+        self.assertEqual(list(b.actor_id), [9] * 4)
+        self.assertEqual(list(b.episode_id), [100] * 4)
+        self.assertEqual(list(b.policy_version), [0, 1, 2, 3])
+        last = self.fake.batches[2]
+        self.assertEqual(last.truncated, bytes([0, 1]))
+        self.assertEqual(list(last.episode_id), [101, 101])
+
+    def test_wrong_sizes_are_refused(self):
+        with ReplayWriter(self.url) as w:
+            with self.assertRaises(ValueError):
+                w.add([1, 2], [0], 0, [1, 2, 3], False, False, 0)
+            with self.assertRaises(ValueError):
+                w.add([1, 2, 3], [0, 1], 0, [1, 2, 3], False, False, 0)
+        with self.assertRaises(ValueError):
+            ReplayWriter(self.url, table="nope")
+
+
+if __name__ == "__main__":
+    unittest.main()

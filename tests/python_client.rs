@@ -1,0 +1,353 @@
+//! The Python client (clients/python) against the real processes: Gymnasium's own Pendulum-v1
+//! driven by `maxent serve` scores what `maxent train` measured in-process for the same
+//! checkpoint, and the Python actor's transitions all land in `maxent replay`.
+//!
+//! The Python comes from `MAXENT_PYTHON`, else `clients/python/.venv/bin/python` (made by
+//! `clients/python/setup-venv.sh`), else `python3`, whichever imports grpc, gymnasium and numpy.
+//! Without one the tests print a "skipped: …" line and pass, unless `MAXENT_REQUIRE_PYTHON=1`
+//! (as CI sets it), where they fail.
+
+mod common;
+
+use common::TempDir;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("cli/ has a parent")
+        .to_path_buf()
+}
+
+fn client_dir() -> PathBuf {
+    repo_root().join("clients/python")
+}
+
+/// Whether `py` runs and imports what the examples need.
+fn usable(py: &Path) -> Result<(), String> {
+    match Command::new(py)
+        .args(["-c", "import grpc, gymnasium, numpy, google.protobuf"])
+        .output()
+    {
+        Ok(o) if o.status.success() => Ok(()),
+        Ok(o) => Err(format!(
+            "{} cannot import grpc, gymnasium, numpy: {}",
+            py.display(),
+            String::from_utf8_lossy(&o.stderr).trim()
+        )),
+        Err(e) => Err(format!("{} does not run: {e}", py.display())),
+    }
+}
+
+/// The Python to run the examples with, or `None` (after saying so) when the test is skipped.
+fn python(test: &str) -> Option<PathBuf> {
+    let found = if let Some(p) = std::env::var_os("MAXENT_PYTHON") {
+        let p = PathBuf::from(p);
+        usable(&p)
+            .map(|_| p)
+            .map_err(|e| format!("MAXENT_PYTHON: {e}"))
+    } else {
+        let venv = client_dir().join(".venv/bin/python");
+        if venv.exists() {
+            usable(&venv).map(|_| venv)
+        } else {
+            let p = PathBuf::from("python3");
+            usable(&p).map(|_| p).map_err(|e| {
+                format!("{e}; no clients/python/.venv either (bash clients/python/setup-venv.sh)")
+            })
+        }
+    };
+    match found {
+        Ok(p) => Some(p),
+        Err(why) if std::env::var("MAXENT_REQUIRE_PYTHON").as_deref() == Ok("1") => {
+            panic!("{test}: MAXENT_REQUIRE_PYTHON=1 but no usable Python: {why}")
+        }
+        Err(why) => {
+            // Straight to the process's stderr, past the test harness's capture, so that a
+            // skip shows in a plain `cargo test`.
+            let _ = writeln!(
+                std::io::stderr(),
+                "\n*** skipped: {test}: no Python with grpc, gymnasium and numpy ({why}). \
+                 Run `bash clients/python/setup-venv.sh` or set MAXENT_PYTHON; \
+                 MAXENT_REQUIRE_PYTHON=1 makes this a failure. ***\n"
+            );
+            None
+        }
+    }
+}
+
+/// A `maxent` server process, killed when dropped.
+struct Server(Child);
+
+impl Server {
+    fn start(args: &[&str], log: &Path) -> Server {
+        let err = std::fs::File::create(log).expect("log file");
+        let child = common::maxent()
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(err)
+            .spawn()
+            .expect("maxent starts");
+        Server(child)
+    }
+
+    /// Waits until `port` accepts connections (at most 60 s), failing if the server exits.
+    fn wait_port(&mut self, port: u16, log: &Path) {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.0.try_wait().expect("try_wait") {
+                panic!(
+                    "server exited with {st} before listening:\n{}",
+                    std::fs::read_to_string(log).unwrap_or_default()
+                );
+            }
+            if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+                return;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "server did not listen on {port} within 60 s:\n{}",
+                std::fs::read_to_string(log).unwrap_or_default()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn last_json(o: &Output, what: &str) -> serde_json::Value {
+    assert!(
+        o.status.success(),
+        "{what} failed ({}):\nstdout: {}\nstderr: {}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let out = String::from_utf8_lossy(&o.stdout);
+    let line = out
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .unwrap_or_else(|| panic!("{what} printed no JSON line: {out}"));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("{what}: not JSON: {line:?}: {e}"))
+}
+
+fn run_python(py: &Path, script: &str, args: &[&str]) -> Output {
+    Command::new(py)
+        .arg(client_dir().join("examples").join(script))
+        .args(args)
+        .current_dir(client_dir())
+        .stdin(Stdio::null())
+        .output()
+        .expect("python runs")
+}
+
+fn f(v: &serde_json::Value, k: &str) -> f64 {
+    v[k].as_f64()
+        .unwrap_or_else(|| panic!("no number {k:?} in {v}"))
+}
+
+/// Train a short Pendulum-v1 checkpoint, serve it, and run Gymnasium's own Pendulum-v1 with the
+/// service's deterministic actions. From the same start states as the in-process evaluation
+/// (`--starts maxent`) the mean return must agree within the noise of 10 episodes; from
+/// Gymnasium's own seeded resets (other draws of the same distribution) within the noise of
+/// the difference of two 10-episode means.
+#[test]
+fn gymnasium_rollout_matches_in_process_eval() {
+    let Some(py) = python("gymnasium_rollout_matches_in_process_eval") else {
+        return;
+    };
+    let dir = TempDir::new("pyclient-rollout");
+    let run_dir = dir.path().join("run");
+    let run_s = run_dir.to_str().unwrap();
+    let t0 = Instant::now();
+    let o = common::run(
+        &[
+            "train",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "4000",
+            "--seed",
+            "0",
+            "--out",
+            run_s,
+            "--json",
+        ],
+        "",
+    );
+    let train = last_json(&o, "maxent train");
+    let (in_mean, in_std) = (f(&train, "eval_return_mean"), f(&train, "eval_return_std"));
+    eprintln!(
+        "trained in {:.1} s: in-process eval {in_mean:.2} ± {in_std:.2}",
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(run_dir.join("checkpoint.safetensors").exists());
+
+    let port = common::free_port();
+    let addr = format!("127.0.0.1:{port}");
+    let log = dir.path().join("serve.log");
+    let mut serve = Server::start(&["serve", "--checkpoint", run_s, "--listen", &addr], &log);
+    serve.wait_port(port, &log);
+    let url = format!("http://{addr}");
+
+    let mut results = Vec::new();
+    for starts in ["maxent", "gymnasium"] {
+        let o = run_python(
+            &py,
+            "pendulum_rollout.py",
+            &[
+                "--addr",
+                &url,
+                "--episodes",
+                "10",
+                "--seed",
+                "0",
+                "--starts",
+                starts,
+            ],
+        );
+        let r = last_json(&o, "pendulum_rollout.py");
+        assert_eq!(r["episodes"], 10, "{r}");
+        assert_eq!(r["steps"], 2000, "200 steps an episode: {r}");
+        let (m, s) = (f(&r, "mean_return"), f(&r, "std_return"));
+        eprintln!(
+            "rollout --starts {starts}: {m:.2} ± {s:.2} (in-process {in_mean:.2} ± {in_std:.2}, \
+             Δ = {:.3e})",
+            m - in_mean
+        );
+        results.push((starts, m, s));
+    }
+    let n = 10f64;
+    // Same start states: only float rounding differs, so the noise of one 10-episode mean bounds it.
+    let (_, m, s) = results[0];
+    let tol = 3.0 * s.max(in_std) / n.sqrt() + 5.0;
+    assert!(
+        (m - in_mean).abs() <= tol,
+        "same starts: Gymnasium rollout {m:.2} vs in-process {in_mean:.2}, |Δ| > {tol:.2}"
+    );
+    // Independent starts: two independent 10-episode means.
+    let (_, m, s) = results[1];
+    let tol = 3.0 * ((s * s + in_std * in_std) / n).sqrt() + 5.0;
+    assert!(
+        (m - in_mean).abs() <= tol,
+        "Gymnasium's resets: rollout {m:.2} vs in-process {in_mean:.2}, |Δ| > {tol:.2}"
+    );
+}
+
+/// The Python actor ships N Gymnasium steps to a real replay service: Info counts N inserted,
+/// and sampled transitions carry the actor's tags and Pendulum's layout.
+#[test]
+fn gym_actor_fills_replay() {
+    let Some(py) = python("gym_actor_fills_replay") else {
+        return;
+    };
+    let dir = TempDir::new("pyclient-actor");
+    let port = common::free_port();
+    let addr = format!("127.0.0.1:{port}");
+    let data = dir.path().join("data");
+    let log = dir.path().join("replay.log");
+    let mut replay = Server::start(
+        &[
+            "replay",
+            "--listen",
+            &addr,
+            "--data-dir",
+            data.to_str().unwrap(),
+            "--env",
+            "Pendulum-v1",
+        ],
+        &log,
+    );
+    replay.wait_port(port, &log);
+    let url = format!("http://{addr}");
+    common::wait_replay(&url);
+
+    let steps = 1000u64;
+    let o = run_python(
+        &py,
+        "gym_actor.py",
+        &[
+            "--replay",
+            &url,
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            &steps.to_string(),
+            "--actor-id",
+            "5",
+            "--batch-size",
+            "128",
+        ],
+    );
+    let s = last_json(&o, "gym_actor.py");
+    eprintln!("gym_actor.py: {s}");
+    assert_eq!(s["inserted"], steps, "{s}");
+    assert_eq!(s["batches"], steps.div_ceil(128), "{s}");
+    assert_eq!(s["episodes"], 5, "Pendulum truncates every 200 steps: {s}");
+    assert_eq!(s["truncated"], 5, "{s}");
+    assert_eq!(s["terminated"], 0, "{s}");
+
+    let mut c = maxent_proto::client::ReplayClient::connect(&url).unwrap();
+    let info = c.info(Duration::from_secs(5)).expect("info");
+    let t = info
+        .tables
+        .iter()
+        .find(|t| t.name == "replay")
+        .expect("the default table");
+    assert_eq!(t.inserted, steps, "{info:?}");
+    assert_eq!(t.size, steps, "{info:?}");
+
+    let b = c
+        .sample("replay", 512, Duration::from_secs(5))
+        .expect("sample")
+        .batch;
+    assert_eq!((b.obs_dim, b.act_dim), (3, 1));
+    for i in 0..b.len() {
+        assert_eq!(b.actor_id[i], 5);
+        assert_eq!(b.episode_id[i] >> 32, 5);
+        assert!(b.episode_id[i] & 0xffff_ffff < 5);
+        assert_eq!(b.policy_version[i], 0);
+        assert!(!b.terminated[i]);
+        for o in [&b.obs[3 * i..3 * i + 3], &b.next_obs[3 * i..3 * i + 3]] {
+            let r = o[0] * o[0] + o[1] * o[1];
+            assert!((r - 1.0).abs() < 1e-4, "cos²+sin² = {r}: {o:?}");
+            assert!(o[2].abs() <= 8.0);
+        }
+        assert!(b.action[i].abs() <= 2.0, "{}", b.action[i]);
+        assert!(
+            b.reward[i] <= 0.0 && b.reward[i] >= -16.3,
+            "{}",
+            b.reward[i]
+        );
+    }
+}
+
+/// The package's own unit tests (clients/python/tests, against in-process fake services).
+#[test]
+fn python_unit_tests() {
+    let Some(py) = python("python_unit_tests") else {
+        return;
+    };
+    let o = Command::new(&py)
+        .args(["-m", "unittest", "discover", "-s", "tests"])
+        .current_dir(client_dir())
+        .stdin(Stdio::null())
+        .output()
+        .expect("python runs");
+    assert!(
+        o.status.success(),
+        "python -m unittest failed:\n{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
