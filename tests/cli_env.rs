@@ -116,10 +116,57 @@ fn every_subcommand_has_help() {
         vec!["bench", "sac", "--help"],
         vec!["bandit", "testbed", "--help"],
         vec!["bandit", "bernoulli", "--help"],
+        vec!["up", "--help"],
+        vec!["learner", "--help"],
+        vec!["actor", "--help"],
+        vec!["replay", "--help"],
+        vec!["status", "--help"],
+        vec!["bench", "cluster", "--help"],
+        vec!["irl", "gridworld", "--help"],
     ] {
         let o = run(&args, "");
         assert!(o.status.success(), "{args:?}");
         let out = String::from_utf8_lossy(&o.stdout);
         assert!(out.contains("Usage:") && out.len() > 200, "{args:?}: {out}");
     }
+}
+
+/// `maxent irl gridworld` end to end: the 5×5 slip-0.2 bars with the exact expert occupancy,
+/// the JSON line's keys, the heatmaps; and a clear error for bad input.
+#[test]
+fn irl_gridworld_recovers_the_reward() {
+    let dir = common::TempDir::new("irl");
+    let out = dir.path().join("irl");
+    let o = run(
+        &[
+            "irl",
+            "gridworld",
+            "--exact-expert",
+            "--seed",
+            "0",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    // With --json the last stdout line is the JSON summary (the progress lines come first).
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    let m: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert!(m["iterations"].as_u64().unwrap() <= 1000, "{m}");
+    assert!(m["visitation_gap_inf"].as_f64().unwrap() < 1e-3, "{m}");
+    assert!(m["pearson"].as_f64().unwrap() > 0.99, "{m}");
+    assert!(m["normalized_return"].as_f64().unwrap() >= 0.999, "{m}");
+    assert!(m["evd"].as_f64().unwrap().is_finite(), "{m}");
+    for png in ["irl_true_reward.png", "irl_learned_reward.png"] {
+        assert!(out.join(png).exists(), "{png}");
+    }
+    let o = run(&["irl", "gridworld", "--slip", "1.5"], "");
+    assert!(!o.status.success());
+    assert!(
+        common::stderr(&o).contains("slip"),
+        "{}",
+        common::stderr(&o)
+    );
 }

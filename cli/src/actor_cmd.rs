@@ -34,9 +34,11 @@ pub struct ActorArgs {
     /// Environments stepped together.
     #[arg(long, default_value_t = 1)]
     pub envs: usize,
-    /// This actor's id (tags its transitions; seeds its streams with --seed).
-    #[arg(long, default_value_t = 0)]
-    pub actor_id: u32,
+    /// This actor's id (tags its transitions; seeds its streams with --seed). `auto`: derived
+    /// from the host name (for replicas that are started alike, e.g. `docker compose --scale`);
+    /// with `--explore apex` an auto id takes the Ape-X slot id mod --num-actors.
+    #[arg(long, default_value = "0", value_parser = parse_actor_id)]
+    pub actor_id: ActorId,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Stop after this many env steps (all envs together); 0 = run until killed.
@@ -68,21 +70,59 @@ pub struct ActorArgs {
     pub num_actors: usize,
 }
 
+/// `--actor-id`: a number, or `auto`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ActorId {
+    Fixed(u32),
+    Auto,
+}
+
+fn parse_actor_id(s: &str) -> Result<ActorId, String> {
+    if s == "auto" {
+        return Ok(ActorId::Auto);
+    }
+    s.parse()
+        .map(ActorId::Fixed)
+        .map_err(|_| format!("{s:?} is neither a non-negative integer nor `auto`"))
+}
+
+/// An id from the host name (FNV-1a, kept below 10^6 so it stays readable in logs).
+fn host_actor_id() -> u32 {
+    let host = std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| format!("pid{}", std::process::id()));
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in host.bytes() {
+        h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+    }
+    (h % 1_000_000) as u32
+}
+
 pub fn run(a: ActorArgs) -> Result<()> {
     if a.envs == 0 || a.ship_every == 0 {
         bail!("--envs and --ship-every must be at least 1");
     }
-    let mut rng = Rng::seed(a.seed).fork(a.actor_id as u64 + 1);
+    let auto = a.actor_id == ActorId::Auto;
+    let actor_id = match a.actor_id {
+        ActorId::Fixed(i) => i,
+        ActorId::Auto => host_actor_id(),
+    };
+    tracing::info!(actor_id, "actor");
+    // The Ape-X slot: the id itself, or for an auto id, the id mod the fleet size.
+    let slot = if auto {
+        actor_id as usize % a.num_actors.max(1)
+    } else {
+        actor_id as usize
+    };
+    let mut rng = Rng::seed(a.seed).fork(actor_id as u64 + 1);
     // Checked before anything connects. A bandit forks its stream off a copy of `rng`, so the
     // choice of exploration leaves the env and policy draws as they were.
-    let mut exploration = Exploration::new(
-        &a.explore,
-        a.actor_id as usize,
-        a.num_actors,
-        a.envs,
-        &mut rng.clone(),
-    )?;
-    let mut collector = Collector::new(&a.env, a.envs, a.actor_id, &mut rng)?;
+    let mut exploration =
+        Exploration::new(&a.explore, slot, a.num_actors, a.envs, &mut rng.clone())?;
+    let mut collector = Collector::new(&a.env, a.envs, actor_id, &mut rng)?;
     let mut shipper = Shipper::new(&a.replay, &a.table, a.buffer)?;
     let mut batch = Batch::with_capacity(collector.spec(), a.ship_every + a.envs);
     let mut finished: Vec<EpisodeStat> = Vec::new();
@@ -100,7 +140,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
         ),
         None => None,
     };
-    let registry = crate::metrics::Registry::with_labels(&[("actor_id", &a.actor_id.to_string())]);
+    let registry = crate::metrics::Registry::with_labels(&[("actor_id", &actor_id.to_string())]);
     let m_steps = registry.counter("maxent_actor_env_steps_total", "Env steps taken.");
     let m_sps = registry.gauge(
         "maxent_actor_env_steps_per_second",
@@ -203,7 +243,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
                 failures = shipper.stats.failures,
                 explore = %exploration.summary(),
                 "actor {}",
-                a.actor_id
+                actor_id
             );
         }
     }
@@ -231,7 +271,7 @@ pub fn run(a: ActorArgs) -> Result<()> {
     println!(
         "{}",
         serde_json::json!({
-            "actor_id": a.actor_id, "env_steps": collector.env_steps, "episodes": episodes,
+            "actor_id": actor_id, "env_steps": collector.env_steps, "episodes": episodes,
             "acked": shipper.stats.acked, "insert_failures": shipper.stats.failures,
             "policy_version": version, "exploration": exploration.describe(),
             "wall_s": t0.elapsed().as_secs_f64(),

@@ -23,6 +23,8 @@ pub enum BenchCmd {
     /// Cluster plumbing with real processes: env steps/s collected by 1, 2, 4, 8 actors and
     /// weight broadcast latency to every actor over shm and gRPC.
     Cluster(crate::bench_cluster::ClusterBenchArgs),
+    /// PolicyService Act throughput and latency with 1, 16 and 64 concurrent clients.
+    Act(crate::bench_act::ActBenchArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -52,6 +54,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
         BenchCmd::Sac(a) => bench_sac(a),
         BenchCmd::Replay(a) => crate::bench_replay::run(a),
         BenchCmd::Cluster(a) => crate::bench_cluster::run(a),
+        BenchCmd::Act(a) => crate::bench_act::run(a),
     }
 }
 

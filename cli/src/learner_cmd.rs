@@ -69,6 +69,10 @@ pub struct LearnerArgs {
     /// Prometheus metrics endpoint (updates, policy lag histogram, sample waits, eval return).
     #[arg(long)]
     pub metrics_listen: Option<SocketAddr>,
+    /// After the last update, go on serving the final policy over gRPC (and shm) until SIGINT
+    /// or SIGTERM instead of exiting: for deployments where clients query the trained policy.
+    #[arg(long, requires = "listen")]
+    pub keep_serving: bool,
     /// End with one JSON summary line.
     #[arg(long)]
     pub json: bool,
@@ -295,6 +299,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     let mut update_time = 0.0;
     let mut last_report = Instant::now();
     let mut last_eval: Option<f64> = None;
+    let mut published = 0u64;
     while sac.updates() < a.updates {
         if crate::signals::stop_requested() {
             save(&sac)?;
@@ -338,6 +343,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
                     h.publish(updates, bytes)?;
                 }
                 m.version.set(updates as f64);
+                published = updates;
             }
         }
         if updates >= next_ckpt && updates < a.updates {
@@ -421,6 +427,17 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         }
     }
     save(&sac)?;
+    // The final policy reaches actors and clients even off the publish schedule.
+    if published < sac.updates() && (publisher.is_some() || server.is_some()) {
+        let bytes = sac.policy_bytes()?;
+        if let Some(p) = publisher.as_mut() {
+            p.publish(sac.updates(), &bytes)?;
+        }
+        if let Some(h) = &server {
+            h.publish(sac.updates(), bytes)?;
+        }
+        m.version.set(sac.updates() as f64);
+    }
     if let Some(h) = &server {
         h.set_state(state::EVALUATING);
     }
@@ -461,6 +478,14 @@ pub fn run(a: LearnerArgs) -> Result<()> {
             r.std,
             sac.updates()
         );
+    }
+    if a.keep_serving {
+        use std::io::Write;
+        std::io::stdout().flush()?;
+        tracing::info!("training done; serving the policy until SIGINT/SIGTERM");
+        while !crate::signals::stop_requested() {
+            std::thread::sleep(Duration::from_millis(200));
+        }
     }
     Ok(())
 }

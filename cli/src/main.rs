@@ -3,14 +3,19 @@
 mod actor_cmd;
 mod bandit;
 mod bench;
+mod bench_act;
 mod bench_cluster;
 mod bench_replay;
 mod curve;
+mod demos_cmd;
 mod env_cmd;
+mod health_cmd;
+mod irl_cmd;
 mod learner_cmd;
 mod metrics;
 mod plot;
 mod replay_cmd;
+mod serve_cmd;
 mod signals;
 mod status_cmd;
 mod train;
@@ -42,6 +47,11 @@ enum Cmd {
     Learner(learner_cmd::LearnerArgs),
     /// The replay service: tables of transitions over gRPC and shared memory, durable.
     Replay(replay_cmd::ReplayArgs),
+    /// Serve a trained policy from a checkpoint: PolicyService (batched Act, GetSpec,
+    /// StreamWeights) and LearnerService Info, until SIGINT/SIGTERM.
+    Serve(serve_cmd::ServeArgs),
+    /// Ask a policy server for actions (one Act call) and print them.
+    Act(serve_cmd::ActArgs),
     /// What the replay service and the learner are doing (their Info RPCs); non-zero exit when
     /// one does not answer.
     Status(status_cmd::StatusArgs),
@@ -50,6 +60,8 @@ enum Cmd {
         #[command(subcommand)]
         cmd: env_cmd::EnvCmd,
     },
+    /// Ask a maxent server's gRPC health service whether it is SERVING (exit 0) or not (1).
+    Health(health_cmd::HealthArgs),
     /// Benchmarks (one JSON line per measurement with --json).
     Bench {
         #[command(subcommand)]
@@ -59,6 +71,17 @@ enum Cmd {
     Bandit {
         #[command(subcommand)]
         cmd: bandit::BanditCmd,
+    },
+    /// Tabular maximum-entropy inverse RL (Ziebart's MaxEnt IRL, causal and non-causal).
+    Irl {
+        #[command(subcommand)]
+        cmd: irl_cmd::IrlCmd,
+    },
+    /// Expert demonstrations from a trained policy: record them to a safetensors file, inspect
+    /// one.
+    Demos {
+        #[command(subcommand)]
+        cmd: demos_cmd::DemosCmd,
     },
 }
 
@@ -74,6 +97,8 @@ fn main() {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        // Colour only on a terminal: logs in files and containers stay plain text.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
     let result = match cli.cmd {
@@ -84,8 +109,13 @@ fn main() {
         Cmd::Status(args) => status_cmd::run(args),
         Cmd::Actor(args) => actor_cmd::run(args),
         Cmd::Learner(args) => learner_cmd::run(args),
+        Cmd::Health(args) => health_cmd::run(args),
         Cmd::Bench { cmd } => bench::run(cmd),
+        Cmd::Serve(args) => serve_cmd::run(args),
+        Cmd::Act(args) => serve_cmd::run_act(args),
         Cmd::Bandit { cmd } => bandit::run(cmd),
+        Cmd::Irl { cmd } => irl_cmd::run(cmd),
+        Cmd::Demos { cmd } => demos_cmd::run(cmd),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

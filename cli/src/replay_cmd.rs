@@ -1,4 +1,8 @@
 //! `maxent replay`: the replay service as a process (gRPC, shared memory, metrics).
+//!
+//! Security of the gRPC port: `--auth-token-file` (else `MAXENT_AUTH_TOKEN`) makes every RPC
+//! but `Info` (and health/reflection) require `authorization: Bearer <token>`; `--tls-cert` with
+//! `--tls-key` serve TLS only. The shm transport is same-host and not authenticated.
 
 use anyhow::{bail, Context, Result};
 use maxent_replay::config::{ReplayConfig, TableConfig};
@@ -47,6 +51,16 @@ pub struct ReplayArgs {
     /// Seconds between background snapshots (0: only on request and at shutdown).
     #[arg(long, default_value_t = 60)]
     pub snapshot_every: u64,
+    /// File holding a bearer token that every gRPC call but Info must carry
+    /// (`authorization: Bearer <token>`). Unset: the token from MAXENT_AUTH_TOKEN, if any.
+    #[arg(long)]
+    pub auth_token_file: Option<PathBuf>,
+    /// PEM certificate chain: serve gRPC over TLS (needs --tls-key).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
 }
 
 fn config(a: &ReplayArgs) -> Result<ReplayConfig> {
@@ -73,6 +87,14 @@ fn config(a: &ReplayArgs) -> Result<ReplayConfig> {
 
 pub fn run(a: ReplayArgs) -> Result<()> {
     let cfg = config(&a)?;
+    let security = maxent_proto::serving::Security::from_flags(
+        a.auth_token_file.as_deref(),
+        a.tls_cert.as_deref(),
+        a.tls_key.as_deref(),
+    )?;
+    if security.requires_token() && a.shm.is_some() {
+        tracing::info!("the auth token guards gRPC only; shm:// is same-host and unauthenticated");
+    }
     let (replay, report) = Replay::open(cfg, &a.data_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
     for (name, size, inserted) in &report.tables {
         tracing::info!(table = %name, size, inserted, "restored");
@@ -91,7 +113,7 @@ pub fn run(a: ReplayArgs) -> Result<()> {
         shm: a.shm.clone(),
         snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
     };
-    let res = rt.block_on(server::run(replay, opts, async {
+    let res = rt.block_on(server::run_with_security(replay, opts, security, async {
         // Ctrl-C or SIGTERM (docker stop, Kubernetes) both stop cleanly with a last snapshot.
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
             .expect("SIGTERM handler");

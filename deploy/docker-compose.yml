@@ -1,0 +1,91 @@
+# The maxent cluster on one host: replay, learner and actors as containers talking gRPC.
+#
+#   deploy/build-image.sh                      # or: docker build -f deploy/Dockerfile -t maxent:latest .
+#   docker compose -f deploy/docker-compose.yml up -d --scale actor=4
+#   maxent act --addr http://127.0.0.1:7071 --obs 1.0,0.0,0.0 --deterministic
+#   docker compose -f deploy/docker-compose.yml down          # add -v to drop the volumes
+#
+# (`docker-compose` on machines with Compose v1.) Configuration through environment variables
+# (or an .env file next to this one): MAXENT_IMAGE, MAXENT_ENV (Gymnasium id; its embedded TOML
+# preset sizes the networks and the rate limiter), MAXENT_UPDATES, MAXENT_SEED, MAXENT_EXPLORE,
+# MAXENT_POLICY_PORT and MAXENT_REPLAY_PORT (the learner's PolicyService and the replay service on
+# the host, loopback only), RUST_LOG.
+# Health checks go through the standard gRPC health service (`maxent health`).
+
+x-maxent: &maxent
+  image: ${MAXENT_IMAGE:-maxent:latest}
+  restart: unless-stopped
+  environment:
+    RUST_LOG: ${RUST_LOG:-info}
+  init: true
+
+services:
+  replay:
+    <<: *maxent
+    command:
+      - replay
+      - --listen=0.0.0.0:50051
+      - --env=${MAXENT_ENV:-Pendulum-v1}
+      - --data-dir=/data/replay
+      # One update (256 samples) per env step once 100 transitions are in, as `maxent up`.
+      - --min-size=100
+      - --samples-per-insert=256
+      - --snapshot-every=30
+      - --metrics-listen=0.0.0.0:9100
+    volumes:
+      - replay-data:/data
+    ports:
+      # For `maxent status` and clients on the host (loopback only).
+      - "127.0.0.1:${MAXENT_REPLAY_PORT:-50051}:50051"
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "http://127.0.0.1:50051"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  learner:
+    <<: *maxent
+    command:
+      - learner
+      - --replay=http://replay:50051
+      - --listen=0.0.0.0:7071
+      - --env=${MAXENT_ENV:-Pendulum-v1}
+      - --updates=${MAXENT_UPDATES:-19900}
+      - --seed=${MAXENT_SEED:-0}
+      - --out=/data/learner
+      - --metrics-listen=0.0.0.0:9100
+      # When training is done, go on serving the final policy.
+      - --keep-serving
+    volumes:
+      - learner-data:/data
+    ports:
+      - "127.0.0.1:${MAXENT_POLICY_PORT:-7071}:7071"
+    depends_on:
+      replay:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "http://127.0.0.1:7071"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
+  actor:
+    <<: *maxent
+    command:
+      - actor
+      - --replay=http://replay:50051
+      - --weights=http://learner:7071
+      - --env=${MAXENT_ENV:-Pendulum-v1}
+      # Each replica's id comes from its container's host name.
+      - --actor-id=auto
+      - --seed=${MAXENT_SEED:-0}
+      - --explore=${MAXENT_EXPLORE:-policy}
+      - --ship-every=1
+      - --metrics-listen=0.0.0.0:9100
+    depends_on:
+      replay:
+        condition: service_healthy
+
+volumes:
+  replay-data:
+  learner-data:

@@ -1,0 +1,261 @@
+//! The docker-compose deployment with real containers: build the image (the registry-free
+//! path, `deploy/build-image.sh`, from this build's binary), bring the cluster up with two
+//! actors, wait until the learner trains and both actors' transitions are in replay, call `Act`
+//! from the host through the published port, crash an actor container (its process SIGKILLed:
+//! the restart policy brings it back) and see it contribute again, restart the replay container
+//! and find its data, and tear everything down, leaving no container, volume or image.
+//!
+//! Needs Docker and docker-compose. Without them the test says so and passes, unless
+//! MAXENT_REQUIRE_DOCKER=1 (as CI sets), where it fails.
+
+mod common;
+
+use maxent_proto::client::ReplayClient;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+fn have(cmd: &str, arg: &str) -> bool {
+    Command::new(cmd)
+        .arg(arg)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// `docker-compose -p PROJECT -f deploy/docker-compose.yml ARGS`, with the test's settings.
+struct Compose {
+    project: String,
+    image: String,
+    policy_port: u16,
+    replay_port: u16,
+}
+
+impl Compose {
+    fn cmd(&self, args: &[&str]) -> Command {
+        let mut c = Command::new("docker-compose");
+        c.current_dir(repo())
+            .args(["-p", &self.project, "-f", "deploy/docker-compose.yml"])
+            .args(args)
+            .env("MAXENT_IMAGE", &self.image)
+            .env("MAXENT_POLICY_PORT", self.policy_port.to_string())
+            .env("MAXENT_REPLAY_PORT", self.replay_port.to_string())
+            .env("MAXENT_UPDATES", "1000000");
+        c
+    }
+
+    fn run(&self, args: &[&str]) -> String {
+        let o = self.cmd(args).output().unwrap();
+        assert!(
+            o.status.success(),
+            "docker-compose {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    }
+
+    fn containers(&self, service: &str) -> Vec<String> {
+        self.run(&["ps", "-q", service])
+            .lines()
+            .map(|l| l.trim().to_string())
+            .filter(|l| !l.is_empty())
+            .collect()
+    }
+}
+
+impl Drop for Compose {
+    fn drop(&mut self) {
+        let _ = self
+            .cmd(&["down", "-v", "--remove-orphans", "-t", "5"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status();
+        let _ = Command::new("docker")
+            .args(["rmi", "-f", &self.image])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status();
+    }
+}
+
+fn docker(args: &[&str]) -> String {
+    let o = Command::new("docker").args(args).output().unwrap();
+    assert!(
+        o.status.success(),
+        "docker {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).trim().to_string()
+}
+
+/// The actor id `--actor-id auto` derives from a host name (FNV-1a mod 10^6), for a container
+/// whose host name is its short id.
+fn auto_id(container: &str) -> u32 {
+    let host = &container[..12];
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in host.bytes() {
+        h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+    }
+    (h % 1_000_000) as u32
+}
+
+fn wait_for<T>(what: &str, limit: Duration, mut f: impl FnMut() -> Option<T>) -> T {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "timed out after {limit:?} waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(250));
+    }
+}
+
+/// The newest policy version in a large sample of each given actor's transitions.
+fn newest_by_actor(c: &mut ReplayClient, ids: &[u32]) -> Option<Vec<u64>> {
+    let s = c.sample("replay", 4096, Duration::from_secs(2)).ok()?;
+    let v: Vec<Option<u64>> = ids
+        .iter()
+        .map(|&id| {
+            (0..s.batch.len())
+                .filter(|&k| s.batch.actor_id[k] == id)
+                .map(|k| s.batch.policy_version[k])
+                .max()
+        })
+        .collect();
+    v.into_iter().collect()
+}
+
+fn learner_version(url: &str) -> Option<u64> {
+    let mut c = maxent_proto::weights_grpc::LearnerClient::connect(url).ok()?;
+    let i = c.info(Duration::from_secs(2)).ok()?;
+    (i.updates > 0).then_some(i.policy_version)
+}
+
+#[test]
+fn compose_cluster_trains_serves_and_recovers() {
+    if !(have("docker", "version") && have("docker-compose", "version")) {
+        assert!(
+            std::env::var("MAXENT_REQUIRE_DOCKER").as_deref() != Ok("1"),
+            "MAXENT_REQUIRE_DOCKER=1 but docker or docker-compose is not usable here"
+        );
+        eprintln!("skipped: docker and docker-compose are needed for the compose test");
+        return;
+    }
+    let t_all = Instant::now();
+    let id = std::process::id();
+    let compose = Compose {
+        project: format!("maxenttest{id}"),
+        image: format!("maxent:test-{id}"),
+        policy_port: common::free_port(),
+        replay_port: common::free_port(),
+    };
+    let o = Command::new("bash")
+        .arg(repo().join("deploy/build-image.sh"))
+        .arg(&compose.image)
+        .env("MAXENT", env!("CARGO_BIN_EXE_maxent"))
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "build-image.sh: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    compose.run(&["up", "-d", "--scale", "actor=2"]);
+    let limit = Duration::from_secs(180);
+    let learner = format!("http://127.0.0.1:{}", compose.policy_port);
+    let replay = format!("http://127.0.0.1:{}", compose.replay_port);
+
+    // The learner trains, and both actors' transitions are in replay.
+    wait_for("learner updates", limit, || learner_version(&learner));
+    let actors = compose.containers("actor");
+    assert_eq!(actors.len(), 2, "{actors:?}");
+    let ids: Vec<u32> = actors.iter().map(|c| auto_id(c)).collect();
+    let mut rc = ReplayClient::connect(&replay).unwrap();
+    wait_for("transitions from both actors", limit, || {
+        newest_by_actor(&mut rc, &ids)
+    });
+
+    // Act from the host through the published port.
+    let o = common::run(
+        &[
+            "act",
+            "--addr",
+            &learner,
+            "--obs",
+            "1.0,0.0,0.0",
+            "--deterministic",
+            "--json",
+        ],
+        "",
+    );
+    assert!(o.status.success(), "act: {}", common::stderr(&o));
+    let act = common::stdout_lines(&o).pop().unwrap();
+    let a = act["actions"].as_array().unwrap();
+    assert_eq!(a.len(), 1, "{act}");
+    let x = a[0][0].as_f64().unwrap();
+    assert!(x.is_finite() && x.abs() <= 2.0, "{act}");
+
+    // An actor crashes (SIGKILL to its container's processes); the restart policy brings it
+    // back and it contributes again: transitions acted with a policy newer than any before.
+    let victim = &actors[0];
+    let restarts = |c: &str| -> u64 {
+        docker(&["inspect", "-f", "{{.RestartCount}}", c])
+            .parse()
+            .unwrap()
+    };
+    let before = restarts(victim);
+    let pid = docker(&["inspect", "-f", "{{.State.Pid}}", victim]);
+    let killed = Command::new("kill").args(["-KILL", &pid]).status().unwrap();
+    assert!(killed.success());
+    let v_kill = learner_version(&learner).unwrap();
+    wait_for("the actor container restarted", limit, || {
+        (restarts(victim) > before
+            && docker(&["inspect", "-f", "{{.State.Status}}", victim]) == "running")
+            .then_some(())
+    });
+    wait_for("the restarted actor contributing", limit, || {
+        newest_by_actor(&mut rc, &ids[..1]).filter(|v| v[0] > v_kill)
+    });
+
+    // Replay restarts and has its data.
+    let held = rc.info(Duration::from_secs(2)).unwrap().tables[0].size;
+    compose.run(&["restart", "-t", "20", "replay"]);
+    let after = wait_for("replay back", limit, || {
+        rc.info(Duration::from_secs(2))
+            .ok()
+            .map(|i| i.tables[0].size)
+    });
+    assert!(
+        after >= held,
+        "replay held {held} before its restart, {after} after"
+    );
+
+    // Tear down: nothing of the project is left.
+    let project = compose.project.clone();
+    let image = compose.image.clone();
+    drop(compose);
+    let left = docker(&[
+        "ps",
+        "-aq",
+        "--filter",
+        &format!("label=com.docker.compose.project={project}"),
+    ]);
+    assert!(left.is_empty(), "containers left: {left}");
+    let vols = docker(&["volume", "ls", "-q", "--filter", &format!("name={project}")]);
+    assert!(vols.is_empty(), "volumes left: {vols}");
+    let imgs = docker(&["images", "-q", &image]);
+    assert!(imgs.is_empty(), "image left: {imgs}");
+    assert!(
+        t_all.elapsed() < Duration::from_secs(420),
+        "took {:?}",
+        t_all.elapsed()
+    );
+}
