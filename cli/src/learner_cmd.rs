@@ -73,6 +73,10 @@ pub struct LearnerArgs {
     /// or SIGTERM instead of exiting: for deployments where clients query the trained policy.
     #[arg(long, requires = "listen")]
     pub keep_serving: bool,
+    /// Run the twin critics' work on two threads (identical results; faster only when a
+    /// second core is free, as in `maxent up` where actors mostly wait on the rate limiter).
+    #[arg(long)]
+    pub parallel_critics: bool,
     /// End with one JSON summary line.
     #[arg(long)]
     pub json: bool,
@@ -221,6 +225,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         &mut rng.fork(2),
         &Device::Cpu,
     )?;
+    sac.set_parallel(a.parallel_critics);
     let dir = a
         .out
         .clone()

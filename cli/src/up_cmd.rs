@@ -47,6 +47,9 @@ pub struct UpArgs {
     /// Env steps between the learner's evaluations (default: a tenth of the run).
     #[arg(long)]
     pub eval_every: Option<u64>,
+    /// The learner runs its twin critics on two threads (see `maxent learner --help`).
+    #[arg(long)]
+    pub parallel_critics: bool,
 }
 
 #[derive(Clone, Copy, PartialEq, Debug)]
@@ -81,6 +84,7 @@ struct Spec {
     updates: u64,
     learner_port: u16,
     eval_every: Option<u64>,
+    parallel_critics: bool,
     actors: usize,
     envs: usize,
     explore: String,
@@ -122,6 +126,9 @@ impl Spec {
                 // One update per env step: the learner counts evaluations in updates.
                 if let Some(e) = self.eval_every {
                     c.args(["--eval-every", &e.to_string()]);
+                }
+                if self.parallel_critics {
+                    c.arg("--parallel-critics");
                 }
                 c.arg("--out").arg(self.dir.join("learner"));
             }
@@ -325,6 +332,7 @@ pub fn run(a: UpArgs) -> Result<()> {
         updates: steps - starts,
         learner_port,
         eval_every: a.eval_every,
+        parallel_critics: a.parallel_critics,
         actors: a.actors,
         envs: a.envs,
         explore: a.explore.to_string(),
