@@ -273,3 +273,64 @@ fn bench_act_reports_one_json_line_per_client_count() {
         assert!(0.0 < p50 && p50 <= p99, "{l}");
     }
 }
+
+/// `maxent serve` over TLS: `maxent act` and `maxent health` reach it at https:// with the CA
+/// from MAXENT_TLS_CA; plain http to the same port gets no answer.
+#[test]
+fn serve_over_tls_answers_act_and_health() {
+    let dir = TempDir::new("policy-tls");
+    let ckpt = train(dir.path());
+    let ck = rcgen::generate_simple_self_signed(vec!["localhost".into(), "127.0.0.1".into()])
+        .expect("self-signed certificate");
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert, ck.cert.pem()).unwrap();
+    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    let port = free_port();
+    let mut child = maxent()
+        .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
+        .args(["--listen", &format!("127.0.0.1:{port}"), "--tls-cert"])
+        .arg(&cert)
+        .arg("--tls-key")
+        .arg(&key)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let https = format!("https://127.0.0.1:{port}");
+    let with_ca = |args: &[&str]| {
+        maxent()
+            .args(args)
+            .env("MAXENT_TLS_CA", &cert)
+            .output()
+            .unwrap()
+    };
+    let t0 = Instant::now();
+    while !with_ca(&["health", "--addr", &https]).status.success() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "TLS serve did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let o = with_ca(&[
+        "act",
+        "--addr",
+        &https,
+        "--obs",
+        "1,0,0",
+        "--deterministic",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
+    assert_eq!(v["actions"].as_array().unwrap().len(), 1, "{v}");
+    let plain = format!("http://127.0.0.1:{port}");
+    let o = maxent()
+        .args(["health", "--addr", &plain, "--timeout-ms", "1000"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "plain http reached the TLS server");
+    let _ = child.kill();
+    let _ = child.wait();
+}

@@ -115,13 +115,18 @@ fn status_error(url: &str, s: tonic::Status) -> GrpcError {
     }
 }
 
-/// The endpoint both clients use: connect timeout, TCP_NODELAY, HTTP/2 keepalive.
+/// The endpoint every client here uses: connect timeout, TCP_NODELAY, HTTP/2 keepalive; TLS
+/// for https:// URLs, trusting the CA in MAXENT_TLS_CA when set, else the host's CA store.
 fn endpoint(url: &str) -> Result<Endpoint, GrpcError> {
     if !(url.starts_with("http://") || url.starts_with("https://")) {
         return Err(GrpcError::BadUrl(url.to_string()));
     }
-    Ok(Channel::from_shared(url.to_string())
-        .map_err(|_| GrpcError::BadUrl(url.to_string()))?
+    let sec = crate::serving::ClientSecurity::from_env();
+    Ok(crate::serving::endpoint(url, &sec)
+        .map_err(|e| GrpcError::Unavailable {
+            url: url.to_string(),
+            reason: e.to_string(),
+        })?
         .connect_timeout(CONNECT_TIMEOUT)
         .tcp_nodelay(true)
         .http2_keep_alive_interval(KEEPALIVE)
