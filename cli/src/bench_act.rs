@@ -8,6 +8,7 @@
 //! Without `--addr` it starts a server in this process, on a port of its own, serving a fresh
 //! (untrained) Pendulum-v1 policy of the preset's shape.
 
+use crate::bench::percentile;
 use anyhow::{Context, Result};
 use maxent_core::rng::Rng;
 use maxent_core::sac::Sac;
@@ -63,14 +64,6 @@ struct Measurement {
     /// Mean rows per forward pass on the in-process server (absent for --addr).
     #[serde(skip_serializing_if = "Option::is_none")]
     rows_per_forward: Option<f64>,
-}
-
-fn percentile(sorted: &[u32], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let k = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[k] as f64
 }
 
 /// One client: calls Act until `end`; returns the latencies (µs) of calls that began after

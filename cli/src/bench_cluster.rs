@@ -11,6 +11,7 @@
 //!    (`--weights-log`). Latency = the last actor's load time − the time just before publish,
 //!    over shm (iceoryx2) and over gRPC (the learner's PolicyService stream).
 
+use crate::bench::{free_port, percentile};
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
 use maxent_core::rng::Rng;
@@ -67,20 +68,6 @@ impl Drop for Kids {
             let _ = c.wait();
         }
     }
-}
-
-fn free_port() -> Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
-    sorted[i]
 }
 
 /// `VERSION NS` lines an actor wrote.

@@ -3,6 +3,7 @@
 //! inserts continue. The service runs in this process on its own threads (a real gRPC server
 //! and a real iceoryx2 endpoint); clients are threads with their own connections.
 
+use crate::bench::percentile;
 use anyhow::{anyhow, Result};
 use maxent_core::batch::{Batch, BatchSpec, Transition};
 use maxent_proto::client::ReplayClient;
@@ -61,13 +62,6 @@ fn pendulum_batch(from: u64, n: usize) -> Batch {
         });
     }
     b
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 struct Measured {
@@ -172,9 +166,7 @@ pub fn run(a: ReplayBenchArgs) -> Result<()> {
     cfg.snapshot_every_s = 0;
     let (replay, _) = Replay::open(cfg, &dir).map_err(|e| anyhow!("{e}"))?;
     let replay = Arc::new(replay);
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
+    let port = crate::bench::free_port()?;
     let shm = format!("bench-replay-{}", std::process::id());
     let opts = ServerOptions {
         listen: format!("127.0.0.1:{port}").parse()?,

@@ -327,9 +327,12 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         update_time += tu.elapsed().as_secs_f64();
         let updates = sac.updates();
         m.updates.inc();
-        for &v in &s.batch.policy_version {
-            m.lag.observe(updates.saturating_sub(v) as f64);
-        }
+        m.lag.observe_all(
+            s.batch
+                .policy_version
+                .iter()
+                .map(|&v| updates.saturating_sub(v) as f64),
+        );
         if updates == resumed_at + 1 {
             if let Some(h) = &server {
                 h.set_state(state::TRAINING);
@@ -338,18 +341,9 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         // Versions 1, 1 + K, 1 + 2K, …: actors get a policy after the first update (and at
         // once after a restart).
         let due = (updates - 1) % a.publish_every.max(1) == 0 || updates == resumed_at + 1;
-        if due && (publisher.is_some() || server.is_some()) {
-            {
-                let bytes = sac.policy_bytes()?;
-                if let Some(p) = publisher.as_mut() {
-                    p.publish(updates, &bytes)?;
-                }
-                if let Some(h) = &server {
-                    h.publish(updates, bytes)?;
-                }
-                m.version.set(updates as f64);
-                published = updates;
-            }
+        if due {
+            publish(&sac, &mut publisher, &server, &m)?;
+            published = updates;
         }
         if updates >= next_ckpt && updates < a.updates {
             next_ckpt += ck_every;
@@ -433,15 +427,8 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     }
     save(&sac)?;
     // The final policy reaches actors and clients even off the publish schedule.
-    if published < sac.updates() && (publisher.is_some() || server.is_some()) {
-        let bytes = sac.policy_bytes()?;
-        if let Some(p) = publisher.as_mut() {
-            p.publish(sac.updates(), &bytes)?;
-        }
-        if let Some(h) = &server {
-            h.publish(sac.updates(), bytes)?;
-        }
-        m.version.set(sac.updates() as f64);
+    if published < sac.updates() {
+        publish(&sac, &mut publisher, &server, &m)?;
     }
     if let Some(h) = &server {
         h.set_state(state::EVALUATING);
@@ -492,6 +479,28 @@ pub fn run(a: LearnerArgs) -> Result<()> {
             std::thread::sleep(Duration::from_millis(200));
         }
     }
+    Ok(())
+}
+
+/// Broadcasts the policy as version = its update count, over shm and/or gRPC (a no-op when
+/// neither is configured).
+fn publish(
+    sac: &Sac,
+    shm: &mut Option<maxent_proto::weights::WeightPublisher>,
+    grpc: &Option<LearnerHandle>,
+    m: &Metrics,
+) -> Result<()> {
+    if shm.is_none() && grpc.is_none() {
+        return Ok(());
+    }
+    let (version, bytes) = (sac.updates(), sac.policy_bytes()?);
+    if let Some(p) = shm.as_mut() {
+        p.publish(version, &bytes)?;
+    }
+    if let Some(h) = grpc {
+        h.publish(version, bytes)?;
+    }
+    m.version.set(version as f64);
     Ok(())
 }
 

@@ -131,11 +131,18 @@ impl Histogram {
 
     /// Counts `v` into the first bucket whose upper bound is at least `v` (NaN goes to `+Inf`).
     pub fn observe(&self, v: f64) {
-        let i = self.0.bounds.partition_point(|&b| b < v || v.is_nan());
+        self.observe_all([v]);
+    }
+
+    /// Counts every value of `vs` under one lock (for a batch's worth of observations).
+    pub fn observe_all(&self, vs: impl IntoIterator<Item = f64>) {
         let mut s = lock(&self.0.state);
-        s.counts[i] += 1;
-        s.sum += v;
-        s.count += 1;
+        for v in vs {
+            let i = self.0.bounds.partition_point(|&b| b < v || v.is_nan());
+            s.counts[i] += 1;
+            s.sum += v;
+            s.count += 1;
+        }
     }
 
     /// The number of observations so far.
