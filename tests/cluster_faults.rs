@@ -71,7 +71,7 @@ fn learner_records(dir: &Path) -> Vec<Value> {
 fn up_survives_sigkill_of_actor_learner_and_replay() {
     let tmp = common::TempDir::new("faults");
     let dir = tmp.path().join("run");
-    // 8000 steps: at 6000 the final evaluation missed the bar in 2 of 5 runs (one episode of
+    // 8000 steps: at 6000 the final evaluation missed the bar in 2 of 7 runs (one episode of
     // ten not swung up, mean ≈ −300 to −430); at 8000 it passed 7 of 8.
     let steps = 8000u64;
     let up = Guard(
