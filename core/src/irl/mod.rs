@@ -12,6 +12,8 @@
 //! - [`features`]: feature matrices φ(s,a) and feature expectations.
 //! - [`reward`]: reward models on features — linear `θ·φ` and a tiny MLP with a hand-written
 //!   f64 backward pass.
+//! - [`adversarial`]: the sample-based learner for continuous control — an AIRL-style
+//!   discriminator whose logit `f(s,a)` is the reward, published to the SAC learner.
 //! - [`learn`]: the learner. The gradient of the MaxEnt objective is expert feature expectations
 //!   minus expected feature expectations (for any differentiable reward: `Σ (D_E − D_θ)
 //!   ∂r/∂ψ`), followed by L-BFGS (default) or Adam; demos sampling and the metrics.
@@ -20,6 +22,7 @@
 //! so the undiscounted occupancy sums to `H + 1` and the discounted one to
 //! `Σ_{t=0}^{H} γ^t = (1 − γ^{H+1}) / (1 − γ)`.
 
+pub mod adversarial;
 pub mod features;
 pub mod learn;
 pub mod mdp;

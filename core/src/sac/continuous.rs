@@ -175,6 +175,42 @@ impl ContinuousSac {
         Ok((a, s.log_prob))
     }
 
+    /// log π(a|s) per row of given env-space actions `act` (`n × act_dim`) for `obs`, in the
+    /// convention of [`ContinuousSac::act_with_log_prob`] (the density of the squashed action
+    /// in [−1, 1]). Actions on the bounds are moved in by 1e-6 (tanh never reaches ±1), so the
+    /// density there is large but finite.
+    pub fn log_prob(&self, obs: &[f32], act: &[f32]) -> Result<Vec<f32>> {
+        let n = obs.len() / self.obs_dim;
+        if obs.len() != n * self.obs_dim || act.len() != n * self.act_dim {
+            return Err(SacError::Config(format!(
+                "log_prob: {} observation and {} action values for dims {} and {}",
+                obs.len(),
+                act.len(),
+                self.obs_dim,
+                self.act_dim
+            )));
+        }
+        let x = Tensor::from_slice(obs, (n, self.obs_dim), &self.device)?;
+        let head = host(&self.actor.forward(&x)?)?;
+        let ad = self.act_dim;
+        let (lo, hi) = (self.cfg.log_std_min, self.cfg.log_std_max);
+        Ok((0..n)
+            .map(|i| {
+                let row = &head[i * 2 * ad..(i + 1) * 2 * ad];
+                (0..ad)
+                    .map(|j| {
+                        let y =
+                            (self.scale(act[i * ad + j], j) as f64).clamp(-1.0 + 1e-6, 1.0 - 1e-6);
+                        let u = y.atanh();
+                        let ls = row[ad + j].clamp(lo, hi) as f64;
+                        let e = (u - row[j] as f64) / ls.exp();
+                        squash::log_prob_dim(e, ls, u)
+                    })
+                    .sum::<f64>() as f32
+            })
+            .collect())
+    }
+
     /// Actions in env space for `obs` (`n × obs_dim`) with the policy's Gaussian noise scaled:
     /// u = μ + scale·σ·ε, a = tanh(u), i.e. σ multiplied by `scale` (after the log σ clamp).
     /// `scale` 1 is exactly [`ContinuousSac::act`]'s sample (the same draws from `rng`), 0 the
@@ -599,6 +635,31 @@ mod tests {
             assert!((lpd[i] as f64 - want).abs() < 1e-4);
             assert!(lpd[i].is_finite());
         }
+    }
+
+    /// `log_prob` of the actions `act_with_log_prob` sampled gives back its log-probs (up to
+    /// the f32 round trip through the env's scale), and bound actions stay finite.
+    #[test]
+    fn log_prob_of_given_actions_inverts_the_sample() {
+        let s = agent(SacConfig::default());
+        let obs: Vec<f32> = Rng::seed(21).normal_vec_f32(3 * 40);
+        let (a, lp) = s
+            .act_with_log_prob(&obs, false, &mut Rng::seed(22))
+            .unwrap();
+        let back = s.log_prob(&obs, &a).unwrap();
+        for i in 0..40 {
+            if a[i].abs() < 1.9 {
+                assert!(
+                    (back[i] - lp[i]).abs() < 1e-2,
+                    "{i}: {} vs {}",
+                    back[i],
+                    lp[i]
+                );
+            }
+        }
+        let edge = s.log_prob(&obs[..6], &[2.0, -2.0]).unwrap();
+        assert!(edge.iter().all(|v| v.is_finite()), "{edge:?}");
+        assert!(s.log_prob(&obs[..6], &[1.0]).is_err());
     }
 
     #[test]

@@ -163,6 +163,17 @@ impl Sac {
         }
     }
 
+    /// log π(a|s) of given actions (`n × act_dim`, env space) for `obs`, as
+    /// [`ContinuousSac::log_prob`]; box actions only.
+    pub fn log_prob(&self, obs: &[f32], act: &[f32]) -> Result<Vec<f32>> {
+        match self {
+            Sac::Continuous(s) => s.log_prob(obs, act),
+            Sac::Discrete(_) => Err(SacError::Config(
+                "log_prob of given actions is for box actions".into(),
+            )),
+        }
+    }
+
     /// Flat dimension of one observation row.
     pub fn obs_dim(&self) -> usize {
         match self {

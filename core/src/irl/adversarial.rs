@@ -1,0 +1,889 @@
+//! Sample-based maximum-entropy IRL for continuous control: an AIRL-style discriminator whose
+//! logit is the learned reward.
+//!
+//! The tabular learner ([`super::learn`]) computes the partition function exactly. With
+//! continuous states and actions it has to be estimated from samples, and adversarial IRL
+//! (Fu et al. 2018, after Finn et al. 2016's link between guided cost learning and GANs) does
+//! so with a classifier. The discriminator is
+//!
+//! ```text
+//! D(s,a) = exp f(s,a) / (exp f(s,a) + π(a|s))      (structured: log π given)
+//! D(s,a) = σ(f(s,a))                               (state-action form: no log π)
+//! ```
+//!
+//! trained to tell expert transitions (label 1) from the agent's (label 0) with the logistic
+//! loss, i.e. on the logit `g = f − log π` (or `g = f`). At its optimum for the structured
+//! form, `f` is the soft advantage of the expert's reward — the MaxEnt IRL reward up to
+//! shaping — and `log D − log(1 − D) = f − log π`, so an entropy-regularized learner (SAC)
+//! trained on `r = f` optimizes the MaxEnt objective under the learned reward. In the
+//! state-action form `g` estimates `log ρ_E(s,a) − log ρ_π(s,a)` and `r = g` rewards the agent
+//! for moving its occupancy toward the expert's.
+//!
+//! [`RewardNet`] is `f`: a small tanh MLP on the normalized `(s, a)`, written out in f32 with
+//! its own backward pass (a few thousand parameters; no tensor library needed). Its safetensors
+//! form ([`RewardNet::to_bytes`]) is what the reward learner publishes and the SAC learner loads
+//! to relabel every sampled batch ([`RewardNet::relabel`]).
+
+use crate::batch::Batch;
+use crate::rng::Rng;
+use crate::space::Space;
+use safetensors::tensor::TensorView;
+use safetensors::Dtype;
+use std::collections::HashMap;
+
+/// The `format` metadata of a reward network's safetensors form.
+pub const FORMAT: &str = "maxent-reward-v1";
+
+/// Errors of this module.
+#[derive(Debug, thiserror::Error)]
+pub enum RewardError {
+    #[error("reward network: {0}")]
+    Invalid(String),
+}
+
+type Result<T> = std::result::Result<T, RewardError>;
+
+fn invalid(s: impl Into<String>) -> RewardError {
+    RewardError::Invalid(s.into())
+}
+
+/// How the discriminator is trained.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DiscriminatorConfig {
+    /// Hidden layer widths of `f`.
+    pub hidden: Vec<usize>,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Decoupled weight decay per step (as AdamW: `w -= lr · wd · w`).
+    pub weight_decay: f64,
+    /// The published reward is `f` clipped to `±reward_clip`.
+    pub reward_clip: f32,
+    /// `f(s)` instead of `f(s, a)`: AIRL's state-only reward. It cannot tell the agent's
+    /// exploration noise from the expert's actions, only where each goes.
+    pub state_only: bool,
+}
+
+impl Default for DiscriminatorConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![64, 64],
+            lr: 3e-4,
+            weight_decay: 1e-3,
+            reward_clip: 10.0,
+            state_only: false,
+        }
+    }
+}
+
+/// One fully connected layer, `w` row-major `(out, inp)`.
+#[derive(Clone, Debug, PartialEq)]
+struct Dense {
+    inp: usize,
+    out: usize,
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Dense {
+    fn new(inp: usize, out: usize, rng: &mut Rng) -> Self {
+        // Glorot uniform.
+        let a = (6.0 / (inp + out) as f64).sqrt();
+        let w = (0..inp * out)
+            .map(|_| rng.uniform_in(-a, a) as f32)
+            .collect();
+        Self {
+            inp,
+            out,
+            w,
+            b: vec![0.0; out],
+        }
+    }
+
+    /// `y = x Wᵀ + b` for `n` rows of `x`.
+    fn forward(&self, x: &[f32], n: usize, tanh: bool) -> Vec<f32> {
+        let mut y = vec![0.0f32; n * self.out];
+        for r in 0..n {
+            let xr = &x[r * self.inp..(r + 1) * self.inp];
+            let yr = &mut y[r * self.out..(r + 1) * self.out];
+            for (j, yj) in yr.iter_mut().enumerate() {
+                let wj = &self.w[j * self.inp..(j + 1) * self.inp];
+                let s: f32 = wj.iter().zip(xr).map(|(w, x)| w * x).sum();
+                let z = s + self.b[j];
+                *yj = if tanh { z.tanh() } else { z };
+            }
+        }
+        y
+    }
+}
+
+/// The reward network `f(s, a)` (or `f(s)`): inputs normalized as `(x − offset) / scale`, tanh
+/// hidden layers, one linear output.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RewardNet {
+    obs_dim: usize,
+    act_dim: usize,
+    /// Whether the action is an input (else `f(s)`; actions are still checked for shape).
+    use_action: bool,
+    offset: Vec<f32>,
+    scale: Vec<f32>,
+    layers: Vec<Dense>,
+    clip: f32,
+}
+
+/// Normalization of `(s, a)` for the network: the midpoint and half-width of each finite Box
+/// bound, else the mean and standard deviation of `samples` (`n × dim`, may be empty: then 0
+/// and 1).
+pub fn normalization(space: &Space, samples: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let dim = space.flat_dim();
+    let n = samples.len().checked_div(dim).unwrap_or(0);
+    let mut offset = vec![0.0f32; dim];
+    let mut scale = vec![1.0f32; dim];
+    for d in 0..dim {
+        let bounds = match space {
+            Space::Box { low, high } if low[d].is_finite() && high[d].is_finite() => {
+                Some((low[d], high[d]))
+            }
+            _ => None,
+        };
+        match bounds {
+            Some((lo, hi)) if hi > lo => {
+                offset[d] = 0.5 * (lo + hi);
+                scale[d] = 0.5 * (hi - lo);
+            }
+            _ if n > 1 => {
+                let col = (0..n).map(|i| samples[i * dim + d] as f64);
+                let mean = col.clone().sum::<f64>() / n as f64;
+                let var = col.map(|x| (x - mean) * (x - mean)).sum::<f64>() / n as f64;
+                offset[d] = mean as f32;
+                scale[d] = var.sqrt().max(1e-3) as f32;
+            }
+            _ => {}
+        }
+    }
+    (offset, scale)
+}
+
+impl RewardNet {
+    /// A fresh network for `obs_dim + act_dim` inputs (`obs_dim` with
+    /// [`DiscriminatorConfig::state_only`]) with the given normalization (`offset` and `scale`
+    /// of the input length, scales positive).
+    pub fn new(
+        obs_dim: usize,
+        act_dim: usize,
+        offset: Vec<f32>,
+        scale: Vec<f32>,
+        cfg: &DiscriminatorConfig,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        let inp = obs_dim + if cfg.state_only { 0 } else { act_dim };
+        if offset.len() != inp || scale.len() != inp {
+            return Err(invalid(format!(
+                "normalization has {} offsets and {} scales for {inp} inputs",
+                offset.len(),
+                scale.len()
+            )));
+        }
+        if scale.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(invalid("normalization scales must be finite and positive"));
+        }
+        if !(cfg.reward_clip.is_finite() && cfg.reward_clip > 0.0) {
+            return Err(invalid("reward_clip must be finite and positive"));
+        }
+        let mut sizes = vec![inp];
+        sizes.extend(cfg.hidden.iter().copied().filter(|&h| h > 0));
+        sizes.push(1);
+        let layers = sizes
+            .windows(2)
+            .map(|w| Dense::new(w[0], w[1], rng))
+            .collect();
+        Ok(Self {
+            obs_dim,
+            act_dim,
+            use_action: !cfg.state_only,
+            offset,
+            scale,
+            layers,
+            clip: cfg.reward_clip,
+        })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+
+    /// Whether `f` depends on the action (else it is `f(s)`).
+    pub fn uses_action(&self) -> bool {
+        self.use_action
+    }
+
+    fn input_dim(&self) -> usize {
+        self.obs_dim + if self.use_action { self.act_dim } else { 0 }
+    }
+
+    /// Scalar parameters in all.
+    pub fn num_params(&self) -> usize {
+        self.layers.iter().map(|l| l.w.len() + l.b.len()).sum()
+    }
+
+    fn inputs(&self, obs: &[f32], act: &[f32]) -> Result<(Vec<f32>, usize)> {
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        let n = obs
+            .len()
+            .checked_div(od)
+            .unwrap_or_else(|| act.len() / ad.max(1));
+        if obs.len() != n * od || act.len() != n * ad {
+            return Err(invalid(format!(
+                "{} observation and {} action values do not make rows of {od} and {ad}",
+                obs.len(),
+                act.len()
+            )));
+        }
+        let inp = self.input_dim();
+        let mut x = Vec::with_capacity(n * inp);
+        for r in 0..n {
+            x.extend_from_slice(&obs[r * od..(r + 1) * od]);
+            if self.use_action {
+                x.extend_from_slice(&act[r * ad..(r + 1) * ad]);
+            }
+        }
+        for row in x.chunks_exact_mut(inp.max(1)) {
+            for ((v, o), s) in row.iter_mut().zip(&self.offset).zip(&self.scale) {
+                *v = (*v - o) / s;
+            }
+        }
+        Ok((x, n))
+    }
+
+    /// `f` for `n` rows, with every layer's input kept for the backward pass.
+    fn forward_cached(&self, x: Vec<f32>, n: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
+        let last = self.layers.len() - 1;
+        let mut acts = Vec::with_capacity(self.layers.len());
+        let mut h = x;
+        for (i, l) in self.layers.iter().enumerate() {
+            let y = l.forward(&h, n, i < last);
+            acts.push(h);
+            h = y;
+        }
+        (h, acts)
+    }
+
+    /// `f(s, a)` for rows of observations (`n × obs_dim`) and actions (`n × act_dim`).
+    pub fn f(&self, obs: &[f32], act: &[f32]) -> Result<Vec<f32>> {
+        let (x, n) = self.inputs(obs, act)?;
+        Ok(self.forward_cached(x, n).0)
+    }
+
+    /// The reward: `f(s, a)` clipped to `±reward_clip`.
+    pub fn reward(&self, obs: &[f32], act: &[f32]) -> Result<Vec<f32>> {
+        let c = self.clip;
+        Ok(self
+            .f(obs, act)?
+            .into_iter()
+            .map(|v| v.clamp(-c, c))
+            .collect())
+    }
+
+    /// Replaces every reward of `batch` with this network's (the batch's own rewards are
+    /// neither read nor kept).
+    pub fn relabel(&self, batch: &mut Batch) -> Result<()> {
+        if batch.obs_dim != self.obs_dim || batch.act_dim != self.act_dim {
+            return Err(invalid(format!(
+                "a batch of ({}, {}) transitions for a reward of ({}, {})",
+                batch.obs_dim, batch.act_dim, self.obs_dim, self.act_dim
+            )));
+        }
+        batch.reward = self.reward(&batch.obs, &batch.action)?;
+        Ok(())
+    }
+
+    /// Safetensors bytes: `offset`, `scale`, `layer{i}.w`/`.b`, and the metadata
+    /// (`format`, dims, clip, plus `extra`).
+    pub fn to_bytes(&self, extra: &HashMap<String, String>) -> Result<Vec<u8>> {
+        let le = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let mut blobs: Vec<(String, Vec<usize>, Vec<u8>)> = vec![
+            ("offset".into(), vec![self.offset.len()], le(&self.offset)),
+            ("scale".into(), vec![self.scale.len()], le(&self.scale)),
+        ];
+        for (i, l) in self.layers.iter().enumerate() {
+            blobs.push((format!("layer{i}.w"), vec![l.out, l.inp], le(&l.w)));
+            blobs.push((format!("layer{i}.b"), vec![l.out], le(&l.b)));
+        }
+        let views = blobs
+            .iter()
+            .map(|(k, shape, data)| {
+                TensorView::new(Dtype::F32, shape.clone(), data)
+                    .map(|v| (k.clone(), v))
+                    .map_err(|e| invalid(e.to_string()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mut meta = extra.clone();
+        meta.insert("format".into(), FORMAT.into());
+        meta.insert("obs_dim".into(), self.obs_dim.to_string());
+        meta.insert("act_dim".into(), self.act_dim.to_string());
+        meta.insert("layers".into(), self.layers.len().to_string());
+        let inputs = if self.use_action {
+            "state-action"
+        } else {
+            "state"
+        };
+        meta.insert("inputs".into(), inputs.into());
+        meta.insert("reward_clip".into(), self.clip.to_string());
+        safetensors::serialize(views, Some(meta)).map_err(|e| invalid(e.to_string()))
+    }
+
+    /// Reads [`RewardNet::to_bytes`], checking every shape; returns the metadata too.
+    pub fn from_bytes(bytes: &[u8]) -> Result<(Self, HashMap<String, String>)> {
+        let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+            .map_err(|e| invalid(format!("not a safetensors file: {e}")))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        if meta.get("format").map(String::as_str) != Some(FORMAT) {
+            return Err(invalid(format!(
+                "format is {:?}, not {FORMAT:?}",
+                meta.get("format")
+            )));
+        }
+        let st =
+            safetensors::SafeTensors::deserialize(bytes).map_err(|e| invalid(e.to_string()))?;
+        let num = |k: &str| -> Result<usize> {
+            meta.get(k)
+                .and_then(|v| v.parse().ok())
+                .ok_or_else(|| invalid(format!("metadata {k:?} missing or not a number")))
+        };
+        let (obs_dim, act_dim, nl) = (num("obs_dim")?, num("act_dim")?, num("layers")?);
+        let clip: f32 = meta
+            .get("reward_clip")
+            .and_then(|v| v.parse().ok())
+            .filter(|c: &f32| c.is_finite() && *c > 0.0)
+            .ok_or_else(|| invalid("metadata \"reward_clip\" missing or invalid"))?;
+        let get = |k: &str| -> Result<(Vec<usize>, Vec<f32>)> {
+            let t = st
+                .tensor(k)
+                .map_err(|e| invalid(format!("tensor {k:?}: {e}")))?;
+            if t.dtype() != Dtype::F32 {
+                return Err(invalid(format!("tensor {k:?} is not f32")));
+            }
+            let v = t
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                .collect::<Vec<f32>>();
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(invalid(format!("tensor {k:?} holds NaN or infinity")));
+            }
+            Ok((t.shape().to_vec(), v))
+        };
+        let use_action = match meta.get("inputs").map(String::as_str) {
+            Some("state-action") => true,
+            Some("state") => false,
+            other => return Err(invalid(format!("metadata \"inputs\" is {other:?}"))),
+        };
+        let inp = obs_dim + if use_action { act_dim } else { 0 };
+        let (so, offset) = get("offset")?;
+        let (ss, scale) = get("scale")?;
+        if so != [inp] || ss != [inp] || scale.iter().any(|s| *s <= 0.0) {
+            return Err(invalid("offset/scale do not fit the input size"));
+        }
+        if nl == 0 {
+            return Err(invalid("no layers"));
+        }
+        let mut layers = Vec::with_capacity(nl);
+        let mut prev = inp;
+        for i in 0..nl {
+            let (sw, w) = get(&format!("layer{i}.w"))?;
+            let (sb, b) = get(&format!("layer{i}.b"))?;
+            if sw.len() != 2 || sw[1] != prev || sb != [sw[0]] {
+                return Err(invalid(format!("layer {i} has shapes {sw:?} and {sb:?}")));
+            }
+            layers.push(Dense {
+                inp: prev,
+                out: sw[0],
+                w,
+                b,
+            });
+            prev = sw[0];
+        }
+        if prev != 1 {
+            return Err(invalid(format!("the last layer has {prev} outputs, not 1")));
+        }
+        Ok((
+            Self {
+                obs_dim,
+                act_dim,
+                use_action,
+                offset,
+                scale,
+                layers,
+                clip,
+            },
+            meta,
+        ))
+    }
+}
+
+/// Transitions for one side of a discriminator step: `n × obs_dim` observations, `n × act_dim`
+/// actions and, for the structured form, the current policy's `log π(a|s)` of each.
+#[derive(Clone, Copy, Debug)]
+pub struct Samples<'a> {
+    pub obs: &'a [f32],
+    pub act: &'a [f32],
+    pub log_pi: Option<&'a [f32]>,
+}
+
+/// What one discriminator step saw (before its update).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DiscStats {
+    /// The logistic loss, averaged over the two classes.
+    pub loss: f64,
+    /// Fraction of expert transitions classified as expert (logit > 0).
+    pub expert_acc: f64,
+    /// Fraction of agent transitions classified as agent (logit < 0).
+    pub agent_acc: f64,
+    /// Mean `f` on expert transitions.
+    pub expert_f: f64,
+    /// Mean `f` on agent transitions.
+    pub agent_f: f64,
+}
+
+/// The discriminator: a [`RewardNet`] and its Adam state.
+#[derive(Clone, Debug)]
+pub struct Discriminator {
+    pub net: RewardNet,
+    cfg: DiscriminatorConfig,
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
+    t: u64,
+}
+
+fn softplus(x: f64) -> f64 {
+    if x > 30.0 {
+        x
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+impl Discriminator {
+    pub fn new(net: RewardNet, cfg: DiscriminatorConfig) -> Self {
+        let zeros = |n: &RewardNet| {
+            n.layers
+                .iter()
+                .flat_map(|l| [vec![0.0; l.w.len()], vec![0.0; l.b.len()]])
+                .collect::<Vec<Vec<f32>>>()
+        };
+        Self {
+            m: zeros(&net),
+            v: zeros(&net),
+            net,
+            cfg,
+            t: 0,
+        }
+    }
+
+    /// Steps taken.
+    pub fn updates(&self) -> u64 {
+        self.t
+    }
+
+    /// One Adam step on the logistic loss `½ mean_E softplus(−g) + ½ mean_A softplus(g)`,
+    /// `g = f − log π` (or `g = f` without log π).
+    pub fn step(&mut self, expert: Samples<'_>, agent: Samples<'_>) -> Result<DiscStats> {
+        let (xe, ne) = self.net.inputs(expert.obs, expert.act)?;
+        let (xa, na) = self.net.inputs(agent.obs, agent.act)?;
+        if ne == 0 || na == 0 {
+            return Err(invalid(
+                "a discriminator step needs expert and agent samples",
+            ));
+        }
+        for (s, n) in [(&expert, ne), (&agent, na)] {
+            if let Some(lp) = s.log_pi {
+                if lp.len() != n {
+                    return Err(invalid(format!("{} log π values for {n} rows", lp.len())));
+                }
+            }
+        }
+        let inp = self.net.input_dim();
+        let mut x = xe;
+        x.extend_from_slice(&xa);
+        let n = ne + na;
+        debug_assert_eq!(x.len(), n * inp);
+        let (f, acts) = self.net.forward_cached(x, n);
+        let lp = |s: &Samples<'_>, i: usize| s.log_pi.map_or(0.0, |l| l[i] as f64);
+        let mut stats = DiscStats::default();
+        // dL/df per row.
+        let mut delta = vec![0.0f32; n];
+        for i in 0..n {
+            let (is_expert, j) = if i < ne { (true, i) } else { (false, i - ne) };
+            let g = f[i] as f64
+                - if is_expert {
+                    lp(&expert, j)
+                } else {
+                    lp(&agent, j)
+                };
+            if is_expert {
+                stats.loss += 0.5 * softplus(-g) / ne as f64;
+                stats.expert_acc += (g > 0.0) as u8 as f64 / ne as f64;
+                stats.expert_f += f[i] as f64 / ne as f64;
+                delta[i] = (0.5 * (sigmoid(g) - 1.0) / ne as f64) as f32;
+            } else {
+                stats.loss += 0.5 * softplus(g) / na as f64;
+                stats.agent_acc += (g < 0.0) as u8 as f64 / na as f64;
+                stats.agent_f += f[i] as f64 / na as f64;
+                delta[i] = (0.5 * sigmoid(g) / na as f64) as f32;
+            }
+        }
+        let grads = self.backward(&acts, delta, n);
+        self.adam(grads);
+        Ok(stats)
+    }
+
+    /// Parameter gradients in the order (w0, b0, w1, b1, …) for `delta = dL/df`.
+    fn backward(&self, acts: &[Vec<f32>], mut delta: Vec<f32>, n: usize) -> Vec<Vec<f32>> {
+        let layers = &self.net.layers;
+        let mut grads = vec![Vec::new(); 2 * layers.len()];
+        for li in (0..layers.len()).rev() {
+            let l = &layers[li];
+            let a = &acts[li];
+            let mut gw = vec![0.0f32; l.w.len()];
+            let mut gb = vec![0.0f32; l.out];
+            for r in 0..n {
+                let ar = &a[r * l.inp..(r + 1) * l.inp];
+                let dr = &delta[r * l.out..(r + 1) * l.out];
+                for (j, &d) in dr.iter().enumerate() {
+                    if d == 0.0 {
+                        continue;
+                    }
+                    gb[j] += d;
+                    for (g, x) in gw[j * l.inp..(j + 1) * l.inp].iter_mut().zip(ar) {
+                        *g += d * x;
+                    }
+                }
+            }
+            if li > 0 {
+                // The layer's input is a tanh output: dz = da · (1 − a²).
+                let mut prev = vec![0.0f32; n * l.inp];
+                for r in 0..n {
+                    let dr = &delta[r * l.out..(r + 1) * l.out];
+                    let pr = &mut prev[r * l.inp..(r + 1) * l.inp];
+                    for (j, &d) in dr.iter().enumerate() {
+                        for (p, w) in pr.iter_mut().zip(&l.w[j * l.inp..(j + 1) * l.inp]) {
+                            *p += d * w;
+                        }
+                    }
+                    for (p, x) in pr.iter_mut().zip(&a[r * l.inp..(r + 1) * l.inp]) {
+                        *p *= 1.0 - x * x;
+                    }
+                }
+                delta = prev;
+            }
+            grads[2 * li] = gw;
+            grads[2 * li + 1] = gb;
+        }
+        grads
+    }
+
+    fn adam(&mut self, grads: Vec<Vec<f32>>) {
+        self.t += 1;
+        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
+        let bc1 = 1.0 - b1.powi(self.t as i32);
+        let bc2 = 1.0 - b2.powi(self.t as i32);
+        let lr = self.cfg.lr;
+        let decay = (1.0 - lr * self.cfg.weight_decay) as f32;
+        let params = self
+            .net
+            .layers
+            .iter_mut()
+            .flat_map(|l| [(&mut l.w, true), (&mut l.b, false)]);
+        for (k, (p, is_weight)) in params.enumerate() {
+            let (m, v, g) = (&mut self.m[k], &mut self.v[k], &grads[k]);
+            for i in 0..p.len() {
+                let gi = g[i] as f64;
+                m[i] = (b1 * m[i] as f64 + (1.0 - b1) * gi) as f32;
+                v[i] = (b2 * v[i] as f64 + (1.0 - b2) * gi * gi) as f32;
+                let mh = m[i] as f64 / bc1;
+                let vh = v[i] as f64 / bc2;
+                if is_weight {
+                    p[i] *= decay;
+                }
+                p[i] -= (lr * mh / (vh.sqrt() + eps)) as f32;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn net(rng: &mut Rng, hidden: Vec<usize>) -> RewardNet {
+        let cfg = DiscriminatorConfig {
+            hidden,
+            ..Default::default()
+        };
+        RewardNet::new(2, 1, vec![0.0; 3], vec![1.0, 2.0, 0.5], &cfg, rng).unwrap()
+    }
+
+    /// The loss of [`Discriminator::step`] recomputed from `f` alone.
+    fn loss(d: &Discriminator, e: Samples<'_>, a: Samples<'_>) -> f64 {
+        let fe = d.net.f(e.obs, e.act).unwrap();
+        let fa = d.net.f(a.obs, a.act).unwrap();
+        let lp = |s: &Samples<'_>, i: usize| s.log_pi.map_or(0.0, |l| l[i] as f64);
+        let le: f64 = fe
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| softplus(-(f as f64 - lp(&e, i))))
+            .sum::<f64>()
+            / fe.len() as f64;
+        let la: f64 = fa
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| softplus(f as f64 - lp(&a, i)))
+            .sum::<f64>()
+            / fa.len() as f64;
+        0.5 * (le + la)
+    }
+
+    #[test]
+    fn backward_matches_finite_differences() {
+        let mut rng = Rng::seed(3);
+        let n = net(&mut rng, vec![5, 4]);
+        let d = Discriminator::new(n, DiscriminatorConfig::default());
+        let (eo, ea) = (rng.normal_vec_f32(8), rng.normal_vec_f32(4));
+        let (ao, aa) = (rng.normal_vec_f32(6), rng.normal_vec_f32(3));
+        let lpe = rng.normal_vec_f32(4);
+        let lpa = rng.normal_vec_f32(3);
+        let e = Samples {
+            obs: &eo,
+            act: &ea,
+            log_pi: Some(&lpe),
+        };
+        let a = Samples {
+            obs: &ao,
+            act: &aa,
+            log_pi: Some(&lpa),
+        };
+        // Analytic gradients.
+        let (xe, ne) = d.net.inputs(e.obs, e.act).unwrap();
+        let (xa, na) = d.net.inputs(a.obs, a.act).unwrap();
+        let mut x = xe;
+        x.extend(xa);
+        let (f, acts) = d.net.forward_cached(x, ne + na);
+        let mut delta = vec![0.0f32; ne + na];
+        for i in 0..ne + na {
+            delta[i] = if i < ne {
+                let g = f[i] as f64 - lpe[i] as f64;
+                (0.5 * (sigmoid(g) - 1.0) / ne as f64) as f32
+            } else {
+                let g = f[i] as f64 - lpa[i - ne] as f64;
+                (0.5 * sigmoid(g) / na as f64) as f32
+            };
+        }
+        let grads = d.backward(&acts, delta, ne + na);
+        let h = 1e-3f32;
+        let mut checked = 0;
+        for li in 0..d.net.layers.len() {
+            for (k, is_w) in [(2 * li, true), (2 * li + 1, false)] {
+                let len = if is_w {
+                    d.net.layers[li].w.len()
+                } else {
+                    d.net.layers[li].b.len()
+                };
+                for i in 0..len {
+                    let mut plus = d.clone();
+                    let mut minus = d.clone();
+                    let (pp, pm) = if is_w {
+                        (&mut plus.net.layers[li].w, &mut minus.net.layers[li].w)
+                    } else {
+                        (&mut plus.net.layers[li].b, &mut minus.net.layers[li].b)
+                    };
+                    pp[i] += h;
+                    pm[i] -= h;
+                    let num = (loss(&plus, e, a) - loss(&minus, e, a)) / (2.0 * h as f64);
+                    let ana = grads[k][i] as f64;
+                    assert!(
+                        (num - ana).abs() < 2e-3 * (1.0 + num.abs()),
+                        "layer {li} {} [{i}]: numeric {num} vs analytic {ana}",
+                        if is_w { "w" } else { "b" }
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, d.net.num_params());
+    }
+
+    /// Expert actions near +1, agent actions near −1, same states: the discriminator learns to
+    /// tell them apart and `f` ranks expert-like actions higher.
+    #[test]
+    fn separates_expert_from_agent_and_rewards_the_expert() {
+        let mut rng = Rng::seed(7);
+        let mut d = Discriminator::new(
+            net(&mut rng, vec![32, 32]),
+            DiscriminatorConfig {
+                lr: 3e-3,
+                ..Default::default()
+            },
+        );
+        let mut first = None;
+        let mut last = DiscStats::default();
+        for _ in 0..300 {
+            let obs = rng.normal_vec_f32(2 * 64);
+            let ea: Vec<f32> = (0..64).map(|_| 1.0 + 0.2 * rng.normal() as f32).collect();
+            let aa: Vec<f32> = (0..64).map(|_| -1.0 + 0.2 * rng.normal() as f32).collect();
+            let s = d
+                .step(
+                    Samples {
+                        obs: &obs,
+                        act: &ea,
+                        log_pi: None,
+                    },
+                    Samples {
+                        obs: &obs,
+                        act: &aa,
+                        log_pi: None,
+                    },
+                )
+                .unwrap();
+            first.get_or_insert(s);
+            last = s;
+        }
+        let first = first.unwrap();
+        assert!(first.loss > 0.6 && last.loss < 0.1, "{first:?} → {last:?}");
+        assert!(last.expert_acc > 0.95 && last.agent_acc > 0.95, "{last:?}");
+        let obs = [0.3f32, -0.2, 0.3, -0.2];
+        let r = d.net.reward(&obs, &[0.9, -0.9]).unwrap();
+        assert!(r[0] > r[1] + 1.0, "{r:?}");
+        assert_eq!(d.updates(), 300);
+    }
+
+    #[test]
+    fn bytes_round_trip_and_bad_bytes_are_refused() {
+        let mut rng = Rng::seed(1);
+        let n = net(&mut rng, vec![8]);
+        let mut extra = HashMap::new();
+        extra.insert("version".to_string(), "17".to_string());
+        let bytes = n.to_bytes(&extra).unwrap();
+        let (back, meta) = RewardNet::from_bytes(&bytes).unwrap();
+        assert_eq!(back, n);
+        assert_eq!(meta["version"], "17");
+        let obs = rng.normal_vec_f32(10);
+        let act = rng.normal_vec_f32(5);
+        assert_eq!(back.f(&obs, &act).unwrap(), n.f(&obs, &act).unwrap());
+        assert!(RewardNet::from_bytes(b"nope").is_err());
+        assert!(RewardNet::from_bytes(&bytes[..bytes.len() - 4]).is_err());
+        // A policy-like safetensors file without the reward format is refused by name.
+        let other = safetensors::serialize(
+            vec![(
+                "x",
+                TensorView::new(Dtype::F32, vec![1], &[0u8; 4]).unwrap(),
+            )],
+            None,
+        )
+        .unwrap();
+        let e = RewardNet::from_bytes(&other).unwrap_err().to_string();
+        assert!(e.contains(FORMAT), "{e}");
+    }
+
+    #[test]
+    fn relabel_replaces_every_reward_and_clips() {
+        let mut rng = Rng::seed(2);
+        let cfg = DiscriminatorConfig {
+            hidden: vec![4],
+            reward_clip: 0.01,
+            ..Default::default()
+        };
+        let n = RewardNet::new(2, 1, vec![0.0; 3], vec![1.0; 3], &cfg, &mut rng).unwrap();
+        let mut b = Batch::with_capacity(
+            crate::batch::BatchSpec {
+                obs_dim: 2,
+                act_dim: 1,
+            },
+            3,
+        );
+        for i in 0..3 {
+            b.push(&crate::batch::Transition {
+                obs: vec![i as f32 * 10.0, 1.0],
+                action: vec![-1.0],
+                reward: 1e6,
+                next_obs: vec![0.0, 0.0],
+                terminated: false,
+                truncated: false,
+                actor_id: 0,
+                episode_id: 0,
+                policy_version: 0,
+            });
+        }
+        n.relabel(&mut b).unwrap();
+        assert_eq!(b.reward, n.reward(&b.obs, &b.action).unwrap());
+        assert!(b.reward.iter().all(|r| r.abs() <= 0.01), "{:?}", b.reward);
+        let mut wrong = Batch::with_capacity(
+            crate::batch::BatchSpec {
+                obs_dim: 3,
+                act_dim: 1,
+            },
+            0,
+        );
+        assert!(n.relabel(&mut wrong).is_err());
+    }
+
+    /// A state-only reward ignores the action, round-trips, and still learns which states the
+    /// expert visits.
+    #[test]
+    fn state_only_reward_ignores_actions() {
+        let mut rng = Rng::seed(5);
+        let cfg = DiscriminatorConfig {
+            hidden: vec![16],
+            lr: 3e-3,
+            state_only: true,
+            ..Default::default()
+        };
+        let n = RewardNet::new(2, 1, vec![0.0; 2], vec![1.0; 2], &cfg, &mut rng).unwrap();
+        assert!(!n.uses_action());
+        let obs = [0.5f32, -0.5, 0.5, -0.5];
+        let r = n.reward(&obs, &[1.0, -1.0]).unwrap();
+        assert_eq!(r[0], r[1]);
+        let (back, _) = RewardNet::from_bytes(&n.to_bytes(&HashMap::new()).unwrap()).unwrap();
+        assert_eq!(back, n);
+        let mut d = Discriminator::new(n, cfg);
+        for _ in 0..300 {
+            let eo: Vec<f32> = (0..128).map(|_| 1.0 + 0.3 * rng.normal() as f32).collect();
+            let ao: Vec<f32> = (0..128).map(|_| -1.0 + 0.3 * rng.normal() as f32).collect();
+            let act = rng.normal_vec_f32(64);
+            let e = Samples {
+                obs: &eo,
+                act: &act,
+                log_pi: None,
+            };
+            let a = Samples {
+                obs: &ao,
+                act: &act,
+                log_pi: None,
+            };
+            d.step(e, a).unwrap();
+        }
+        let r = d.net.reward(&[1.0, 1.0, -1.0, -1.0], &[0.0, 0.0]).unwrap();
+        assert!(r[0] > r[1] + 1.0, "{r:?}");
+        // The wrong action width is still refused.
+        assert!(d.net.reward(&[1.0, 1.0], &[0.0, 0.0]).is_err());
+    }
+
+    #[test]
+    fn normalization_uses_finite_bounds_else_the_samples() {
+        let s = Space::Box {
+            low: vec![-2.0, f32::NEG_INFINITY],
+            high: vec![2.0, f32::INFINITY],
+        };
+        let (o, sc) = normalization(&s, &[0.0, 1.0, 1.0, 3.0]);
+        assert_eq!(o, vec![0.0, 2.0]);
+        assert_eq!(sc, vec![2.0, 1.0]);
+        let (o, sc) = normalization(&s, &[]);
+        assert_eq!((o, sc), (vec![0.0, 0.0], vec![2.0, 1.0]));
+    }
+}
