@@ -68,6 +68,12 @@ pub struct ActorArgs {
     /// Number of actors in the fleet (Ape-X's N; --actor-id must be below it for apex).
     #[arg(long, default_value_t = 1)]
     pub num_actors: usize,
+    /// Insert every transition with reward 0 instead of the env's: inverse RL, where the
+    /// learner must learn from a learned reward and the true one stays out of replay (the
+    /// actor's own episode returns, logged, still use it). Also set by the environment
+    /// variable MAXENT_HIDE_REWARD=true (or 1; false, 0 or empty: not).
+    #[arg(long)]
+    pub hide_reward: bool,
 }
 
 /// `--actor-id`: a number, or `auto`.
@@ -101,7 +107,20 @@ fn host_actor_id() -> u32 {
     (h % 1_000_000) as u32
 }
 
-pub fn run(a: ActorArgs) -> Result<()> {
+/// MAXENT_HIDE_REWARD as a boolean: unset, empty, `0` or `false` is false; `1` or `true` true.
+fn hide_reward_env() -> Result<bool> {
+    match std::env::var("MAXENT_HIDE_REWARD")
+        .as_deref()
+        .map(str::trim)
+    {
+        Err(_) | Ok("" | "0" | "false") => Ok(false),
+        Ok("1" | "true") => Ok(true),
+        Ok(other) => bail!("MAXENT_HIDE_REWARD={other:?}: expected true, false, 1 or 0"),
+    }
+}
+
+pub fn run(mut a: ActorArgs) -> Result<()> {
+    a.hide_reward |= hide_reward_env()?;
     if a.envs == 0 || a.ship_every == 0 {
         bail!("--envs and --ship-every must be at least 1");
     }
@@ -214,6 +233,11 @@ pub fn run(a: ActorArgs) -> Result<()> {
             &mut batch,
             &mut finished,
         )?;
+        if a.hide_reward {
+            // This step's transitions are the batch's last `envs`.
+            let n = batch.reward.len();
+            batch.reward[n - a.envs..].fill(0.0);
+        }
         if !finished.is_empty() {
             // This step's transitions are the batch's last `envs`, in env order.
             exploration.episodes_finished(&batch.episode_id[batch.len() - a.envs..], &finished);
@@ -281,13 +305,13 @@ pub fn run(a: ActorArgs) -> Result<()> {
 }
 
 /// Where new policy weights come from.
-enum Weights {
+pub(crate) enum Weights {
     Shm(Box<maxent_proto::weights::WeightSubscriber>),
     Grpc(maxent_proto::weights_grpc::GrpcWeightSubscriber),
 }
 
 impl Weights {
-    fn connect(url: &str) -> Result<Self> {
+    pub(crate) fn connect(url: &str) -> Result<Self> {
         if url.starts_with("http://") || url.starts_with("https://") {
             return Ok(Self::Grpc(
                 maxent_proto::weights_grpc::GrpcWeightSubscriber::connect(url)?,
@@ -300,7 +324,7 @@ impl Weights {
     }
 
     /// Newer weights than those last returned, if any (never blocks).
-    fn latest(&mut self) -> Result<Option<(u64, Vec<u8>)>> {
+    pub(crate) fn latest(&mut self) -> Result<Option<(u64, Vec<u8>)>> {
         Ok(match self {
             Self::Shm(w) => w.latest()?,
             Self::Grpc(w) => w.latest()?,

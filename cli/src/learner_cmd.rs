@@ -7,6 +7,7 @@
 
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
+use maxent_core::irl::adversarial::RewardNet;
 use maxent_core::rng::Rng;
 use maxent_core::sac::{checkpoint, Sac};
 use maxent_learner::server::{state, LearnerHandle, LearnerServer};
@@ -77,6 +78,12 @@ pub struct LearnerArgs {
     /// second core is free, as in `maxent up` where actors mostly wait on the rate limiter).
     #[arg(long)]
     pub parallel_critics: bool,
+    /// Inverse RL: the reward learner's network (shm://NAME or http://HOST:PORT of `maxent
+    /// reward`). Every sampled batch is relabeled with its latest version before the update;
+    /// the rewards stored in replay are never used, and training waits for the first version.
+    /// Unset: the MAXENT_REWARD environment variable, if set and not empty.
+    #[arg(long)]
+    pub reward: Option<String>,
     /// End with one JSON summary line.
     #[arg(long)]
     pub json: bool,
@@ -305,6 +312,18 @@ pub fn run(a: LearnerArgs) -> Result<()> {
     let mut last_report = Instant::now();
     let mut last_eval: Option<f64> = None;
     let mut published = 0u64;
+    // An empty MAXENT_REWARD (compose without the irl profile) means none.
+    let reward_url = a
+        .reward
+        .clone()
+        .or_else(|| std::env::var("MAXENT_REWARD").ok())
+        .filter(|u| !u.is_empty());
+    let mut reward_sub = match &reward_url {
+        Some(url) => Some(crate::actor_cmd::Weights::connect(url)?),
+        None => None,
+    };
+    let mut reward: Option<(u64, RewardNet)> = None;
+    let mut reward_wait = Instant::now();
     while sac.updates() < a.updates {
         if crate::signals::stop_requested() {
             save(&sac)?;
@@ -314,13 +333,48 @@ pub fn run(a: LearnerArgs) -> Result<()> {
                 dir.display()
             );
         }
+        if let Some(sub) = reward_sub.as_mut() {
+            if let Some((v, bytes)) = sub.latest()? {
+                let (net, _) = RewardNet::from_bytes(&bytes)
+                    .with_context(|| format!("reward network version {v}"))?;
+                if (net.obs_dim(), net.act_dim()) != (sac.obs_dim(), sac.act_dim()) {
+                    bail!(
+                        "the reward network is for ({}, {}) transitions, {} has ({}, {})",
+                        net.obs_dim(),
+                        net.act_dim(),
+                        a.env,
+                        sac.obs_dim(),
+                        sac.act_dim()
+                    );
+                }
+                reward = Some((v, net));
+            }
+            if reward.is_none() {
+                if reward_wait.elapsed() > replay_timeout {
+                    bail!(
+                        "no reward network from {} for {} s",
+                        reward_url.as_deref().unwrap_or_default(),
+                        replay_timeout.as_secs()
+                    );
+                }
+                if let Some(h) = &server {
+                    h.set_state(state::WAITING_FOR_REWARD);
+                }
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+            reward_wait = Instant::now();
+        }
         let tw = Instant::now();
-        let s = match prefetch.next(replay_timeout) {
+        let mut s = match prefetch.next(replay_timeout) {
             Ok(s) => s,
             // The check above saves the checkpoint and stops.
             Err(_) if crate::signals::stop_requested() => continue,
             Err(e) => return Err(e),
         };
+        if let Some((_, net)) = &reward {
+            net.relabel(&mut s.batch)?;
+        }
         let tu = Instant::now();
         m.wait.observe(tu.duration_since(tw).as_secs_f64());
         let stats = sac.update(&s.batch, &mut rng)?;
@@ -413,7 +467,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
                 "kind": "learner", "updates": updates, "critic_loss": stats.critic_loss,
                 "actor_loss": stats.actor_loss, "alpha": stats.alpha,
                 "updates_per_s": ups, "policy_lag_mean": lag, "last_eval": last_eval,
-                "env_steps": env_steps,
+                "env_steps": env_steps, "reward_version": reward.as_ref().map(|r| r.0),
                 "wall_s": t0.elapsed().as_secs_f64(),
             }))?;
             tracing::info!(
@@ -457,6 +511,7 @@ pub fn run(a: LearnerArgs) -> Result<()> {
         "eval_return_mean": r.mean, "eval_return_std": r.std,
         "updates_per_s": (sac.updates() - resumed_at) as f64 / update_time.max(1e-9),
         "resumed_at": resumed_at, "env_steps": env_steps,
+        "reward_version": reward.as_ref().map(|r| r.0),
         "wall_s": t0.elapsed().as_secs_f64(), "run_dir": dir.display().to_string(),
     });
     run.log(&summary)?;

@@ -15,6 +15,7 @@ mod learner_cmd;
 mod metrics;
 mod plot;
 mod replay_cmd;
+mod reward_cmd;
 mod serve_cmd;
 mod signals;
 mod status_cmd;
@@ -77,6 +78,10 @@ enum Cmd {
         #[command(subcommand)]
         cmd: irl_cmd::IrlCmd,
     },
+    /// The reward learner of inverse RL: an AIRL-style discriminator trained on expert demos
+    /// against the agent's transitions in replay, publishing the reward network with versions
+    /// to the learner (`maxent learner --reward`, `maxent up --irl`).
+    Reward(reward_cmd::RewardArgs),
     /// Expert demonstrations from a trained policy: record them to a safetensors file, inspect
     /// one.
     Demos {
@@ -116,6 +121,7 @@ fn main() {
         Cmd::Bandit { cmd } => bandit::run(cmd),
         Cmd::Irl { cmd } => irl_cmd::run(cmd),
         Cmd::Demos { cmd } => demos_cmd::run(cmd),
+        Cmd::Reward(args) => reward_cmd::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

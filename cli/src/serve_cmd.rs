@@ -146,6 +146,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
             ..security
         },
         threads: a.threads,
+        no_act: None,
     };
     let h = serve_policy(a.listen, &loaded.sac, &env, opts)?;
     tracing::info!(

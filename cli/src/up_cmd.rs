@@ -50,12 +50,30 @@ pub struct UpArgs {
     /// The learner runs its twin critics on two threads (see `maxent learner --help`).
     #[arg(long)]
     pub parallel_critics: bool,
+    /// Inverse RL from these expert demonstrations (`maxent demos record`): a reward learner
+    /// process (`maxent reward`) joins the cluster, the learner trains on its reward alone and
+    /// actors insert reward 0, so the env's reward reaches only the evaluations. The summary
+    /// adds the return normalized as (eval − random) / (expert − random).
+    #[arg(long, value_name = "DEMOS")]
+    pub irl: Option<PathBuf>,
+    /// The reward learner's discriminator: `airl` (f − log π with the learner's policy) or
+    /// `state-action` (f alone).
+    #[arg(long, default_value = "airl", value_parser = ["airl", "state-action"])]
+    pub irl_form: String,
+    /// What the learned reward sees: `state` (f(s)) or `state-action` (f(s, a)); see `maxent
+    /// reward --help`.
+    #[arg(long, default_value = "state", value_parser = ["state", "state-action"])]
+    pub irl_inputs: String,
+    /// Env steps per reward-learner step (`maxent reward --steps-per-update`).
+    #[arg(long, default_value_t = 4)]
+    pub irl_steps_per_update: u64,
 }
 
 #[derive(Clone, Copy, PartialEq, Debug)]
 enum Kind {
     Replay,
     Learner,
+    Reward,
     Actor(usize),
 }
 
@@ -88,11 +106,28 @@ struct Spec {
     actors: usize,
     envs: usize,
     explore: String,
+    /// Inverse RL: the reward learner's settings.
+    irl: Option<IrlSpec>,
     /// Prometheus port of each process, by name.
     metrics: std::collections::BTreeMap<String, u16>,
 }
 
+/// The reward learner of `up --irl`.
+struct IrlSpec {
+    demos: PathBuf,
+    form: String,
+    inputs: String,
+    steps_per_update: u64,
+}
+
+/// Agent transitions per reward-learner step in `up --irl`.
+const REWARD_BATCH: usize = 256;
+
 impl Spec {
+    fn reward_shm(&self) -> String {
+        format!("{}-reward", self.weights)
+    }
+
     fn log(&self, name: &str) -> Result<Stdio> {
         let f = std::fs::OpenOptions::new()
             .create(true)
@@ -130,6 +165,9 @@ impl Spec {
                 if self.parallel_critics {
                     c.arg("--parallel-critics");
                 }
+                if self.irl.is_some() {
+                    c.args(["--reward", &format!("shm://{}", self.reward_shm())]);
+                }
                 c.arg("--out").arg(self.dir.join("learner"));
             }
             Kind::Actor(i) => {
@@ -139,6 +177,25 @@ impl Spec {
                     .args(["--envs", &self.envs.to_string()])
                     .args(["--explore", &self.explore])
                     .args(["--num-actors", &self.actors.to_string()]);
+                if self.irl.is_some() {
+                    c.arg("--hide-reward");
+                }
+            }
+            Kind::Reward => {
+                let irl = self.irl.as_ref().expect("a reward process needs --irl");
+                c.arg("reward")
+                    .arg("--demos")
+                    .arg(&irl.demos)
+                    .args(["--replay", &shm, "--publish", &self.reward_shm()])
+                    .args(["--inputs", &irl.inputs])
+                    .args(["--steps-per-update", &irl.steps_per_update.to_string()])
+                    .args(["--batch", &REWARD_BATCH.to_string()])
+                    .args(["--min-steps", &self.min_size.to_string()])
+                    .args(["--seed", &self.seed.to_string()]);
+                if irl.form == "airl" {
+                    c.args(["--policy", &format!("shm://{}", self.weights)]);
+                }
+                c.arg("--out").arg(self.dir.join("reward"));
             }
         }
         if kind != Kind::Replay {
@@ -207,7 +264,7 @@ impl Cluster {
     fn stop(&mut self, actor_grace: Duration, grace: Duration) {
         let wave = |k: Kind| match k {
             Kind::Actor(_) => 0,
-            Kind::Learner => 1,
+            Kind::Learner | Kind::Reward => 1,
             Kind::Replay => 2,
         };
         for w in 0..3 {
@@ -291,6 +348,33 @@ pub fn run(a: UpArgs) -> Result<()> {
     if a.envs == 0 {
         bail!("--envs must be at least 1");
     }
+    let irl = match &a.irl {
+        Some(path) => {
+            let demos = maxent_core::demos::Demos::load(path)
+                .with_context(|| format!("--irl {}", path.display()))?;
+            if demos.env_id != a.env {
+                bail!(
+                    "--irl {}: demos of {}, the cluster runs {}",
+                    path.display(),
+                    demos.env_id,
+                    a.env
+                );
+            }
+            if matches!(a.explore, maxent_actor::ExplorationSpec::Bandit(_)) {
+                bail!(
+                    "--explore bandit:… is paid by episode returns of the env's reward, which \
+                     --irl hides; use policy, eps:… or apex"
+                );
+            }
+            if a.irl_steps_per_update == 0 {
+                bail!("--irl-steps-per-update must be at least 1");
+            }
+            // An absolute path: the reward process may not share our working directory.
+            let abs = std::fs::canonicalize(path)?;
+            Some((abs, demos.return_stats().0))
+        }
+        None => None,
+    };
     // Fails here, before any process starts, if an actor id would not fit the spec.
     for i in 0..a.actors {
         maxent_actor::Exploration::new(
@@ -314,6 +398,9 @@ pub fn run(a: UpArgs) -> Result<()> {
     let mut metrics = std::collections::BTreeMap::new();
     metrics.insert("replay".to_string(), free()?);
     metrics.insert("learner".to_string(), free()?);
+    if irl.is_some() {
+        metrics.insert("reward".to_string(), free()?);
+    }
     for i in 0..a.actors {
         metrics.insert(format!("actor{i}"), free()?);
     }
@@ -328,7 +415,13 @@ pub fn run(a: UpArgs) -> Result<()> {
         replay_shm: format!("{tag}-replay"),
         weights: format!("{tag}-weights"),
         min_size: starts,
-        samples_per_insert: sac.batch_size,
+        // The reward learner's samples share the limiter: one batch per its steps per update.
+        samples_per_insert: sac.batch_size
+            + if irl.is_some() {
+                REWARD_BATCH.div_ceil(a.irl_steps_per_update as usize)
+            } else {
+                0
+            },
         updates: steps - starts,
         learner_port,
         eval_every: a.eval_every,
@@ -336,9 +429,18 @@ pub fn run(a: UpArgs) -> Result<()> {
         actors: a.actors,
         envs: a.envs,
         explore: a.explore.to_string(),
+        irl: irl.as_ref().map(|(p, _)| IrlSpec {
+            demos: p.clone(),
+            form: a.irl_form.clone(),
+            inputs: a.irl_inputs.clone(),
+            steps_per_update: a.irl_steps_per_update,
+        }),
         metrics,
     };
     let mut kinds = vec![Kind::Replay, Kind::Learner];
+    if irl.is_some() {
+        kinds.push(Kind::Reward);
+    }
     kinds.extend((0..a.actors).map(Kind::Actor));
     let mut cluster = Cluster {
         procs: kinds
@@ -348,6 +450,7 @@ pub fn run(a: UpArgs) -> Result<()> {
                 name: match kind {
                     Kind::Replay => "replay".into(),
                     Kind::Learner => "learner".into(),
+                    Kind::Reward => "reward".into(),
                     Kind::Actor(i) => format!("actor{i}"),
                 },
                 child: None,
@@ -495,6 +598,21 @@ pub fn run(a: UpArgs) -> Result<()> {
         "learner_restarts": by_name("learner"), "replay_restarts": by_name("replay"),
         "run_dir": dir.display().to_string(),
     });
+    let mut summary = summary;
+    if let Some((path, expert)) = &irl {
+        // The random end of the scale: uniform actions, on the learner's evaluation episodes.
+        let eval_episodes = 10;
+        let random =
+            maxent_learner::evaluate_random(&a.env, eval_episodes, a.seed.wrapping_add(1_000_003))?
+                .mean;
+        let score = learner["eval_return_mean"].as_f64();
+        summary["irl"] = serde_json::json!({
+            "demos": path.display().to_string(), "form": a.irl_form, "inputs": a.irl_inputs,
+            "expert_return": expert, "random_return": random,
+            "normalized_return": score.map(|s| (s - random) / (expert - random)),
+            "reward_restarts": by_name("reward"),
+        });
+    }
     if a.json {
         println!("{summary}");
     } else {

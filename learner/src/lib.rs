@@ -8,6 +8,6 @@ pub mod run_dir;
 pub mod server;
 pub mod tensorboard;
 
-pub use eval::{evaluate, EvalResult};
+pub use eval::{evaluate, evaluate_random, EvalResult};
 pub use preset::Preset;
 pub use run_dir::RunDir;

@@ -45,6 +45,8 @@ pub mod state {
     pub const STARTING: &str = "starting";
     /// The replay service has too little data (or is away).
     pub const WAITING_FOR_DATA: &str = "waiting for data";
+    /// Inverse RL: no reward network has arrived from the reward learner yet.
+    pub const WAITING_FOR_REWARD: &str = "waiting for reward";
     /// SAC updates are running.
     pub const TRAINING: &str = "training";
     /// The deterministic policy is being evaluated.
@@ -64,6 +66,10 @@ pub struct ServerOptions {
     /// the other cores to the SAC loop. A server that does nothing else (`maxent serve`) can
     /// handle more calls with more.
     pub threads: usize,
+    /// The blobs published are not a policy (the reward learner streams its reward network
+    /// this way): `Act` fails with FAILED_PRECONDITION and this message, and publishing does
+    /// not hand the blobs to the batching engine.
+    pub no_act: Option<String>,
 }
 
 /// What can go wrong starting the server or publishing.
@@ -120,6 +126,8 @@ struct State {
     weights: watch::Sender<Published>,
     /// Answers `Act` from the latest published policy.
     engine: Engine,
+    /// [`ServerOptions::no_act`].
+    no_act: Option<String>,
 }
 
 impl State {
@@ -205,6 +213,7 @@ impl LearnerServer {
             info: Mutex::new(info),
             weights,
             engine,
+            no_act: opts.no_act.clone(),
         });
         let thread = {
             let shared = Arc::clone(&shared);
@@ -358,6 +367,9 @@ impl LearnerHandle {
         });
         if result.is_ok() {
             self.inner.state.info().policy_version = version;
+            if self.inner.state.no_act.is_some() {
+                return result;
+            }
             if let Err(e) = self.inner.state.engine.publish(version, bytes) {
                 tracing::warn!(version, "weights published, but Act cannot use them: {e}");
             }
@@ -415,6 +427,9 @@ impl PolicyService for PolicyGrpc {
     type StreamWeightsStream = WeightStream;
 
     async fn act(&self, req: Request<ActRequest>) -> Result<Response<ActResponse>, Status> {
+        if let Some(why) = &self.0.no_act {
+            return Err(Status::failed_precondition(why.clone()));
+        }
         self.0.engine.act(req.into_inner()).await.map(Response::new)
     }
 

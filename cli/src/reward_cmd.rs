@@ -1,0 +1,448 @@
+//! `maxent reward`: the reward learner of inverse RL. It trains an AIRL-style discriminator
+//! (`maxent_core::irl::adversarial`) on expert demonstrations against the agent's transitions
+//! sampled from the replay service, and publishes the reward network `f(s,a)` with a rising
+//! version (shm and/or a gRPC weight stream) for the SAC learner, which relabels every batch
+//! with it (`maxent learner --reward URL`).
+//!
+//! Pacing: one discriminator step per `--steps-per-update` env steps inserted into replay, so
+//! its share of the replay's rate limiter is fixed (`maxent up --irl` adds it to the table's
+//! samples per insert). With `--policy URL` the discriminator is AIRL's structured one,
+//! `g = f − log π(a|s)` with the learner's current policy (the steps before its first
+//! version use `g = f`); without, the state-action form `g = f`.
+//!
+//! `--out DIR` holds `reward.safetensors` (the network, written at every publish and at the
+//! end; a restart resumes from it and its version) and `metrics.jsonl`.
+
+use anyhow::{bail, Context, Result};
+use maxent_core::demos::Demos;
+use maxent_core::irl::adversarial::{
+    normalization, Discriminator, DiscriminatorConfig, RewardNet, Samples,
+};
+use maxent_core::rng::Rng;
+use maxent_core::sac::Sac;
+use maxent_learner::server::{state, LearnerHandle, LearnerServer, ServerOptions};
+use maxent_learner::RunDir;
+use maxent_proto::client::ReplayClient;
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// The file in `--out` that holds the latest reward network.
+pub const REWARD_FILE: &str = "reward.safetensors";
+
+#[derive(clap::Args, Debug)]
+pub struct RewardArgs {
+    /// Expert demonstrations (`maxent demos record`); their env sizes the network.
+    #[arg(long)]
+    pub demos: PathBuf,
+    /// Replay service with the agent's transitions: http://HOST:PORT or shm://NAME.
+    #[arg(long)]
+    pub replay: String,
+    /// Replay table to sample from.
+    #[arg(long, default_value = "replay")]
+    pub table: String,
+    /// Shm name to publish the reward network on (the learner's --reward shm://NAME).
+    #[arg(long)]
+    pub publish: Option<String>,
+    /// Serve the reward network as a gRPC weight stream on this address (the learner's
+    /// --reward http://HOST:PORT); Info reports the discriminator's progress.
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
+    /// The learner's policy (shm://NAME or http://HOST:PORT): AIRL's structured
+    /// discriminator f − log π. Without it, the state-action form.
+    #[arg(long)]
+    pub policy: Option<String>,
+    /// Env steps inserted into replay per discriminator step.
+    #[arg(long, default_value_t = 4)]
+    pub steps_per_update: u64,
+    /// Agent transitions per step (as many expert ones are drawn from the demos).
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Transitions replay must have received before the first step.
+    #[arg(long, default_value_t = 1000)]
+    pub min_steps: u64,
+    /// Discriminator steps between publishes.
+    #[arg(long, default_value_t = 10)]
+    pub publish_every: u64,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 3e-4)]
+    pub lr: f64,
+    /// Decoupled weight decay.
+    #[arg(long, default_value_t = 1e-3)]
+    pub weight_decay: f64,
+    /// Hidden layer widths, comma-separated.
+    #[arg(long, default_value = "64,64", value_delimiter = ',')]
+    pub hidden: Vec<usize>,
+    /// What the reward sees: `state` (f(s), AIRL's state-only reward: the agent's action noise
+    /// is not penalized as non-expert) or `state-action` (f(s, a)).
+    #[arg(long, default_value = "state", value_parser = ["state", "state-action"])]
+    pub inputs: String,
+    /// The published reward is f clipped to ± this.
+    #[arg(long, default_value_t = 10.0)]
+    pub reward_clip: f32,
+    /// Stop after this many discriminator steps (0: until SIGINT/SIGTERM).
+    #[arg(long, default_value_t = 0)]
+    pub updates: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Run directory: the reward network (resumed from on restart) and metrics.jsonl.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Start a fresh network even if --out holds one.
+    #[arg(long)]
+    pub fresh: bool,
+    /// Prometheus metrics endpoint (version, loss, accuracies).
+    #[arg(long)]
+    pub metrics_listen: Option<SocketAddr>,
+    /// Give up when replay has given no batch for this many seconds.
+    #[arg(long, default_value_t = 300)]
+    pub replay_timeout: u64,
+}
+
+fn config(a: &RewardArgs) -> DiscriminatorConfig {
+    DiscriminatorConfig {
+        hidden: a.hidden.clone(),
+        lr: a.lr,
+        weight_decay: a.weight_decay,
+        reward_clip: a.reward_clip,
+        state_only: a.inputs == "state",
+    }
+}
+
+/// Publishes over shm and/or gRPC and keeps `--out`'s copy.
+struct Outlets {
+    shm: Option<maxent_proto::weights::WeightPublisher>,
+    grpc: Option<LearnerHandle>,
+    file: PathBuf,
+}
+
+impl Outlets {
+    fn publish(&mut self, version: u64, bytes: Vec<u8>) -> Result<()> {
+        maxent_core::sac::checkpoint::write_atomic(&self.file, &bytes)?;
+        if let Some(p) = self.shm.as_mut() {
+            p.publish(version, &bytes)?;
+        }
+        if let Some(h) = &self.grpc {
+            h.publish(version, bytes)?;
+        }
+        Ok(())
+    }
+}
+
+pub fn run(a: RewardArgs) -> Result<()> {
+    let t0 = Instant::now();
+    crate::signals::install();
+    if a.batch == 0 || a.steps_per_update == 0 || a.publish_every == 0 {
+        bail!("--batch, --steps-per-update and --publish-every must be at least 1");
+    }
+    let demos = Demos::load(&a.demos).with_context(|| format!("demos {}", a.demos.display()))?;
+    if demos.is_empty() {
+        bail!("{} holds no transitions", a.demos.display());
+    }
+    let env = maxent_core::env::make(&demos.env_id)?;
+    let (obs_space, act_space) = (env.observation_space(), env.action_space());
+    if act_space.is_discrete() {
+        bail!(
+            "the reward learner is for box actions; {} has discrete ones",
+            demos.env_id
+        );
+    }
+    if obs_space.flat_dim() != demos.obs_dim || act_space.flat_dim() != demos.act_dim {
+        bail!(
+            "{}: demos of ({}, {}) for {} with ({}, {})",
+            a.demos.display(),
+            demos.obs_dim,
+            demos.act_dim,
+            demos.env_id,
+            obs_space.flat_dim(),
+            act_space.flat_dim()
+        );
+    }
+    let dir = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/reward-{}-s{}", demos.env_id, a.seed)));
+    let mut run = RunDir::open(&dir).with_context(|| format!("run dir {}", dir.display()))?;
+    let file = run.file(REWARD_FILE);
+    let cfg = config(&a);
+    let mut rng = Rng::seed(a.seed);
+    let (net, resumed) = if file.exists() && !a.fresh {
+        let bytes = std::fs::read(&file)?;
+        let (net, meta) = RewardNet::from_bytes(&bytes)
+            .with_context(|| format!("resuming {}", file.display()))?;
+        if (net.obs_dim(), net.act_dim()) != (demos.obs_dim, demos.act_dim) {
+            bail!(
+                "{} is for other dimensions; pass --fresh or another --out",
+                file.display()
+            );
+        }
+        if net.uses_action() == cfg.state_only {
+            bail!(
+                "{} has a reward of {}, not --inputs {}; pass --fresh or another --out",
+                file.display(),
+                if net.uses_action() {
+                    "state-action"
+                } else {
+                    "state"
+                },
+                a.inputs
+            );
+        }
+        let v: u64 = meta
+            .get("version")
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
+        tracing::info!(
+            version = v,
+            "resumed the reward network from {}",
+            file.display()
+        );
+        (net, v)
+    } else {
+        let (mut offset, mut scale) = normalization(&obs_space, &demos.observations);
+        if !cfg.state_only {
+            let (ao, asc) = normalization(&act_space, &demos.actions);
+            offset.extend(ao);
+            scale.extend(asc);
+        }
+        (
+            RewardNet::new(
+                demos.obs_dim,
+                demos.act_dim,
+                offset,
+                scale,
+                &cfg,
+                &mut rng.fork(1),
+            )?,
+            0,
+        )
+    };
+    let mut disc = Discriminator::new(net, cfg);
+    let registry = crate::metrics::Registry::new();
+    let g_version = registry.gauge(
+        "maxent_reward_version",
+        "The last reward network version published (one per discriminator step).",
+    );
+    let g_loss = registry.gauge("maxent_reward_loss", "The discriminator's logistic loss.");
+    let g_expert = registry.gauge(
+        "maxent_reward_expert_accuracy",
+        "Fraction of expert transitions the discriminator calls expert.",
+    );
+    let g_agent = registry.gauge(
+        "maxent_reward_agent_accuracy",
+        "Fraction of agent transitions the discriminator calls agent.",
+    );
+    if let Some(addr) = a.metrics_listen {
+        let bound = crate::metrics::serve(addr, registry.clone())?;
+        tracing::info!("metrics at http://{bound}/metrics");
+    }
+    let grpc = match a.listen {
+        Some(addr) => {
+            let spec =
+                maxent_proto::weights_grpc::policy_spec(&demos.env_id, &obs_space, &act_space);
+            let opts = ServerOptions {
+                no_act: Some(
+                    "this is the reward learner: it streams reward networks and does not act"
+                        .into(),
+                ),
+                ..Default::default()
+            };
+            let h = LearnerServer::start_with(addr, spec, opts)
+                .context("starting the reward learner's gRPC server")?;
+            h.update_info(|i| {
+                i.env = demos.env_id.clone();
+                i.target_updates = a.updates;
+                i.updates = resumed;
+            });
+            h.set_state(state::WAITING_FOR_DATA);
+            tracing::info!("reward gRPC at {}", h.url());
+            Some(h)
+        }
+        None => None,
+    };
+    let mut out = Outlets {
+        shm: match &a.publish {
+            Some(name) => Some(maxent_proto::weights::WeightPublisher::bind(
+                name.strip_prefix("shm://").unwrap_or(name),
+            )?),
+            None => None,
+        },
+        grpc,
+        file,
+    };
+    let mut policy_sub = match &a.policy {
+        Some(url) => Some(crate::actor_cmd::Weights::connect(url)?),
+        None => None,
+    };
+    let mut policy: Option<Sac> = None;
+    let mut replay = ReplayClient::connect(&a.replay)?;
+    let meta = |version: u64, form: &str| -> HashMap<String, String> {
+        let mut m = HashMap::new();
+        m.insert("version".into(), version.to_string());
+        m.insert("env".into(), demos.env_id.clone());
+        m.insert("form".into(), form.into());
+        m.insert("reward_inputs".into(), a.inputs.clone());
+        m.insert("demos".into(), a.demos.display().to_string());
+        m
+    };
+    let form = if a.policy.is_some() {
+        "airl"
+    } else {
+        "state-action"
+    };
+    // Versions continue from a resumed network's: the learner orders by (epoch, version) on
+    // gRPC, and by version on shm.
+    let mut version = resumed;
+    let mut published = 0;
+    if version > 0 {
+        out.publish(version, disc.net.to_bytes(&meta(version, form))?)?;
+        published = version;
+    }
+    let n_demo = demos.len();
+    let (od, ad) = (demos.obs_dim, demos.act_dim);
+    let mut eo = vec![0.0f32; a.batch * od];
+    let mut ea = vec![0.0f32; a.batch * ad];
+    let mut inserted = 0u64;
+    let mut last_batch = Instant::now();
+    let mut last_report = Instant::now();
+    let mut steps_here = 0u64;
+    let mut stats = Default::default();
+    let timeout = Duration::from_secs(a.replay_timeout.max(1));
+    loop {
+        if crate::signals::stop_requested() {
+            break;
+        }
+        if a.updates > 0 && version >= a.updates {
+            break;
+        }
+        if let Some(sub) = policy_sub.as_mut() {
+            if let Some((_, bytes)) = sub.latest()? {
+                policy = Some(Sac::from_policy_bytes(&bytes, &candle_core::Device::Cpu)?);
+            }
+        }
+        // How many steps (in all, a resumed network's included) the env steps so far allow.
+        let allowed = |inserted: u64| {
+            if inserted < a.min_steps {
+                0
+            } else {
+                1 + (inserted - a.min_steps) / a.steps_per_update
+            }
+        };
+        if version >= allowed(inserted) {
+            inserted = match replay.info(Duration::from_secs(1)) {
+                Ok(i) => i
+                    .tables
+                    .iter()
+                    .find(|t| t.name == a.table)
+                    .map(|t| t.inserted)
+                    .with_context(|| format!("replay has no table {:?}", a.table))?,
+                Err(e) => {
+                    tracing::debug!("replay info: {e}");
+                    inserted
+                }
+            };
+            if version >= allowed(inserted) {
+                if last_batch.elapsed() > timeout {
+                    bail!("no new agent data from replay for {} s", timeout.as_secs());
+                }
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+        }
+        let agent = match replay.sample(&a.table, a.batch, Duration::from_secs(1)) {
+            Ok(s) => s.batch,
+            Err(e) => {
+                tracing::debug!("sample: {e}");
+                if last_batch.elapsed() > timeout {
+                    bail!(
+                        "no batch from replay for {} s (last error: {e})",
+                        timeout.as_secs()
+                    );
+                }
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+        };
+        last_batch = Instant::now();
+        for r in 0..a.batch {
+            let i = rng.below(n_demo);
+            eo[r * od..(r + 1) * od].copy_from_slice(&demos.observations[i * od..(i + 1) * od]);
+            ea[r * ad..(r + 1) * ad].copy_from_slice(&demos.actions[i * ad..(i + 1) * ad]);
+        }
+        // The structured form needs π, which the learner publishes after its first update,
+        // and the learner waits for a reward: until π arrives the steps use g = f (the
+        // actors' warm-up actions are uniform, a constant log π).
+        let (lp_e, lp_a) = match &policy {
+            Some(p) => (
+                Some(p.log_prob(&eo, &ea)?),
+                Some(p.log_prob(&agent.obs, &agent.action)?),
+            ),
+            None => (None, None),
+        };
+        stats = disc.step(
+            Samples {
+                obs: &eo,
+                act: &ea,
+                log_pi: lp_e.as_deref(),
+            },
+            Samples {
+                obs: &agent.obs,
+                act: &agent.action,
+                log_pi: lp_a.as_deref(),
+            },
+        )?;
+        steps_here += 1;
+        version += 1;
+        if steps_here == 1 || version % a.publish_every == 0 {
+            out.publish(version, disc.net.to_bytes(&meta(version, form))?)?;
+            published = version;
+            g_version.set(version as f64);
+            g_loss.set(stats.loss);
+            g_expert.set(stats.expert_acc);
+            g_agent.set(stats.agent_acc);
+            if let Some(h) = &out.grpc {
+                if steps_here == 1 {
+                    h.set_state(state::TRAINING);
+                }
+                h.update_info(|i| {
+                    i.updates = version;
+                    i.updates_per_s = steps_here as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+                    i.env_steps_sampled = version * a.batch as u64;
+                });
+            }
+        }
+        if last_report.elapsed() >= Duration::from_secs(2) {
+            last_report = Instant::now();
+            let s = &stats;
+            run.log(&serde_json::json!({
+                "kind": "reward", "version": version, "env_steps": inserted,
+                "loss": s.loss, "expert_acc": s.expert_acc, "agent_acc": s.agent_acc,
+                "expert_f": s.expert_f, "agent_f": s.agent_f, "form": form, "inputs": a.inputs,
+                "wall_s": t0.elapsed().as_secs_f64(),
+            }))?;
+            tracing::info!(
+                version,
+                env_steps = inserted,
+                loss = s.loss,
+                expert_acc = s.expert_acc,
+                agent_acc = s.agent_acc,
+                "reward"
+            );
+        }
+    }
+    if version > published {
+        out.publish(version, disc.net.to_bytes(&meta(version, form))?)?;
+    }
+    if let Some(h) = &out.grpc {
+        h.set_state(state::DONE);
+    }
+    let summary = serde_json::json!({
+        "kind": "summary", "version": version, "form": form, "loss": stats.loss,
+        "expert_acc": stats.expert_acc, "agent_acc": stats.agent_acc,
+        "wall_s": t0.elapsed().as_secs_f64(), "run_dir": dir.display().to_string(),
+    });
+    run.log(&summary)?;
+    println!("{summary}");
+    Ok(())
+}
