@@ -7,7 +7,7 @@
 #      scored under the true reward as (eval − random) / (expert − random).
 # Bar: normalized return ≥ 0.8 for at least 2 of the 3 seeds. Prints one JSON line per IRL run
 # and a PASS/FAIL line; exits non-zero on FAIL. About 20 minutes on 2 cores.
-# FORM=state-action runs the discriminator without the policy term (default: airl).
+# FORM=logit runs the discriminator without the policy term (default: airl).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release -p maxent-cli

@@ -347,6 +347,12 @@ pub fn run(a: LearnerArgs) -> Result<()> {
                         sac.act_dim()
                     );
                 }
+                if reward.is_none() {
+                    tracing::info!(
+                        "first reward network: version {v} from {}",
+                        reward_url.as_deref().unwrap_or_default()
+                    );
+                }
                 reward = Some((v, net));
             }
             if reward.is_none() {

@@ -8,7 +8,7 @@
 //! its share of the replay's rate limiter is fixed (`maxent up --irl` adds it to the table's
 //! samples per insert). With `--policy URL` the discriminator is AIRL's structured one,
 //! `g = f − log π(a|s)` with the learner's current policy (the steps before its first
-//! version use `g = f`); without, the state-action form `g = f`.
+//! version use `g = f`); without, the plain logit `g = f`.
 //!
 //! `--out DIR` holds `reward.safetensors` (the network, written at every publish and at the
 //! end; a restart resumes from it and its version) and `metrics.jsonl`.
@@ -50,7 +50,7 @@ pub struct RewardArgs {
     #[arg(long)]
     pub listen: Option<SocketAddr>,
     /// The learner's policy (shm://NAME or http://HOST:PORT): AIRL's structured
-    /// discriminator f − log π. Without it, the state-action form.
+    /// discriminator, logit f − log π. Without it, the plain logit f.
     #[arg(long)]
     pub policy: Option<String>,
     /// Env steps inserted into replay per discriminator step.
@@ -59,9 +59,11 @@ pub struct RewardArgs {
     /// Agent transitions per step (as many expert ones are drawn from the demos).
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
-    /// Transitions replay must have received before the first step.
-    #[arg(long, default_value_t = 1000)]
-    pub min_steps: u64,
+    /// Transitions replay must have received before the first step. Default: the table's
+    /// min size to sample. Not more: past it, the rate limiter holds inserts until someone
+    /// samples, and the learner waits for the first reward network.
+    #[arg(long)]
+    pub min_steps: Option<u64>,
     /// Discriminator steps between publishes.
     #[arg(long, default_value_t = 10)]
     pub publish_every: u64,
@@ -286,11 +288,7 @@ pub fn run(a: RewardArgs) -> Result<()> {
         m.insert("demos".into(), a.demos.display().to_string());
         m
     };
-    let form = if a.policy.is_some() {
-        "airl"
-    } else {
-        "state-action"
-    };
+    let form = if a.policy.is_some() { "airl" } else { "logit" };
     // Versions continue from a resumed network's: the learner orders by (epoch, version) on
     // gRPC, and by version on shm.
     let mut version = resumed;
@@ -304,6 +302,7 @@ pub fn run(a: RewardArgs) -> Result<()> {
     let mut eo = vec![0.0f32; a.batch * od];
     let mut ea = vec![0.0f32; a.batch * ad];
     let mut inserted = 0u64;
+    let mut min_steps = a.min_steps;
     let mut last_batch = Instant::now();
     let mut last_report = Instant::now();
     let mut steps_here = 0u64;
@@ -322,27 +321,30 @@ pub fn run(a: RewardArgs) -> Result<()> {
             }
         }
         // How many steps (in all, a resumed network's included) the env steps so far allow.
-        let allowed = |inserted: u64| {
-            if inserted < a.min_steps {
-                0
-            } else {
-                1 + (inserted - a.min_steps) / a.steps_per_update
-            }
+        let allowed = |inserted: u64, min_steps: Option<u64>| match min_steps {
+            Some(m) if inserted >= m => 1 + (inserted - m) / a.steps_per_update,
+            _ => 0,
         };
-        if version >= allowed(inserted) {
-            inserted = match replay.info(Duration::from_secs(1)) {
-                Ok(i) => i
-                    .tables
-                    .iter()
-                    .find(|t| t.name == a.table)
-                    .map(|t| t.inserted)
-                    .with_context(|| format!("replay has no table {:?}", a.table))?,
-                Err(e) => {
-                    tracing::debug!("replay info: {e}");
-                    inserted
+        if version >= allowed(inserted, min_steps) {
+            match replay.info(Duration::from_secs(1)) {
+                Ok(i) => {
+                    let t = i
+                        .tables
+                        .iter()
+                        .find(|t| t.name == a.table)
+                        .with_context(|| format!("replay has no table {:?}", a.table))?;
+                    inserted = t.inserted;
+                    min_steps = min_steps.or_else(|| {
+                        Some(
+                            t.limiter
+                                .as_ref()
+                                .map_or(1, |l| l.min_size_to_sample.max(1)),
+                        )
+                    });
                 }
-            };
-            if version >= allowed(inserted) {
+                Err(e) => tracing::debug!("replay info: {e}"),
+            }
+            if version >= allowed(inserted, min_steps) {
                 if last_batch.elapsed() > timeout {
                     bail!("no new agent data from replay for {} s", timeout.as_secs());
                 }

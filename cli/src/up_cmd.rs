@@ -56,9 +56,9 @@ pub struct UpArgs {
     /// adds the return normalized as (eval − random) / (expert − random).
     #[arg(long, value_name = "DEMOS")]
     pub irl: Option<PathBuf>,
-    /// The reward learner's discriminator: `airl` (f − log π with the learner's policy) or
-    /// `state-action` (f alone).
-    #[arg(long, default_value = "airl", value_parser = ["airl", "state-action"])]
+    /// The reward learner's discriminator logit: `airl` (f − log π with the learner's
+    /// policy) or `logit` (f alone).
+    #[arg(long, default_value = "airl", value_parser = ["airl", "logit"])]
     pub irl_form: String,
     /// What the learned reward sees: `state` (f(s)) or `state-action` (f(s, a)); see `maxent
     /// reward --help`.

@@ -8,18 +8,23 @@
 //!
 //! ```text
 //! D(s,a) = exp f(s,a) / (exp f(s,a) + π(a|s))      (structured: log π given)
-//! D(s,a) = σ(f(s,a))                               (state-action form: no log π)
+//! D(s,a) = σ(f(s,a))                               (plain logit: no log π)
 //! ```
 //!
 //! trained to tell expert transitions (label 1) from the agent's (label 0) with the logistic
 //! loss, i.e. on the logit `g = f − log π` (or `g = f`). At its optimum for the structured
 //! form, `f` is the soft advantage of the expert's reward — the MaxEnt IRL reward up to
 //! shaping — and `log D − log(1 − D) = f − log π`, so an entropy-regularized learner (SAC)
-//! trained on `r = f` optimizes the MaxEnt objective under the learned reward. In the
-//! state-action form `g` estimates `log ρ_E(s,a) − log ρ_π(s,a)` and `r = g` rewards the agent
-//! for moving its occupancy toward the expert's.
+//! trained on `r = f` optimizes the MaxEnt objective under the learned reward. With the plain
+//! logit, `g` estimates `log ρ_E − log ρ_π` of the two occupancies and `r = g` rewards the
+//! agent for moving its occupancy toward the expert's.
 //!
-//! [`RewardNet`] is `f`: a small tanh MLP on the normalized `(s, a)`, written out in f32 with
+//! `f` may see the state alone (AIRL's state-only reward, [`DiscriminatorConfig::state_only`])
+//! or the state and the action. On Pendulum-v1 the state-only one is what stays stable: a
+//! state-action `f` also learns to tell the agent's exploration noise from the expert's
+//! deterministic actions.
+//!
+//! [`RewardNet`] is `f`: a small tanh MLP on the normalized `s` or `(s, a)`, written out in f32 with
 //! its own backward pass (a few thousand parameters; no tensor library needed). Its safetensors
 //! form ([`RewardNet::to_bytes`]) is what the reward learner publishes and the SAC learner loads
 //! to relabel every sampled batch ([`RewardNet::relabel`]).
