@@ -11,12 +11,22 @@
 # MAXENT_POLICY_PORT and MAXENT_REPLAY_PORT (the learner's PolicyService and the replay service on
 # the host, loopback only), RUST_LOG.
 # Health checks go through the standard gRPC health service (`maxent health`).
+#
+# Inverse RL (profile `irl`): a reward learner joins, trained on expert demos from the host
+# directory MAXENT_DEMOS_DIR (default deploy/demos) file MAXENT_DEMOS_FILE; the learner trains
+# on its reward and actors insert reward 0. deploy/irl.env sets the variables that switch the
+# other services over:
+#
+#   docker compose -f deploy/docker-compose.yml --env-file deploy/irl.env --profile irl up -d
 
 x-maxent: &maxent
   image: ${MAXENT_IMAGE:-maxent:latest}
   restart: unless-stopped
   environment:
     RUST_LOG: ${RUST_LOG:-info}
+    # Inverse RL (deploy/irl.env): the learner's reward source, actors hide the env's reward.
+    MAXENT_REWARD: ${MAXENT_REWARD:-}
+    MAXENT_HIDE_REWARD: ${MAXENT_HIDE_REWARD:-false}
   init: true
 
 services:
@@ -27,9 +37,10 @@ services:
       - --listen=0.0.0.0:50051
       - --env=${MAXENT_ENV:-Pendulum-v1}
       - --data-dir=/data/replay
-      # One update (256 samples) per env step once 100 transitions are in, as `maxent up`.
+      # One update (256 samples) per env step once 100 transitions are in, as `maxent up`
+      # (irl.env adds the reward learner's 64: 256 samples per 4 env steps).
       - --min-size=100
-      - --samples-per-insert=256
+      - --samples-per-insert=${MAXENT_SAMPLES_PER_INSERT:-256}
       - --snapshot-every=30
       - --metrics-listen=0.0.0.0:9100
     volumes:
@@ -86,6 +97,32 @@ services:
       replay:
         condition: service_healthy
 
+  reward:
+    <<: *maxent
+    profiles: ["irl"]
+    command:
+      - reward
+      - --demos=/demos/${MAXENT_DEMOS_FILE:-demos.safetensors}
+      - --replay=http://replay:50051
+      - --listen=0.0.0.0:7072
+      # AIRL's structured discriminator f − log π needs the learner's policy.
+      - --policy=http://learner:7071
+      - --seed=${MAXENT_SEED:-0}
+      - --out=/data/reward
+      - --metrics-listen=0.0.0.0:9100
+    volumes:
+      - reward-data:/data
+      - ${MAXENT_DEMOS_DIR:-./demos}:/demos:ro
+    depends_on:
+      replay:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "http://127.0.0.1:7072"]
+      interval: 2s
+      timeout: 2s
+      retries: 30
+
 volumes:
   replay-data:
   learner-data:
+  reward-data:

@@ -34,14 +34,21 @@ struct Compose {
     image: String,
     policy_port: u16,
     replay_port: u16,
+    /// The `irl` profile with deploy/irl.env and the test's demos.
+    irl: bool,
 }
 
 impl Compose {
     fn cmd(&self, args: &[&str]) -> Command {
         let mut c = Command::new("docker-compose");
         c.current_dir(repo())
-            .args(["-p", &self.project, "-f", "deploy/docker-compose.yml"])
-            .args(args)
+            .args(["-p", &self.project, "-f", "deploy/docker-compose.yml"]);
+        if self.irl {
+            c.args(["--env-file", "deploy/irl.env", "--profile", "irl"])
+                .env("MAXENT_DEMOS_DIR", repo().join("tests/data"))
+                .env("MAXENT_DEMOS_FILE", "pendulum-expert-demos.safetensors");
+        }
+        c.args(args)
             .env("MAXENT_IMAGE", &self.image)
             .env("MAXENT_POLICY_PORT", self.policy_port.to_string())
             .env("MAXENT_REPLAY_PORT", self.replay_port.to_string())
@@ -133,6 +140,53 @@ fn newest_by_actor(c: &mut ReplayClient, ids: &[u32]) -> Option<Vec<u64>> {
     v.into_iter().collect()
 }
 
+/// Docker and docker-compose are usable; else the test is skipped (a failure when
+/// MAXENT_REQUIRE_DOCKER=1).
+fn docker_ready() -> bool {
+    if have("docker", "version") && have("docker-compose", "version") {
+        return true;
+    }
+    assert!(
+        std::env::var("MAXENT_REQUIRE_DOCKER").as_deref() != Ok("1"),
+        "MAXENT_REQUIRE_DOCKER=1 but docker or docker-compose is not usable here"
+    );
+    eprintln!("skipped: docker and docker-compose are needed for the compose test");
+    false
+}
+
+/// Builds the image the registry-free way from this build's binary.
+fn build_image(image: &str) {
+    let o = Command::new("bash")
+        .arg(repo().join("deploy/build-image.sh"))
+        .arg(image)
+        .env("MAXENT", env!("CARGO_BIN_EXE_maxent"))
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "build-image.sh: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// Nothing of the project is left: containers, volumes, the image.
+fn assert_torn_down(compose: Compose) {
+    let project = compose.project.clone();
+    let image = compose.image.clone();
+    drop(compose);
+    let left = docker(&[
+        "ps",
+        "-aq",
+        "--filter",
+        &format!("label=com.docker.compose.project={project}"),
+    ]);
+    assert!(left.is_empty(), "containers left: {left}");
+    let vols = docker(&["volume", "ls", "-q", "--filter", &format!("name={project}")]);
+    assert!(vols.is_empty(), "volumes left: {vols}");
+    let imgs = docker(&["images", "-q", &image]);
+    assert!(imgs.is_empty(), "image left: {imgs}");
+}
+
 fn learner_version(url: &str) -> Option<u64> {
     let mut c = maxent_proto::weights_grpc::LearnerClient::connect(url).ok()?;
     let i = c.info(Duration::from_secs(2)).ok()?;
@@ -141,12 +195,7 @@ fn learner_version(url: &str) -> Option<u64> {
 
 #[test]
 fn compose_cluster_trains_serves_and_recovers() {
-    if !(have("docker", "version") && have("docker-compose", "version")) {
-        assert!(
-            std::env::var("MAXENT_REQUIRE_DOCKER").as_deref() != Ok("1"),
-            "MAXENT_REQUIRE_DOCKER=1 but docker or docker-compose is not usable here"
-        );
-        eprintln!("skipped: docker and docker-compose are needed for the compose test");
+    if !docker_ready() {
         return;
     }
     let t_all = Instant::now();
@@ -156,18 +205,9 @@ fn compose_cluster_trains_serves_and_recovers() {
         image: format!("maxent:test-{id}"),
         policy_port: common::free_port(),
         replay_port: common::free_port(),
+        irl: false,
     };
-    let o = Command::new("bash")
-        .arg(repo().join("deploy/build-image.sh"))
-        .arg(&compose.image)
-        .env("MAXENT", env!("CARGO_BIN_EXE_maxent"))
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "build-image.sh: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=2"]);
     let limit = Duration::from_secs(180);
     let learner = format!("http://127.0.0.1:{}", compose.policy_port);
@@ -239,22 +279,72 @@ fn compose_cluster_trains_serves_and_recovers() {
     );
 
     // Tear down: nothing of the project is left.
-    let project = compose.project.clone();
-    let image = compose.image.clone();
-    drop(compose);
-    let left = docker(&[
-        "ps",
-        "-aq",
-        "--filter",
-        &format!("label=com.docker.compose.project={project}"),
-    ]);
-    assert!(left.is_empty(), "containers left: {left}");
-    let vols = docker(&["volume", "ls", "-q", "--filter", &format!("name={project}")]);
-    assert!(vols.is_empty(), "volumes left: {vols}");
-    let imgs = docker(&["images", "-q", &image]);
-    assert!(imgs.is_empty(), "image left: {imgs}");
+    assert_torn_down(compose);
     assert!(
         t_all.elapsed() < Duration::from_secs(420),
+        "took {:?}",
+        t_all.elapsed()
+    );
+}
+
+/// The `irl` profile: a reward learner container trains on the demos (mounted from the host)
+/// against the agents' transitions and streams its reward network over gRPC; the learner
+/// trains on it (it cannot update before the first version arrives); actors insert reward 0;
+/// the policy answers from the host. Then everything is torn down.
+#[test]
+fn compose_irl_profile_trains_on_the_learned_reward() {
+    if !docker_ready() {
+        return;
+    }
+    let t_all = Instant::now();
+    let id = std::process::id();
+    let compose = Compose {
+        project: format!("maxentirl{id}"),
+        image: format!("maxent:irl-{id}"),
+        policy_port: common::free_port(),
+        replay_port: common::free_port(),
+        irl: true,
+    };
+    build_image(&compose.image);
+    compose.run(&["up", "-d", "--scale", "actor=1"]);
+    let limit = Duration::from_secs(180);
+    let learner = format!("http://127.0.0.1:{}", compose.policy_port);
+    let replay = format!("http://127.0.0.1:{}", compose.replay_port);
+    assert_eq!(compose.containers("reward").len(), 1);
+    // The learner updates only with a reward network from the reward container.
+    wait_for("learner updates on the learned reward", limit, || {
+        learner_version(&learner)
+    });
+    // The reward container's discriminator steps, and the learner took its networks.
+    wait_for("reward learner progress", limit, || {
+        compose
+            .run(&["logs", "--no-color", "reward"])
+            .contains("reward version=")
+            .then_some(())
+    });
+    let learner_log = compose.run(&["logs", "--no-color", "learner"]);
+    assert!(
+        learner_log.contains("first reward network: version"),
+        "{learner_log}"
+    );
+    // Replay holds only hidden rewards.
+    let mut rc = ReplayClient::connect(&replay).unwrap();
+    let s = wait_for("a sample from replay", limit, || {
+        rc.sample("replay", 1024, Duration::from_secs(2)).ok()
+    });
+    assert!(
+        s.batch.reward.iter().all(|&r| r == 0.0),
+        "replay holds env rewards in IRL mode"
+    );
+    // The learner's policy answers from the host.
+    let o = common::run(
+        &["act", "--addr", &learner, "--obs", "1.0,0.0,0.0", "--json"],
+        "",
+    );
+    assert!(o.status.success(), "act: {}", common::stderr(&o));
+    assert_torn_down(compose);
+    assert!(
+        t_all.elapsed() < Duration::from_secs(300),
         "took {:?}",
         t_all.elapsed()
     );
