@@ -82,3 +82,35 @@ pub fn wait_replay(url: &str) {
         std::thread::sleep(std::time::Duration::from_millis(30));
     }
 }
+
+/// A child process (`maxent up`) stopped on drop: SIGTERM, which lets `up` stop its own
+/// children in order, then SIGKILL after 15 s.
+pub struct Guard(pub std::process::Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .arg(self.0.id().to_string())
+            .stderr(Stdio::null())
+            .status();
+        let t0 = std::time::Instant::now();
+        while matches!(self.0.try_wait(), Ok(None))
+            && t0.elapsed() < std::time::Duration::from_secs(15)
+        {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `procs.json` of a `maxent up` run directory, once it is there.
+pub fn procs(dir: &std::path::Path) -> Option<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join("procs.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// The current pid of one of a `maxent up` run's processes.
+pub fn pid(dir: &std::path::Path, name: &str) -> Option<u32> {
+    procs(dir)?["pids"][name].as_u64().map(|p| p as u32)
+}

@@ -8,41 +8,15 @@
 
 mod common;
 
-use common::{maxent, stderr, stdout_lines, TempDir};
+use common::{maxent, pid, stderr, stdout_lines, Guard, TempDir};
 use maxent_proto::client::ReplayClient;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 fn demos() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/pendulum-expert-demos.safetensors")
-}
-
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        let _ = std::process::Command::new("kill")
-            .arg(self.0.id().to_string())
-            .stderr(Stdio::null())
-            .status();
-        let t0 = Instant::now();
-        while matches!(self.0.try_wait(), Ok(None)) && t0.elapsed() < Duration::from_secs(15) {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn procs(dir: &Path) -> Option<Value> {
-    let text = std::fs::read_to_string(dir.join("procs.json")).ok()?;
-    serde_json::from_str(&text).ok()
-}
-
-fn pid(dir: &Path, name: &str) -> Option<u32> {
-    procs(dir)?["pids"][name].as_u64().map(|p| p as u32)
 }
 
 /// The last `kind: reward` record of the reward learner's metrics.

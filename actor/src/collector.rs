@@ -152,14 +152,7 @@ impl Collector {
 
 /// A uniformly random element of `space` (a box needs finite bounds).
 pub fn random_action(space: &Space, rng: &mut Rng) -> Vec<f32> {
-    match space {
-        Space::Box { low, high } => low
-            .iter()
-            .zip(high)
-            .map(|(&l, &h)| rng.uniform_in(l as f64, h as f64) as f32)
-            .collect(),
-        Space::Discrete { n } => vec![rng.below(*n) as f32],
-    }
+    space.sample(rng)
 }
 
 #[cfg(test)]

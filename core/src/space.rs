@@ -46,6 +46,18 @@ impl Space {
     }
 
     /// Whether this is a discrete space.
+    /// A uniformly random element (a box needs finite bounds).
+    pub fn sample(&self, rng: &mut crate::rng::Rng) -> Vec<f32> {
+        match self {
+            Space::Box { low, high } => low
+                .iter()
+                .zip(high)
+                .map(|(&l, &h)| rng.uniform_in(l as f64, h as f64) as f32)
+                .collect(),
+            Space::Discrete { n } => vec![rng.below(*n) as f32],
+        }
+    }
+
     pub fn is_discrete(&self) -> bool {
         matches!(self, Space::Discrete { .. })
     }

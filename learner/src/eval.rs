@@ -32,7 +32,6 @@ pub enum EvalError {
 /// Episodes of uniformly random actions (a box's bounds, or any of n discrete actions): the
 /// "random" end of a normalized score `(score − random) / (expert − random)`.
 pub fn evaluate_random(env_id: &str, episodes: usize, seed: u64) -> Result<EvalResult, EvalError> {
-    use maxent_core::space::Space;
     let mut rng = Rng::seed(seed);
     let mut env = env::make(env_id)?;
     let space = env.action_space();
@@ -41,15 +40,7 @@ pub fn evaluate_random(env_id: &str, episodes: usize, seed: u64) -> Result<EvalR
         env.reset(&mut rng);
         let mut ret = 0.0;
         loop {
-            let a: Vec<f32> = match &space {
-                Space::Box { low, high } => low
-                    .iter()
-                    .zip(high)
-                    .map(|(&l, &h)| rng.uniform_in(l as f64, h as f64) as f32)
-                    .collect(),
-                Space::Discrete { n } => vec![rng.below(*n) as f32],
-            };
-            let s = env.step(&a)?;
+            let s = env.step(&space.sample(&mut rng))?;
             ret += s.reward as f64;
             if s.terminated || s.truncated {
                 break;
