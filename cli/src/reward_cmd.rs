@@ -317,7 +317,12 @@ pub fn run(a: RewardArgs) -> Result<()> {
         }
         if let Some(sub) = policy_sub.as_mut() {
             if let Some((_, bytes)) = sub.latest()? {
-                policy = Some(Sac::from_policy_bytes(&bytes, &candle_core::Device::Cpu)?);
+                match policy.as_mut() {
+                    Some(p) => p.load_policy_bytes(&bytes)?,
+                    None => {
+                        policy = Some(Sac::from_policy_bytes(&bytes, &candle_core::Device::Cpu)?)
+                    }
+                }
             }
         }
         // How many steps (in all, a resumed network's included) the env steps so far allow.
