@@ -95,6 +95,8 @@ fn up_irl_learns_from_the_recovered_reward_and_survives_a_reward_learner_kill() 
     let out = child.wait_with_output().unwrap();
     let err = stderr(&out);
     assert!(out.status.success(), "up --irl failed: {err}");
+    // The progress line shows the reward learner.
+    assert!(err.contains("| reward v"), "{err}");
     let lines = stdout_lines(&out);
     let s = lines.last().expect("a summary");
     // Actors go on stepping while the learner's final evaluation runs.

@@ -307,6 +307,21 @@ fn backoff(n: u32) -> Duration {
     Duration::from_millis((500u64 << n.min(5)).min(10_000))
 }
 
+/// The last JSON record of a `metrics.jsonl` (read from its last 4 KiB).
+fn last_record(path: &Path) -> Option<serde_json::Value> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = std::fs::File::open(path).ok()?;
+    let len = f.metadata().ok()?.len();
+    f.seek(SeekFrom::Start(len.saturating_sub(4096))).ok()?;
+    let mut tail = Vec::new();
+    f.read_to_end(&mut tail).ok()?;
+    // The cut may fall inside a character; the first (partial) line does not parse anyway.
+    String::from_utf8_lossy(&tail)
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+}
+
 fn wait_replay(info: &mut ReplayClient, t0: Instant, dir: &Path) -> Result<()> {
     while info.info(Duration::from_millis(300)).is_err() {
         if t0.elapsed() > Duration::from_secs(30) {
@@ -552,8 +567,20 @@ pub fn run(a: UpArgs) -> Result<()> {
                 ),
                 Err(_) => "learner unreachable".into(),
             };
+            let reward = match &spec.irl {
+                Some(_) => match last_record(&dir.join("reward").join("metrics.jsonl")) {
+                    Some(r) => format!(
+                        " | reward v{} (expert/agent acc {:.2}/{:.2})",
+                        r["version"],
+                        r["expert_acc"].as_f64().unwrap_or(f64::NAN),
+                        r["agent_acc"].as_f64().unwrap_or(f64::NAN)
+                    ),
+                    None => " | reward -".into(),
+                },
+                None => String::new(),
+            };
             eprintln!(
-                "[{:>6.1}s] env steps {env_steps} | {learner} | actors {} | restarts {restarts}",
+                "[{:>6.1}s] env steps {env_steps} | {learner}{reward} | actors {} | restarts {restarts}",
                 t0.elapsed().as_secs_f64(),
                 a.actors
             );
