@@ -77,17 +77,16 @@ fn up_irl_learns_from_the_recovered_reward_and_survives_a_reward_learner_kill() 
         }
         std::thread::sleep(Duration::from_millis(100));
     };
-    let restarted = loop {
+    loop {
         assert!(
             t0.elapsed() < Duration::from_secs(400),
             "reward learner not restarted"
         );
         match pid(&dir, "reward") {
-            Some(p) if p != killed_pid => break p,
+            Some(p) if p != killed_pid => break,
             _ => std::thread::sleep(Duration::from_millis(100)),
         }
-    };
-    assert_ne!(restarted, killed_pid);
+    }
     let child = std::mem::replace(
         &mut up.0,
         std::process::Command::new("true").spawn().unwrap(),

@@ -134,6 +134,32 @@ fn endpoint(url: &str) -> Result<Endpoint, GrpcError> {
         .keep_alive_while_idle(true))
 }
 
+/// A channel to `url` that connects on first use, and the runtime that drives it (the
+/// blocking clients' setup).
+fn lazy_channel(url: &str) -> Result<(tokio::runtime::Runtime, Channel), GrpcError> {
+    let ep = endpoint(url)?;
+    let rt = runtime(url)?;
+    let channel = {
+        let _g = rt.enter();
+        ep.connect_lazy()
+    };
+    Ok((rt, channel))
+}
+
+/// `GetSpec` through a blocking client's runtime.
+fn get_spec(
+    rt: &tokio::runtime::Runtime,
+    url: &str,
+    client: &mut PolicyServiceClient<Channel>,
+    timeout: Duration,
+) -> Result<PolicySpec, GrpcError> {
+    rt.block_on(unary(
+        url,
+        timeout,
+        client.get_spec(request(GetSpecRequest {}, timeout)),
+    ))
+}
+
 fn runtime(url: &str) -> Result<tokio::runtime::Runtime, GrpcError> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -482,12 +508,7 @@ impl LearnerClient {
     /// A client for the learner at `url` (`http://HOST:PORT`). Connecting is lazy: this
     /// succeeds while the learner is down, and calls fail with `Unavailable` until it is up.
     pub fn connect(url: &str) -> Result<Self, GrpcError> {
-        let ep = endpoint(url)?;
-        let rt = runtime(url)?;
-        let channel = {
-            let _g = rt.enter();
-            ep.connect_lazy()
-        };
+        let (rt, channel) = lazy_channel(url)?;
         Ok(Self {
             url: url.to_string(),
             rt,
@@ -514,13 +535,7 @@ impl LearnerClient {
 
     /// The policy's environment, spaces and current version.
     pub fn spec(&mut self, timeout: Duration) -> Result<PolicySpec, GrpcError> {
-        let url = &self.url;
-        let client = &mut self.policy;
-        self.rt.block_on(unary(
-            url,
-            timeout,
-            client.get_spec(request(GetSpecRequest {}, timeout)),
-        ))
+        get_spec(&self.rt, &self.url, &mut self.policy, timeout)
     }
 }
 
@@ -548,12 +563,7 @@ impl PolicyClient {
     /// A client for the policy server at `url` (`http://HOST:PORT`). Connecting is lazy: this
     /// succeeds while the server is down, and calls fail with `Unavailable` until it is up.
     pub fn connect(url: &str) -> Result<Self, GrpcError> {
-        let ep = endpoint(url)?;
-        let rt = runtime(url)?;
-        let channel = {
-            let _g = rt.enter();
-            ep.connect_lazy()
-        };
+        let (rt, channel) = lazy_channel(url)?;
         Ok(Self {
             url: url.to_string(),
             rt,
@@ -591,13 +601,7 @@ impl PolicyClient {
 
     /// The policy's environment, spaces and current version.
     pub fn spec(&mut self, timeout: Duration) -> Result<PolicySpec, GrpcError> {
-        let url = &self.url;
-        let client = &mut self.policy;
-        self.rt.block_on(unary(
-            url,
-            timeout,
-            client.get_spec(request(GetSpecRequest {}, timeout)),
-        ))
+        get_spec(&self.rt, &self.url, &mut self.policy, timeout)
     }
 }
 
