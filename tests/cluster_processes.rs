@@ -65,7 +65,7 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
             "learner",
             "--replay",
             &replay_url,
-            "--weights",
+            "--publish",
             &weights_name,
             "--json",
         ])

@@ -1,8 +1,16 @@
-//! maxent-actor: the actor loop — environments stepped together with batched policy inference,
-//! exploration, and transitions shipped in tagged batches.
+//! maxent-actor: the actor process — environments stepped together with batched policy
+//! inference, exploration, and transitions shipped to replay in tagged batches.
+//!
+//! | module | what it holds |
+//! |---|---|
+//! | [`process`] | the actor process: [`process::ActorConfig`] (every knob) and [`process::run`] |
+//! | [`collector`] | K environments stepped in lockstep with one batched policy call; tagged transitions |
+//! | [`exploration`] | per-actor exploration: ε schedules, Ape-X ε, a bandit meta-controller over arms |
+//! | [`shipper`] | a bounded queue with backoff in front of the replay client (nothing dropped) |
 
 pub mod collector;
 pub mod exploration;
+pub mod process;
 pub mod shipper;
 
 pub use collector::{random_action, Collector, EpisodeStat};
@@ -10,4 +18,5 @@ pub use exploration::{
     Arm, BanditReward, BanditSpec, Exploration, ExplorationError, ExplorationSpec,
     ExplorationSpecError, ScaledPolicy,
 };
+pub use process::{ActorConfig, ActorId};
 pub use shipper::{ShipStats, Shipper};

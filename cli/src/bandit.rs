@@ -17,7 +17,7 @@ use maxent_core::explore::{EpsilonSchedule, StrategySpec};
 use serde::ser::SerializeMap;
 use serde::Serialize;
 
-use crate::plot::{line_plot, line_plot_with, PlotOptions, Series};
+use maxent_learner::legacy_plot::{line_plot, line_plot_with, PlotOptions, Series};
 
 /// The bandit experiments.
 #[derive(Subcommand, Debug)]

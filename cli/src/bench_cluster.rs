@@ -57,7 +57,7 @@ struct Kids(Vec<Child>);
 impl Drop for Kids {
     fn drop(&mut self) {
         for c in &mut self.0 {
-            crate::signals::terminate(c.id());
+            maxent_proto::stop::terminate(c.id());
         }
         for c in &mut self.0 {
             let t0 = Instant::now();
@@ -261,7 +261,7 @@ pub fn run(a: ClusterBenchArgs) -> Result<()> {
         let mut published: Vec<(u64, u64)> = Vec::new();
         for _ in 0..a.versions {
             *version += 1;
-            let t = crate::actor_cmd::monotonic_ns();
+            let t = maxent_actor::process::monotonic_ns();
             publisher.publish(*version, &bytes)?;
             published.push((*version, t));
             std::thread::sleep(Duration::from_millis(a.interval_ms));

@@ -1,4 +1,6 @@
-//! `maxent`: one binary with a subcommand for every maxent process and tool.
+//! `maxent`: one binary with a subcommand for every maxent process and tool. Each subcommand
+//! is thin: its flags build the process's config (declared in the process's library crate),
+//! the crate's `run` does the work, and this binary prints the result.
 
 mod actor_cmd;
 mod bandit;
@@ -6,20 +8,16 @@ mod bench;
 mod bench_act;
 mod bench_cluster;
 mod bench_replay;
-mod curve;
 mod demos_cmd;
 mod env_cmd;
 mod health_cmd;
 mod irl_cmd;
 mod learner_cmd;
-mod metrics;
-mod plot;
 mod replay_cmd;
 mod reward_cmd;
 mod serve_cmd;
-mod signals;
 mod status_cmd;
-mod train;
+mod train_cmd;
 mod up_cmd;
 
 use clap::{Parser, Subcommand};
@@ -40,14 +38,14 @@ enum Cmd {
     /// The cluster on this host: replay, learner and N actors as processes on shared memory.
     Up(up_cmd::UpArgs),
     /// Train SAC in one process (in-process replay), write a run directory, evaluate.
-    Train(train::TrainArgs),
+    Train(train_cmd::TrainCmd),
     /// An actor: steps environments and ships transitions to the replay service (buffered,
     /// retried, nothing lost while the service is away).
-    Actor(actor_cmd::ActorArgs),
+    Actor(maxent_actor::ActorConfig),
     /// The learner: samples from replay, runs SAC, broadcasts policy weights to actors.
     Learner(learner_cmd::LearnerArgs),
     /// The replay service: tables of transitions over gRPC and shared memory, durable.
-    Replay(replay_cmd::ReplayArgs),
+    Replay(maxent_replay::process::ReplayProcessConfig),
     /// Serve a trained policy from a checkpoint: PolicyService (batched Act, GetSpec,
     /// StreamWeights) and LearnerService Info, until SIGINT/SIGTERM.
     Serve(serve_cmd::ServeArgs),
@@ -81,7 +79,7 @@ enum Cmd {
     /// The reward learner of inverse RL: an AIRL-style discriminator trained on expert demos
     /// against the agent's transitions in replay, publishing the reward network with versions
     /// to the learner (`maxent learner --reward`, `maxent up --irl`).
-    Reward(reward_cmd::RewardArgs),
+    Reward(maxent_learner::reward_learner::RewardConfig),
     /// Expert demonstrations from a trained policy: record them to a safetensors file, inspect
     /// one.
     Demos {
@@ -107,7 +105,7 @@ fn main() {
         .init();
     let cli = Cli::parse();
     let result = match cli.cmd {
-        Cmd::Train(args) => train::run(args),
+        Cmd::Train(args) => train_cmd::run(args),
         Cmd::Up(args) => up_cmd::run(args),
         Cmd::Env { cmd } => env_cmd::run(cmd),
         Cmd::Replay(args) => replay_cmd::run(args),

@@ -16,7 +16,6 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// The `Info` state of a server that serves a fixed policy.
-pub const SERVING: &str = "serving";
 
 #[derive(clap::Args, Debug)]
 pub struct ServeArgs {
@@ -117,12 +116,12 @@ pub fn serve_policy(
         i.updates = sac.updates();
         i.target_updates = sac.updates();
     });
-    h.set_state(SERVING);
+    h.set_state(maxent_learner::server::state::SERVING);
     Ok(h)
 }
 
 pub fn run(a: ServeArgs) -> Result<()> {
-    crate::signals::install();
+    let stop = maxent_proto::stop::Stop::on_signals();
     let loaded = load_policy(&a.checkpoint)?;
     let env = match (a.env, loaded.env) {
         (Some(e), _) | (None, Some(e)) => e,
@@ -158,9 +157,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
     );
     // Machine-readable for scripts and tests that start us on port 0.
     println!("listening {}", h.url());
-    while !crate::signals::stop_requested() {
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    while !stop.sleep(Duration::from_millis(50)) {}
     tracing::info!("stopping");
     h.shutdown();
     Ok(())

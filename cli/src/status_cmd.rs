@@ -141,7 +141,7 @@ fn replay_json(i: &InfoResponse) -> Value {
 
 fn learner_json(i: &LearnerInfo) -> Value {
     json!({
-        "env": i.env, "state": i.state, "updates": i.updates,
+        "env": i.env, "state": maxent_learner::server::state::name_of(i), "updates": i.updates,
         "target_updates": i.target_updates, "updates_per_s": i.updates_per_s,
         "policy_version": i.policy_version, "last_eval_return": i.last_eval_return,
         "policy_lag_mean": i.policy_lag_mean, "env_steps_sampled": i.env_steps_sampled,
@@ -205,7 +205,7 @@ fn learner_text(url: &str, i: &LearnerInfo) -> String {
         "learner  {url}: {} on {} (pid {}, up {:.0} s)\n  \
          {}{target} updates ({:.1}/s), policy version {}, mean policy lag {:.1}, \
          {} env steps sampled, last eval return {eval}\n",
-        i.state,
+        maxent_learner::server::state::name_of(i),
         i.env,
         i.pid,
         i.uptime_s,
@@ -235,7 +235,7 @@ mod tests {
         let t = Duration::from_secs(2);
         let i = learner_info(&server.url(), t).unwrap();
         assert_eq!(
-            (i.env.as_str(), i.state.as_str()),
+            (i.env.as_str(), maxent_learner::server::state::name_of(&i)),
             ("Pendulum-v1", "training")
         );
         let text = learner_text(&server.url(), &i);
@@ -264,7 +264,7 @@ mod tests {
     fn learner_text_says_what_it_does() {
         let i = LearnerInfo {
             env: "Pendulum-v1".into(),
-            state: "training".into(),
+            state: maxent_learner::server::state::TRAINING.into(),
             updates: 10,
             target_updates: 20,
             last_eval_return: Some(-150.0),

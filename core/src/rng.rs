@@ -17,13 +17,23 @@ pub struct Rng {
     spare_normal: Option<u64>,
 }
 
+/// The golden-ratio increment of splitmix64, also used to spread a counter over 64 bits.
+const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// The seed of a run resumed at counter `at` (env steps or updates): a stream fixed by the
+/// run's seed and where it resumed, so a resumed run is reproducible and does not replay the
+/// draws it already made.
+pub fn resume_seed(seed: u64, at: u64) -> u64 {
+    seed ^ at.wrapping_mul(GOLDEN)
+}
+
 impl Rng {
     /// A generator whose whole sequence is fixed by `seed`.
     pub fn seed(seed: u64) -> Self {
         let mut z = seed;
         let mut s = [0u64; 4];
         for w in &mut s {
-            z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            z = z.wrapping_add(GOLDEN);
             *w = splitmix64(z);
         }
         Self {
@@ -41,9 +51,7 @@ impl Rng {
     /// An independent child generator for stream `stream` (an actor id, an env index, ...).
     pub fn fork(&mut self, stream: u64) -> Self {
         let base = self.next_u64();
-        Self::seed(splitmix64(
-            base ^ splitmix64(stream.wrapping_add(0x9E37_79B9_7F4A_7C15)),
-        ))
+        Self::seed(splitmix64(base ^ splitmix64(stream.wrapping_add(GOLDEN))))
     }
 
     /// A raw 64-bit draw (xoshiro256++).
@@ -141,7 +149,7 @@ impl Rng {
 }
 
 fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = z.wrapping_add(GOLDEN);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)

@@ -31,16 +31,44 @@ const EMBEDDED: &[(&str, &str)] = &[
     ),
 ];
 
+/// Why a preset could not be had.
+#[derive(Debug, thiserror::Error)]
+pub enum PresetError {
+    /// Not TOML of the preset's shape (an unknown key, a wrong type).
+    #[error("{0}")]
+    Toml(#[from] toml::de::Error),
+    /// A value out of its range.
+    #[error("{0}")]
+    Invalid(String),
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Read {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    /// Something wrong in a named preset (a file, or an embedded one).
+    #[error("{name}: {source}")]
+    In {
+        name: String,
+        source: Box<PresetError>,
+    },
+}
+
 /// The embedded preset for `env_id`, if there is one.
-pub fn embedded(env_id: &str) -> Option<Result<Preset, String>> {
+pub fn embedded(env_id: &str) -> Option<Result<Preset, PresetError>> {
     EMBEDDED
         .iter()
         .find(|(id, _)| *id == env_id)
-        .map(|(id, text)| parse(text).map_err(|e| format!("embedded preset {id}: {e}")))
+        .map(|(id, text)| {
+            parse(text).map_err(|e| PresetError::In {
+                name: format!("embedded preset {id}"),
+                source: Box::new(e),
+            })
+        })
 }
 
 /// The SAC config for `env_id`: its embedded preset's, else the defaults.
-pub fn sac_for(env_id: &str) -> Result<SacConfig, String> {
+pub fn sac_for(env_id: &str) -> Result<SacConfig, PresetError> {
     Ok(embedded(env_id)
         .transpose()?
         .map(|p| p.sac)
@@ -48,16 +76,22 @@ pub fn sac_for(env_id: &str) -> Result<SacConfig, String> {
 }
 
 /// Parses a preset from TOML text.
-pub fn parse(text: &str) -> Result<Preset, String> {
-    let p: Preset = toml::from_str(text).map_err(|e| e.to_string())?;
-    p.sac.validate()?;
+pub fn parse(text: &str) -> Result<Preset, PresetError> {
+    let p: Preset = toml::from_str(text)?;
+    p.sac.validate().map_err(PresetError::Invalid)?;
     Ok(p)
 }
 
 /// Reads a preset file.
-pub fn read(path: &Path) -> Result<Preset, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    parse(&text).map_err(|e| format!("{}: {e}", path.display()))
+pub fn read(path: &Path) -> Result<Preset, PresetError> {
+    let text = std::fs::read_to_string(path).map_err(|source| PresetError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse(&text).map_err(|e| PresetError::In {
+        name: path.display().to_string(),
+        source: Box::new(e),
+    })
 }
 
 #[cfg(test)]

@@ -39,20 +39,42 @@ use tonic::{Request, Response, Status};
 /// ping, so it is closed when this passes.
 pub const SHUTDOWN_GRACE: Duration = Duration::from_millis(500);
 
-/// The values of [`LearnerInfo::state`] the maxent learner reports.
+/// The values of [`LearnerInfo::state`], and their names as people read them.
 pub mod state {
+    pub use maxent_proto::v1::LearnerState;
     /// The server is up; training has not begun.
-    pub const STARTING: &str = "starting";
+    pub const STARTING: LearnerState = LearnerState::Starting;
     /// The replay service has too little data (or is away).
-    pub const WAITING_FOR_DATA: &str = "waiting for data";
+    pub const WAITING_FOR_DATA: LearnerState = LearnerState::WaitingForData;
     /// Inverse RL: no reward network has arrived from the reward learner yet.
-    pub const WAITING_FOR_REWARD: &str = "waiting for reward";
+    pub const WAITING_FOR_REWARD: LearnerState = LearnerState::WaitingForReward;
     /// SAC updates are running.
-    pub const TRAINING: &str = "training";
+    pub const TRAINING: LearnerState = LearnerState::Training;
     /// The deterministic policy is being evaluated.
-    pub const EVALUATING: &str = "evaluating";
+    pub const EVALUATING: LearnerState = LearnerState::Evaluating;
     /// Training has ended.
-    pub const DONE: &str = "done";
+    pub const DONE: LearnerState = LearnerState::Done;
+    /// A trained policy is served (`maxent serve`).
+    pub const SERVING: LearnerState = LearnerState::Serving;
+
+    /// "waiting for data", "training", …: the state as a progress line shows it.
+    pub fn name(s: LearnerState) -> &'static str {
+        match s {
+            LearnerState::Unspecified => "unknown",
+            LearnerState::Starting => "starting",
+            LearnerState::WaitingForData => "waiting for data",
+            LearnerState::WaitingForReward => "waiting for reward",
+            LearnerState::Training => "training",
+            LearnerState::Evaluating => "evaluating",
+            LearnerState::Done => "done",
+            LearnerState::Serving => "serving",
+        }
+    }
+
+    /// [`name`] of an info's state field.
+    pub fn name_of(info: &maxent_proto::v1::LearnerInfo) -> &'static str {
+        name(info.state())
+    }
 }
 
 /// How a [`LearnerServer`] is set up beyond its address and spec.
@@ -200,7 +222,7 @@ impl LearnerServer {
             .max(1);
         let info = LearnerInfo {
             env: spec.env_id.clone(),
-            state: state::STARTING.into(),
+            state: state::STARTING as i32,
             pid: std::process::id(),
             ..LearnerInfo::default()
         };
@@ -389,8 +411,8 @@ impl LearnerHandle {
     }
 
     /// Sets [`LearnerInfo::state`] (see [`state`]).
-    pub fn set_state(&self, s: &str) {
-        self.update_info(|i| i.state = s.to_string());
+    pub fn set_state(&self, s: state::LearnerState) {
+        self.update_info(|i| i.set_state(s));
     }
 
     /// What `Info` would answer now.

@@ -216,13 +216,13 @@ fn info_returns_what_was_set() {
     let mut client = LearnerClient::connect(&server.url()).unwrap();
     let i = client.info(Duration::from_secs(2)).unwrap();
     assert_eq!(i.env, "Pendulum-v1");
-    assert_eq!(i.state, state::STARTING);
+    assert_eq!(i.state(), state::STARTING);
     assert_eq!(i.last_eval_return, None);
     assert_eq!(i.policy_version, 0);
 
     server.publish(42, blob(42)).unwrap();
     server.update_info(|i| {
-        i.state = state::TRAINING.into();
+        i.set_state(state::TRAINING);
         i.updates = 1234;
         i.target_updates = 20_000;
         i.updates_per_s = 55.5;
@@ -231,7 +231,7 @@ fn info_returns_what_was_set() {
         i.env_steps_sampled = 1234 * 256;
     });
     let i = client.info(Duration::from_secs(2)).unwrap();
-    assert_eq!(i.state, "training");
+    assert_eq!(i.state(), state::TRAINING);
     assert_eq!(i.updates, 1234);
     assert_eq!(i.target_updates, 20_000);
     assert_eq!(i.updates_per_s, 55.5);
@@ -242,7 +242,10 @@ fn info_returns_what_was_set() {
     assert_eq!(i.pid, std::process::id());
     assert!(i.uptime_s > 0.0);
     server.set_state(state::DONE);
-    assert_eq!(client.info(Duration::from_secs(2)).unwrap().state, "done");
+    assert_eq!(
+        client.info(Duration::from_secs(2)).unwrap().state(),
+        state::DONE
+    );
 
     server.shutdown();
     let e = client.info(Duration::from_secs(2)).unwrap_err();

@@ -1,10 +1,23 @@
-//! The wire of maxent: the protobuf messages of package `maxent.v1`, the shared-memory
-//! transport, and conversions to and from `core` types.
+//! The wire of maxent, and the infrastructure every process shares.
+//!
+//! | module | what it holds |
+//! |---|---|
+//! | [`v1`] | the generated protobuf messages and gRPC services of package `maxent.v1` |
+//! | [`convert`] | `core` batches to and from the wire's structure-of-arrays bytes, checked |
+//! | [`client`] | [`client::ReplayClient`]: one blocking replay client for `shm://` and `http(s)://` |
+//! | [`shm`] | the iceoryx2 request-response transport (QoS, server and client sides) |
+//! | [`weights`] | versioned weight broadcast over iceoryx2, and [`weights::WeightSource`] by URL |
+//! | [`weights_grpc`] | the gRPC weight stream subscriber, `LearnerClient`, `PolicyClient`, spaces on the wire |
+//! | [`serving`] | what every tonic server adds: health, reflection, bearer tokens, TLS |
+//! | [`metrics`] | the one Prometheus metrics layer (prometheus-client) and its HTTP endpoint |
+//! | [`stop`] | [`stop::Stop`]: SIGINT/SIGTERM or a test asking a process's loop to stop |
 
 pub mod client;
 pub mod convert;
+pub mod metrics;
 pub mod serving;
 pub mod shm;
+pub mod stop;
 pub mod weights;
 pub mod weights_grpc;
 

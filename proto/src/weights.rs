@@ -721,3 +721,50 @@ mod tests {
         send::<WeightSubscriber>();
     }
 }
+
+/// Where new weights (a policy, or inverse RL's reward network) come from, chosen by URL:
+/// `shm://NAME` (or a bare `NAME`) subscribes to an iceoryx2 broadcast on this host,
+/// `http://HOST:PORT` or `https://HOST:PORT` to a learner's gRPC `StreamWeights`.
+pub enum WeightSource {
+    Shm(Box<WeightSubscriber>),
+    Grpc(crate::weights_grpc::GrpcWeightSubscriber),
+}
+
+/// Why a [`WeightSource`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightSourceError {
+    #[error(transparent)]
+    Shm(#[from] WeightsError),
+    #[error(transparent)]
+    Grpc(#[from] crate::weights_grpc::GrpcError),
+}
+
+impl fmt::Debug for WeightSource {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Shm(s) => write!(f, "WeightSource::Shm({})", s.name()),
+            Self::Grpc(g) => write!(f, "WeightSource::Grpc({})", g.url()),
+        }
+    }
+}
+
+impl WeightSource {
+    /// Subscribes to the weights at `url`.
+    pub fn connect(url: &str) -> Result<Self, WeightSourceError> {
+        if url.starts_with("http://") || url.starts_with("https://") {
+            return Ok(Self::Grpc(
+                crate::weights_grpc::GrpcWeightSubscriber::connect(url)?,
+            ));
+        }
+        let name = url.strip_prefix("shm://").unwrap_or(url);
+        Ok(Self::Shm(Box::new(WeightSubscriber::connect(name)?)))
+    }
+
+    /// Newer weights than those last returned, if any (never blocks).
+    pub fn latest(&mut self) -> Result<Option<(u64, Vec<u8>)>, WeightSourceError> {
+        Ok(match self {
+            Self::Shm(w) => w.latest()?,
+            Self::Grpc(w) => w.latest()?,
+        })
+    }
+}

@@ -221,8 +221,9 @@ fn restarted_publisher_is_seen() {
 }
 
 /// Body of the child process of `killed_subscriber_does_not_block`: connects, says so, waits
-/// to be killed. A no-op when run as an ordinary test.
+/// to be killed. Ignored in an ordinary run; the parent runs it with `--ignored`.
 #[test]
+#[ignore = "the body of a child process that another test starts"]
 fn child_subscriber_process() {
     let Ok(name) = std::env::var("MAXENT_WEIGHTS_CHILD") else {
         return;
@@ -243,6 +244,7 @@ fn killed_subscriber_does_not_block() {
         .args([
             "child_subscriber_process",
             "--exact",
+            "--ignored",
             "--nocapture",
             "--test-threads=1",
         ])
@@ -335,8 +337,9 @@ fn latency_8_subscribers_270k() {
 }
 
 /// Body of the child process of `killed_publisher_is_replaced`: binds, publishes version 500,
-/// says so, waits to be killed. A no-op when run as an ordinary test.
+/// says so, waits to be killed. Ignored in an ordinary run; the parent runs it with `--ignored`.
 #[test]
+#[ignore = "the body of a child process that another test starts"]
 fn child_publisher_process() {
     let Ok(name) = std::env::var("MAXENT_WEIGHTS_CHILD_PUB") else {
         return;
@@ -355,6 +358,7 @@ fn killed_publisher_is_replaced() {
         .args([
             "child_publisher_process",
             "--exact",
+            "--ignored",
             "--nocapture",
             "--test-threads=1",
         ])

@@ -134,6 +134,10 @@ pub fn info_response(replay: &Replay) -> InfoResponse {
                     inserted: i.inserted,
                     sampled: i.sampled,
                     sampler: serde_json::to_string(&i.sampler).unwrap_or_default(),
+                    episodes: i.inserts.episodes,
+                    episode_return_mean: i.inserts.episode_return_mean,
+                    episode_length_mean: i.inserts.episode_length_mean,
+                    insert_policy_lag_mean: i.inserts.policy_lag_mean,
                     limiter: Some(RateLimiterInfo {
                         min_size_to_sample: i.config.min_size_to_sample as u64,
                         samples_per_insert: i.config.samples_per_insert.unwrap_or(0.0),

@@ -2,9 +2,11 @@
 //! write-ahead log and snapshots, and its gRPC and shared-memory servers.
 
 pub mod config;
+pub mod episodes;
 pub mod error;
 pub mod grpc;
 pub mod limiter;
+pub mod process;
 pub mod sampler;
 pub mod server;
 pub mod service;

@@ -313,6 +313,8 @@ pub struct LimiterInfo {
     pub diff: Option<f64>,
     pub waits: WaitStats,
     pub closed: bool,
+    /// Episodes and policy lag of the inserts.
+    pub inserts: crate::episodes::InsertSummary,
 }
 
 struct Inner {
@@ -575,6 +577,7 @@ impl LimitedTable {
             diff: g.config.diff(&LimiterState::of(t)),
             waits: g.stats,
             closed: g.closed,
+            inserts: t.insert_summary(),
         }
     }
 

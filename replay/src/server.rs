@@ -9,12 +9,12 @@
 
 use crate::grpc::ReplayGrpc;
 use crate::service::Replay;
+use maxent_proto::metrics::{Counter, Metrics};
 use maxent_proto::serving::{self, Security, ServingStatus};
 use maxent_proto::v1::replay_service_server::ReplayServiceServer;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 /// Where the process listens.
 #[derive(Clone, Debug)]
@@ -29,97 +29,60 @@ pub struct ServerOptions {
 /// The limit on one gRPC message (a large sampled batch or insert).
 pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
 
-/// Prometheus text exposition of the service's state.
-pub fn metrics_text(replay: &Replay) -> String {
-    let mut out = String::new();
-    let mut metric = |name: &str, help: &str, kind: &str, rows: Vec<(String, f64)>| {
-        out.push_str(&format!("# HELP {name} {help}\n# TYPE {name} {kind}\n"));
-        for (labels, v) in rows {
-            out.push_str(&format!("{name}{labels} {v}\n"));
-        }
-    };
-    let info = replay.info();
-    let per = |f: &dyn Fn(&crate::limiter::LimiterInfo) -> f64| -> Vec<(String, f64)> {
-        info.iter()
-            .map(|i| (format!("{{table=\"{}\"}}", i.name), f(i)))
-            .collect()
-    };
-    metric(
-        "maxent_replay_size",
-        "Transitions held.",
-        "gauge",
-        per(&|i| i.size as f64),
-    );
-    metric(
-        "maxent_replay_capacity",
-        "Table capacity.",
-        "gauge",
-        per(&|i| i.capacity as f64),
-    );
-    metric(
-        "maxent_replay_inserted_total",
-        "Transitions inserted.",
-        "counter",
-        per(&|i| i.inserted as f64),
-    );
-    metric(
-        "maxent_replay_sampled_total",
-        "Transitions sampled.",
-        "counter",
-        per(&|i| i.sampled as f64),
-    );
-    metric(
+/// The service's Prometheus metrics (on the shared layer, `maxent_proto::metrics`): per-table
+/// sizes, counters and rate-limiter waits, and the log positions, read from the service at
+/// every scrape.
+pub fn metrics(replay: Arc<Replay>) -> Metrics {
+    let m = Metrics::new();
+    let size = m.gauge_family("maxent_replay_size", "Transitions held.");
+    let capacity = m.gauge_family("maxent_replay_capacity", "Table capacity.");
+    let inserted = m.counter_family("maxent_replay_inserted_total", "Transitions inserted.");
+    let sampled = m.counter_family("maxent_replay_sampled_total", "Transitions sampled.");
+    let insert_waits = m.counter_family(
         "maxent_replay_limiter_insert_waits_total",
         "Inserts that waited for the rate limiter.",
-        "counter",
-        per(&|i| i.waits.insert_waits as f64),
     );
-    metric(
+    let sample_waits = m.counter_family(
         "maxent_replay_limiter_sample_waits_total",
         "Samples that waited for the rate limiter.",
-        "counter",
-        per(&|i| i.waits.sample_waits as f64),
     );
-    metric(
+    let timeouts = m.counter_family(
         "maxent_replay_limiter_timeouts_total",
         "Calls that reached their deadline while blocked.",
-        "counter",
-        per(&|i| (i.waits.insert_timeouts + i.waits.sample_timeouts) as f64),
     );
-    metric(
+    let wal = m.gauge(
         "maxent_replay_wal_seq",
         "Last write-ahead-log sequence number.",
-        "gauge",
-        vec![(String::new(), replay.wal_seq() as f64)],
     );
-    metric(
+    let snapshot = m.gauge(
         "maxent_replay_snapshot_seq",
         "Log sequence number covered by the last snapshot.",
-        "gauge",
-        vec![(String::new(), replay.last_snapshot_seq() as f64)],
     );
-    out
+    m.on_scrape(move || {
+        for i in replay.info() {
+            let l = vec![("table".to_string(), i.name.clone())];
+            size.get_or_create(&l).set(i.size as f64);
+            capacity.get_or_create(&l).set(i.capacity as f64);
+            set_counter(&inserted.get_or_create(&l), i.inserted);
+            set_counter(&sampled.get_or_create(&l), i.sampled);
+            set_counter(&insert_waits.get_or_create(&l), i.waits.insert_waits);
+            set_counter(&sample_waits.get_or_create(&l), i.waits.sample_waits);
+            set_counter(
+                &timeouts.get_or_create(&l),
+                i.waits.insert_timeouts + i.waits.sample_timeouts,
+            );
+        }
+        wal.set(replay.wal_seq() as f64);
+        snapshot.set(replay.last_snapshot_seq() as f64);
+    });
+    m
 }
 
-/// Serves `GET /metrics` (any path, in fact) on `addr` until the task is dropped.
-pub async fn serve_metrics(replay: Arc<Replay>, addr: SocketAddr) -> std::io::Result<()> {
-    let listener = tokio::net::TcpListener::bind(addr).await?;
-    tracing::info!(%addr, "metrics endpoint");
-    loop {
-        let (mut sock, _) = listener.accept().await?;
-        let replay = replay.clone();
-        tokio::spawn(async move {
-            let mut buf = [0u8; 1024];
-            // Read (part of) the request; the answer does not depend on it.
-            let _ = tokio::time::timeout(Duration::from_secs(2), sock.read(&mut buf)).await;
-            let body = metrics_text(&replay);
-            let head = format!(
-                "HTTP/1.1 200 OK\r\nContent-Type: text/plain; version=0.0.4\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-                body.len()
-            );
-            let _ = sock.write_all(head.as_bytes()).await;
-            let _ = sock.write_all(body.as_bytes()).await;
-        });
+/// Raises a counter to `v` (counts read from the service only grow).
+fn set_counter(c: &Counter, v: u64) {
+    let now = c.get();
+    if v > now {
+        c.inc_by(v - now);
     }
 }
 
@@ -155,12 +118,8 @@ pub async fn run_with_security(
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let mut tasks = Vec::new();
     if let Some(addr) = opts.metrics {
-        let r = replay.clone();
-        tasks.push(tokio::spawn(async move {
-            if let Err(e) = serve_metrics(r, addr).await {
-                tracing::error!("metrics endpoint: {e}");
-            }
-        }));
+        let bound = metrics(replay.clone()).serve(addr)?;
+        tracing::info!(%bound, "metrics endpoint");
     }
     {
         // Log syncs (sample counts) and periodic snapshots.

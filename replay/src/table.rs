@@ -164,6 +164,8 @@ pub struct Table {
     scratch: Vec<usize>,
     /// Reused keys and probabilities for [`Table::sample_uniform`].
     info_scratch: SampleInfo,
+    /// Episode returns and policy lag of what was inserted.
+    insert_stats: crate::episodes::InsertStats,
 }
 
 impl Table {
@@ -273,6 +275,7 @@ impl Table {
             }),
             scratch: Vec::new(),
             info_scratch: SampleInfo::default(),
+            insert_stats: Default::default(),
         }
     }
 
@@ -293,6 +296,12 @@ impl Table {
         self.len == 0
     }
     /// Transitions inserted since creation (evicted ones included); the next insert's key.
+    /// Episode returns and insert-time policy lag of what was inserted (see
+    /// [`crate::episodes`]).
+    pub fn insert_summary(&self) -> crate::episodes::InsertSummary {
+        self.insert_stats.summary()
+    }
+
     pub fn inserted(&self) -> u64 {
         self.inserted
     }
@@ -445,6 +454,7 @@ impl Table {
         if n == 0 {
             return;
         }
+        self.insert_stats.record(batch);
         let cap = self.capacity;
         let mut first = 0;
         if n > cap {

@@ -484,6 +484,7 @@ fn group_commit_16_threads_loses_nothing() {
 /// Runs as the child of `sigkill_loses_no_acknowledged_insert` (does nothing otherwise):
 /// appends from 4 threads forever and prints each ack.
 #[test]
+#[ignore = "the body of a child process that another test starts"]
 fn child_inserter() {
     let Some(dir) = std::env::var_os("MAXENT_DURABILITY_CHILD") else {
         return;
@@ -522,6 +523,7 @@ fn sigkill_loses_no_acknowledged_insert() {
         .args([
             "child_inserter",
             "--exact",
+            "--ignored",
             "--nocapture",
             "--test-threads=1",
         ])

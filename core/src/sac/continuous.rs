@@ -277,6 +277,7 @@ impl ContinuousSac {
         let (head, actor_cache) = self.actor.forward_cached(&obs)?;
         let pi = self.sample_head(&host(&head)?, rng);
         let entropy = -mean(&pi.log_prob);
+        let alpha_loss = self.temperature.loss(entropy);
         let alpha = self.temperature.step(&self.cfg.adam(), entropy);
 
         // 2. The soft target y, without gradients.
@@ -387,6 +388,7 @@ impl ContinuousSac {
             critic_loss,
             actor_loss,
             alpha,
+            alpha_loss,
             entropy,
             q_mean: q_sum / (2 * n) as f64,
         })

@@ -200,6 +200,7 @@ impl DiscreteSac {
         let (logits, actor_cache) = self.actor.forward_cached(&obs)?;
         let (p, lp) = log_softmax_rows(&host(&logits)?, na);
         let entropy = -p.iter().zip(&lp).map(|(p, l)| (p * l) as f64).sum::<f64>() / b as f64;
+        let alpha_loss = self.temperature.loss(entropy);
         let alpha = self.temperature.step(&self.cfg.adam(), entropy);
 
         // Soft target with the exact expectation over next actions.
@@ -282,6 +283,7 @@ impl DiscreteSac {
             critic_loss,
             actor_loss,
             alpha,
+            alpha_loss,
             entropy,
             q_mean: q_sum / (2 * b) as f64,
         })

@@ -45,6 +45,9 @@ pub struct UpdateStats {
     pub critic_loss: f64,
     pub actor_loss: f64,
     pub alpha: f64,
+    /// The temperature's loss, log α · (H − H̄) before its step (SB3's `train/ent_coef_loss`;
+    /// 0 with a fixed α).
+    pub alpha_loss: f64,
     /// −mean log π over the batch.
     pub entropy: f64,
     pub q_mean: f64,
@@ -331,6 +334,15 @@ impl Temperature {
 
     pub fn alpha(&self) -> f64 {
         self.log_alpha.exp()
+    }
+
+    /// The temperature's loss J(α) = log α · (H − H̄) at the current α (0 when α is fixed).
+    pub fn loss(&self, entropy: f64) -> f64 {
+        if self.learn {
+            self.log_alpha * (entropy - self.target_entropy)
+        } else {
+            0.0
+        }
     }
 
     /// One step on J(α) = log α · (H − H̄), where H is the batch's entropy estimate and H̄ the

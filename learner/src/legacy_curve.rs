@@ -28,12 +28,12 @@ impl LearningCurve {
     pub fn write(&self, path: &Path, env: &str) -> Result<()> {
         // A series with no points (the cluster's learner sees no training episodes) is left
         // out of the legend.
-        let series: Vec<crate::plot::Series> = [
-            crate::plot::Series {
+        let series: Vec<crate::legacy_plot::Series> = [
+            crate::legacy_plot::Series {
                 label: "episode return (mean of last 10)".into(),
                 points: self.train.clone(),
             },
-            crate::plot::Series {
+            crate::legacy_plot::Series {
                 label: "deterministic eval return".into(),
                 points: self.eval.clone(),
             },
@@ -41,7 +41,7 @@ impl LearningCurve {
         .into_iter()
         .filter(|s| !s.points.is_empty())
         .collect();
-        crate::plot::line_plot(
+        crate::legacy_plot::line_plot(
             path,
             &format!("SAC on {env}"),
             "env steps",

@@ -1,15 +1,18 @@
 //! `maxent train`: SAC in one process — the actor's collector, a replay table and the SAC
 //! update, the same code the cluster's processes run — with a run directory and a summary.
+//!
+//! [`TrainArgs`] are the flags, [`TrainConfig`] what a run was started with (its
+//! `config.json`), [`run`] the process: [`train`] with a config, resumed or fresh.
 
-use crate::curve::LearningCurve;
-use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
 use maxent_actor::{Collector, EpisodeStat};
 use maxent_core::batch::Batch;
 use maxent_core::rng::Rng;
 use maxent_core::sac::{checkpoint, EntCoef, Sac, SacConfig};
+use maxent_learner::legacy_curve::LearningCurve;
 use maxent_learner::tensorboard::EventWriter;
 use maxent_learner::{evaluate, preset, run_dir, RunDir};
+use maxent_proto::stop::Stop;
 use maxent_replay::Table;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -31,9 +34,6 @@ pub struct TrainArgs {
     /// Run directory (default: runs/train-ENV-sSEED-UNIXTIME).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// End with one JSON summary line on stdout.
-    #[arg(long)]
-    pub json: bool,
     /// A TOML preset file instead of the embedded one for --env (see deploy/presets/).
     #[arg(long)]
     pub preset: Option<PathBuf>,
@@ -100,18 +100,50 @@ pub struct Summary {
     pub run_dir: String,
 }
 
+/// Why training stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Flags that do not fit together, or a bad value.
+    #[error("{0}")]
+    Invalid(String),
+    #[error("preset: {0}")]
+    Preset(#[from] maxent_learner::preset::PresetError),
+    #[error(transparent)]
+    Env(#[from] maxent_core::env::EnvError),
+    #[error(transparent)]
+    Sac(#[from] maxent_core::sac::SacError),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    #[error(transparent)]
+    Table(#[from] maxent_replay::TableError),
+    #[error(transparent)]
+    Eval(#[from] maxent_learner::eval::EvalError),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    #[error("--resume {dir}: {why}")]
+    Resume { dir: PathBuf, why: String },
+    #[error("the run in {dir} already has {steps} steps; pass --steps above that to continue")]
+    AlreadyDone { dir: PathBuf, steps: u64 },
+    #[error("stopped at {steps} env steps; checkpoint saved in {dir}, `--resume` continues")]
+    Stopped { steps: u64, dir: PathBuf },
+}
+
+type Result<T> = std::result::Result<T, TrainError>;
+
 fn parse_ent_coef(s: &str) -> Result<EntCoef> {
     Ok(match s {
         "auto" => EntCoef::Auto { init: 1.0 },
         s if s.starts_with("auto_") => EntCoef::Auto {
             init: s[5..]
                 .parse()
-                .with_context(|| format!("--ent-coef {s:?}"))?,
+                .map_err(|e| TrainError::Invalid(format!("--ent-coef {s:?}: {e}")))?,
         },
         s => EntCoef::Fixed {
-            value: s
-                .parse()
-                .with_context(|| format!("--ent-coef {s:?}: auto, auto_X or a number"))?,
+            value: s.parse().map_err(|_| {
+                TrainError::Invalid(format!("--ent-coef {s:?}: auto, auto_X or a number"))
+            })?,
         },
     })
 }
@@ -119,16 +151,19 @@ fn parse_ent_coef(s: &str) -> Result<EntCoef> {
 fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
     let p = match &a.preset {
         Some(path) => {
-            let p = preset::read(path).map_err(anyhow::Error::msg)?;
+            let p = preset::read(path)?;
             if let Some(env) = a.env.as_ref().filter(|e| **e != p.env) {
-                bail!("--env {env} disagrees with the preset's env {}", p.env);
+                return Err(TrainError::Invalid(format!(
+                    "--env {env} disagrees with the preset's env {}",
+                    p.env
+                )));
             }
             p
         }
         None => {
             let env = a.env.clone().unwrap_or_else(|| "Pendulum-v1".into());
             match preset::embedded(&env) {
-                Some(p) => p.map_err(anyhow::Error::msg)?,
+                Some(p) => p?,
                 None => preset::Preset {
                     env,
                     steps: 100_000,
@@ -150,13 +185,13 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
     if let Some(e) = &a.ent_coef {
         sac.ent_coef = parse_ent_coef(e)?;
     }
-    sac.validate().map_err(anyhow::Error::msg)?;
+    sac.validate().map_err(TrainError::Invalid)?;
     let steps = a.steps.unwrap_or(p.steps);
     if steps == 0 {
-        bail!("--steps must be at least 1");
+        return Err(TrainError::Invalid("--steps must be at least 1".into()));
     }
     if a.envs == 0 {
-        bail!("--envs must be at least 1");
+        return Err(TrainError::Invalid("--envs must be at least 1".into()));
     }
     Ok(TrainConfig {
         env: p.env,
@@ -179,11 +214,17 @@ struct Progress {
     update_seconds: f64,
 }
 
-pub fn run(a: TrainArgs) -> Result<()> {
+/// Trains as the flags say (a fresh run, or `--resume DIR`) and returns the run's config and
+/// summary.
+pub fn run(a: &TrainArgs, stop: &Stop) -> Result<(TrainConfig, Summary)> {
     let (cfg, dir, resume) = match &a.resume {
         Some(dir) => {
-            let text = std::fs::read_to_string(dir.join(run_dir::CONFIG))
-                .with_context(|| format!("--resume {}: no config.json", dir.display()))?;
+            let text = std::fs::read_to_string(dir.join(run_dir::CONFIG)).map_err(|e| {
+                TrainError::Resume {
+                    dir: dir.clone(),
+                    why: format!("no config.json ({e})"),
+                }
+            })?;
             let mut cfg: TrainConfig = serde_json::from_str(&text)?;
             if let Some(s) = a.steps {
                 cfg.steps = s;
@@ -191,40 +232,27 @@ pub fn run(a: TrainArgs) -> Result<()> {
             (cfg, dir.clone(), true)
         }
         None => {
-            let cfg = config_from_args(&a)?;
+            let cfg = config_from_args(a)?;
             let dir = a.out.clone().unwrap_or_else(|| {
                 maxent_learner::run_dir::default_path("train", &cfg.env, cfg.seed)
             });
             (cfg, dir, false)
         }
     };
-    let summary = train(&cfg, &dir, resume)?;
-    if a.json {
-        println!("{}", serde_json::to_string(&summary)?);
-    } else {
-        println!(
-            "{}: eval return {:.1} ± {:.1} over {} episodes after {} steps ({:.0} updates/s, {:.0} s); run dir {}",
-            summary.env,
-            summary.eval_return_mean,
-            summary.eval_return_std,
-            cfg.eval_episodes,
-            summary.steps,
-            summary.updates_per_s,
-            summary.wall_s,
-            summary.run_dir
-        );
-    }
-    Ok(())
+    let summary = train(&cfg, &dir, resume, stop)?;
+    Ok((cfg, summary))
 }
 
 /// Runs (or resumes) training to `cfg.steps` env steps in `dir`.
-pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
+/// Runs (or resumes) training to `cfg.steps` env steps in `dir`; a stop request checkpoints
+/// and returns [`TrainError::Stopped`].
+pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result<Summary> {
     let t0 = Instant::now();
     let device = Device::Cpu;
     let mut rng = Rng::seed(cfg.seed);
     // The env id is checked before anything is written: a bad --env leaves no run directory.
     let mut collector = Collector::new(&cfg.env, cfg.envs, 0, &mut rng.fork(1))?;
-    let mut run = RunDir::open(dir).with_context(|| format!("run dir {}", dir.display()))?;
+    let mut run = RunDir::open(dir)?;
     let mut sac = Sac::new(
         cfg.sac.clone(),
         &collector.observation_space(),
@@ -236,13 +264,21 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
     let mut table = Table::new("replay", collector.spec(), cfg.sac.buffer_size);
     let mut progress = Progress::default();
     if resume {
-        let (tensors, meta) = checkpoint::load(&run.file(run_dir::CHECKPOINT), &device)
-            .context("--resume: loading checkpoint")?;
+        let (tensors, meta) =
+            checkpoint::load(&run.file(run_dir::CHECKPOINT), &device).map_err(|e| {
+                TrainError::Resume {
+                    dir: dir.to_path_buf(),
+                    why: format!("loading the checkpoint: {e}"),
+                }
+            })?;
         sac.load_state(&tensors, &meta)?;
         progress = serde_json::from_str(meta.get("progress").map(String::as_str).unwrap_or("{}"))?;
-        load_table(&run.file(run_dir::REPLAY), &mut table).context("--resume: loading replay")?;
+        load_table(&run.file(run_dir::REPLAY), &mut table).map_err(|e| TrainError::Resume {
+            dir: dir.to_path_buf(),
+            why: format!("loading the replay table: {e}"),
+        })?;
         // A resumed run draws from a stream fixed by the seed and the step it resumed at.
-        rng = Rng::seed(cfg.seed ^ progress.env_steps.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        rng = Rng::seed(maxent_core::rng::resume_seed(cfg.seed, progress.env_steps));
         collector = Collector::new(&cfg.env, cfg.envs, 0, &mut rng.fork(1))?;
         tracing::info!(
             env_steps = progress.env_steps,
@@ -253,18 +289,18 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
         run.write_config(cfg)?;
     }
     if progress.env_steps >= cfg.steps {
-        bail!(
-            "the run in {} already has {} steps; pass --steps above that to continue",
-            dir.display(),
-            progress.env_steps
-        );
+        return Err(TrainError::AlreadyDone {
+            dir: dir.to_path_buf(),
+            steps: progress.env_steps,
+        });
     }
     // Every process run writes its own event file; TensorBoard reads them all from `dir`.
-    let mut tb = EventWriter::create(dir).context("TensorBoard event file")?;
+    let mut tb = EventWriter::create(dir)?;
     let mut step_batch = Batch::with_capacity(collector.spec(), cfg.envs);
     let mut sample = Batch::with_capacity(collector.spec(), cfg.sac.batch_size);
     let mut finished: Vec<EpisodeStat> = Vec::new();
-    let mut recent: std::collections::VecDeque<f64> = Default::default();
+    // The last 10 training episodes' (return, length).
+    let mut recent: std::collections::VecDeque<(f64, usize)> = Default::default();
     let mut last_eval: Option<f64> = None;
     let mut curve = LearningCurve::default();
     let mut last_report = Instant::now();
@@ -276,6 +312,13 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
     let mut next_ckpt = (progress.env_steps / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
 
     while progress.env_steps < cfg.steps {
+        if stop.requested() {
+            save_all(&run, &sac, &table, &progress, cfg)?;
+            return Err(TrainError::Stopped {
+                steps: progress.env_steps,
+                dir: dir.to_path_buf(),
+            });
+        }
         let warmup = progress.env_steps < learning_starts;
         let version = sac.updates();
         collector.step(
@@ -296,7 +339,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
         progress.env_steps = collector.env_steps + start_steps;
         for e in finished.drain(..) {
             progress.episodes += 1;
-            recent.push_back(e.ret);
+            recent.push_back((e.ret, e.len));
             if recent.len() > 10 {
                 recent.pop_front();
             }
@@ -319,7 +362,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
                 &sac,
                 &cfg.env,
                 cfg.eval_episodes,
-                cfg.seed.wrapping_add(1_000_003),
+                maxent_learner::eval::eval_seed(cfg.seed),
             )?;
             last_eval = Some(r.mean);
             curve.push_eval(progress.env_steps, r.mean);
@@ -328,13 +371,19 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
                 "eval_return_mean": r.mean, "eval_return_std": r.std,
                 "wall_s": t0.elapsed().as_secs_f64(),
             }))?;
-            let eval = [("eval/mean_reward", r.mean), ("eval/std_reward", r.std)];
+            let eval = [
+                ("eval/mean_reward", r.mean),
+                ("eval/std_reward", r.std),
+                ("eval/mean_ep_length", r.mean_length),
+            ];
             scalars(&mut tb, progress.env_steps, &eval)?;
         }
         if last_report.elapsed().as_secs_f64() >= 2.0 || done {
             last_report = Instant::now();
             let ups = sac.updates() as f64 / progress.update_seconds.max(1e-9);
-            let ep = recent.iter().sum::<f64>() / recent.len().max(1) as f64;
+            let ep = recent.iter().map(|e| e.0).sum::<f64>() / recent.len().max(1) as f64;
+            let ep_len =
+                recent.iter().map(|e| e.1 as f64).sum::<f64>() / recent.len().max(1) as f64;
             if !recent.is_empty() {
                 curve.push_train(progress.env_steps, ep);
             }
@@ -345,7 +394,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
                 "alpha": stats.alpha, "entropy": stats.entropy, "q_mean": stats.q_mean,
                 "updates_per_s": ups, "wall_s": t0.elapsed().as_secs_f64(),
             }))?;
-            eprintln!(
+            tracing::info!(
                 "[{:>6.1}s] step {}/{} | {} updates ({:.0}/s) | episode return {:.1} | eval {} | α {:.3}",
                 t0.elapsed().as_secs_f64(),
                 progress.env_steps,
@@ -364,12 +413,14 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
             ];
             if !recent.is_empty() {
                 tags.push(("rollout/ep_rew_mean", ep));
+                tags.push(("rollout/ep_len_mean", ep_len));
             }
             if sac.updates() > 0 {
                 tags.extend([
                     ("train/critic_loss", stats.critic_loss),
                     ("train/actor_loss", stats.actor_loss),
                     ("train/ent_coef", stats.alpha),
+                    ("train/ent_coef_loss", stats.alpha_loss),
                     ("train/entropy", stats.entropy),
                     ("train/q_mean", stats.q_mean),
                     ("train/n_updates", sac.updates() as f64),
@@ -388,14 +439,18 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool) -> Result<Summary> {
         &sac,
         &cfg.env,
         cfg.eval_episodes,
-        cfg.seed.wrapping_add(1_000_003),
+        maxent_learner::eval::eval_seed(cfg.seed),
     )?;
     let wall = t0.elapsed().as_secs_f64();
     run.log(&serde_json::json!({
         "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
         "eval_return_mean": r.mean, "eval_return_std": r.std, "final": true, "wall_s": wall,
     }))?;
-    let eval = [("eval/mean_reward", r.mean), ("eval/std_reward", r.std)];
+    let eval = [
+        ("eval/mean_reward", r.mean),
+        ("eval/std_reward", r.std),
+        ("eval/mean_ep_length", r.mean_length),
+    ];
     scalars(&mut tb, progress.env_steps, &eval)?;
     curve.push_eval(progress.env_steps, r.mean);
     if let Err(e) = curve.write(&run.file("learning_curve.png"), &cfg.env) {
@@ -496,7 +551,10 @@ fn save_table(path: &Path, table: &Table) -> Result<()> {
 
 fn load_table(path: &Path, table: &mut Table) -> Result<()> {
     let (t, meta) = checkpoint::load(path, &Device::Cpu)?;
-    let get = |k: &str| t.get(k).with_context(|| format!("replay file has no {k}"));
+    let get = |k: &str| {
+        t.get(k)
+            .ok_or_else(|| TrainError::Invalid(format!("replay file has no {k}")))
+    };
     let f32s = |k: &str| -> Result<Vec<f32>> { Ok(get(k)?.flatten_all()?.to_vec1::<f32>()?) };
     let flags = |k: &str| -> Result<Vec<bool>> {
         Ok(get(k)?

@@ -1,0 +1,371 @@
+//! The actor process (`maxent actor`): steps K environments and ships every transition to the
+//! replay service, buffering (bounded) and retrying while the service is away, so nothing is
+//! lost when it comes back. With `weights` it acts with the newest policy the learner
+//! broadcast (shm or gRPC, picked up between steps); until the first one arrives it acts
+//! uniformly at random, as SAC does before learning starts. `explore` chooses how it explores
+//! once it has a policy (see [`crate::exploration`] for the spec grammar).
+//!
+//! [`ActorConfig`] holds every knob with its default (it is also the `maxent actor` flags);
+//! [`run`] is the process. A stop request ends stepping and ships what is buffered.
+
+use crate::collector::{Collector, EpisodeStat};
+use crate::exploration::{Exploration, ExplorationError, ExplorationSpec};
+use crate::shipper::Shipper;
+use maxent_core::batch::Batch;
+use maxent_core::rng::Rng;
+use maxent_core::sac::{Sac, SacError};
+use maxent_proto::metrics::Metrics;
+use maxent_proto::stop::Stop;
+use maxent_proto::weights::{WeightSource, WeightSourceError};
+use serde::Serialize;
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// How long a finished (or stopped) actor waits for replay to take what it still holds.
+pub const DRAIN_WAIT: Duration = Duration::from_secs(300);
+/// The same when asked to stop: the supervisor's grace period is short.
+pub const DRAIN_WAIT_STOPPING: Duration = Duration::from_secs(5);
+
+/// Every knob of the actor, with its default.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ActorConfig {
+    /// Replay service URL: shm://NAME or http://HOST:PORT.
+    #[arg(long)]
+    pub replay: String,
+    /// Replay table to insert into.
+    #[arg(long, default_value = "replay")]
+    pub table: String,
+    /// Gymnasium id of the environment.
+    #[arg(long, default_value = "Pendulum-v1")]
+    pub env: String,
+    /// Environments stepped together.
+    #[arg(long, default_value_t = 1)]
+    pub envs: usize,
+    /// This actor's id (tags its transitions; seeds its streams with --seed). `auto`: derived
+    /// from the host name (for replicas that are started alike, e.g. `docker compose --scale`);
+    /// with `--explore apex` an auto id takes the Ape-X slot id mod --num-actors.
+    #[arg(long, default_value = "0", value_parser = parse_actor_id)]
+    pub actor_id: ActorId,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Stop after this many env steps (all envs together); 0 = run until stopped.
+    #[arg(long, default_value_t = 0)]
+    pub steps: u64,
+    /// Transitions per insert.
+    #[arg(long, default_value_t = 64)]
+    pub ship_every: usize,
+    /// Transitions held while the replay service is away; when full, stepping pauses.
+    #[arg(long, default_value_t = 100_000)]
+    pub buffer: usize,
+    /// Policy weights: shm://NAME (or NAME) the learner publishes on, or http://HOST:PORT of
+    /// the learner's gRPC server; none = random actions.
+    #[arg(long)]
+    pub weights: Option<String>,
+    /// Prometheus metrics endpoint (env steps, episodes, policy version, queue, failures).
+    #[arg(long)]
+    pub metrics_listen: Option<SocketAddr>,
+    /// Append "VERSION MONOTONIC_NS" to this file each time new weights are applied (for
+    /// `maxent bench cluster`'s broadcast latency).
+    #[arg(long, hide = true)]
+    pub weights_log: Option<PathBuf>,
+    /// Exploration once weights arrived: policy | eps:0.1 | eps:start=1,end=0.05,steps=20000 |
+    /// apex[:eps=0.4,alpha=7] | bandit:sw-ucb | bandit:thompson[,arms=eps0|eps0.1|scale2].
+    #[arg(long, default_value = "policy")]
+    pub explore: ExplorationSpec,
+    /// Number of actors in the fleet (Ape-X's N; --actor-id must be below it for apex).
+    #[arg(long, default_value_t = 1)]
+    pub num_actors: usize,
+    /// Insert every transition with reward 0 instead of the env's: inverse RL, where the
+    /// learner must learn from a learned reward and the true one stays out of replay (the
+    /// actor's own episode returns, logged, still use it). Takes true/false, 1/0, yes/no.
+    #[arg(
+        long,
+        env = "MAXENT_HIDE_REWARD",
+        value_parser = parse_bool,
+        num_args = 0..=1,
+        default_value = "false",
+        default_missing_value = "true"
+    )]
+    pub hide_reward: bool,
+}
+
+/// A boolean flag's value, also from its environment variable: true/1/yes/on or
+/// false/0/no/off; empty is false (compose passes unset variables as empty).
+fn parse_bool(s: &str) -> Result<bool, String> {
+    match s.trim().to_ascii_lowercase().as_str() {
+        "1" | "true" | "yes" | "on" => Ok(true),
+        "" | "0" | "false" | "no" | "off" => Ok(false),
+        other => Err(format!(
+            "{other:?}: expected true or false (1/0, yes/no, on/off)"
+        )),
+    }
+}
+
+/// `--actor-id`: a number, or `auto`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ActorId {
+    Fixed(u32),
+    Auto,
+}
+
+fn parse_actor_id(s: &str) -> Result<ActorId, String> {
+    if s == "auto" {
+        return Ok(ActorId::Auto);
+    }
+    s.parse()
+        .map(ActorId::Fixed)
+        .map_err(|_| format!("{s:?} is neither a non-negative integer nor `auto`"))
+}
+
+/// An id from the host name (FNV-1a, kept below 10^6 so it stays readable in logs).
+fn host_actor_id() -> u32 {
+    let host = std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| format!("pid{}", std::process::id()));
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in host.bytes() {
+        h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+    }
+    (h % 1_000_000) as u32
+}
+
+/// What a finished actor reports (its last line on stdout).
+#[derive(Clone, Debug, Serialize)]
+pub struct ActorSummary {
+    pub actor_id: u32,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub acked: u64,
+    pub insert_failures: u64,
+    pub policy_version: Option<u64>,
+    pub exploration: serde_json::Value,
+    pub wall_s: f64,
+}
+
+/// Why the actor stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    #[error("--envs and --ship-every must be at least 1")]
+    ZeroKnob,
+    #[error(transparent)]
+    Exploration(#[from] ExplorationError),
+    #[error(transparent)]
+    Env(#[from] maxent_core::env::EnvError),
+    #[error(transparent)]
+    Replay(#[from] maxent_proto::client::ClientError),
+    #[error("replay refuses our transitions: {0}")]
+    Refused(String),
+    #[error("replay did not come back within {secs} s; {queued} transitions not shipped")]
+    Undelivered { secs: u64, queued: usize },
+    #[error("weights: {0}")]
+    Weights(#[from] WeightSourceError),
+    #[error("policy: {0}")]
+    Policy(#[from] SacError),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+/// Runs the actor until `cfg.steps` env steps (0: until `stop`), then ships what it holds.
+pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
+    if cfg.envs == 0 || cfg.ship_every == 0 {
+        return Err(ActorError::ZeroKnob);
+    }
+    let auto = cfg.actor_id == ActorId::Auto;
+    let actor_id = match cfg.actor_id {
+        ActorId::Fixed(i) => i,
+        ActorId::Auto => host_actor_id(),
+    };
+    tracing::info!(actor_id, "actor");
+    // The Ape-X slot: the id itself, or for an auto id, the id mod the fleet size.
+    let slot = if auto {
+        actor_id as usize % cfg.num_actors.max(1)
+    } else {
+        actor_id as usize
+    };
+    let mut rng = Rng::seed(cfg.seed).fork(actor_id as u64 + 1);
+    // Checked before anything connects. A bandit forks its stream off a copy of `rng`, so the
+    // choice of exploration leaves the env and policy draws as they were.
+    let mut exploration = Exploration::new(
+        &cfg.explore,
+        slot,
+        cfg.num_actors,
+        cfg.envs,
+        &mut rng.clone(),
+    )?;
+    let mut collector = Collector::new(&cfg.env, cfg.envs, actor_id, &mut rng)?;
+    let mut shipper = Shipper::new(&cfg.replay, &cfg.table, cfg.buffer)?;
+    let mut batch = Batch::with_capacity(collector.spec(), cfg.ship_every + cfg.envs);
+    let mut finished: Vec<EpisodeStat> = Vec::new();
+    let space = collector.action_space().clone();
+    let mut weights = match &cfg.weights {
+        Some(url) => Some(WeightSource::connect(url)?),
+        None => None,
+    };
+    let mut weights_log = match &cfg.weights_log {
+        Some(p) => Some(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(p)?,
+        ),
+        None => None,
+    };
+    let metrics = Metrics::with_labels(&[("actor_id", &actor_id.to_string())]);
+    let m_steps = metrics.counter("maxent_actor_env_steps_total", "Env steps taken.");
+    let m_sps = metrics.gauge(
+        "maxent_actor_env_steps_per_second",
+        "Env steps per second since this process started.",
+    );
+    let m_episodes = metrics.counter("maxent_actor_episodes_total", "Episodes finished.");
+    let m_return = metrics.gauge(
+        "maxent_actor_episode_return",
+        "Return of the last finished episode.",
+    );
+    let m_version = metrics.gauge(
+        "maxent_actor_policy_version",
+        "Version of the policy acting (0: random warm-up).",
+    );
+    let m_queued = metrics.gauge(
+        "maxent_actor_queued_transitions",
+        "Transitions buffered, not yet acknowledged by replay.",
+    );
+    let m_failures = metrics.counter(
+        "maxent_actor_insert_failures_total",
+        "Inserts that failed and were retried.",
+    );
+    if let Some(addr) = cfg.metrics_listen {
+        let bound = metrics.serve(addr)?;
+        tracing::info!("metrics at http://{bound}/metrics");
+    }
+    // The policy is built from the first weights that arrive (their metadata gives its shape).
+    let mut policy: Option<Sac> = None;
+    let mut version: Option<u64> = None;
+    let t0 = Instant::now();
+    let mut last_report = Instant::now();
+    let mut episodes = 0u64;
+    let mut failures_seen = 0;
+    while cfg.steps == 0 || collector.env_steps < cfg.steps {
+        if stop.requested() {
+            tracing::info!("stopping: shipping what is buffered");
+            break;
+        }
+        if shipper.is_full() {
+            // Backpressure: hold the buffer, retry, step again once there is room.
+            if let Some(e) = shipper.flush() {
+                return Err(ActorError::Refused(e.to_string()));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+            continue;
+        }
+        if let Some(w) = weights.as_mut() {
+            if let Some((v, bytes)) = w.latest()? {
+                match policy.as_mut() {
+                    Some(p) => p.load_policy_bytes(&bytes)?,
+                    None => {
+                        policy = Some(Sac::from_policy_bytes(&bytes, &candle_core::Device::Cpu)?)
+                    }
+                }
+                version = Some(v);
+                m_version.set(v as f64);
+                if let Some(f) = weights_log.as_mut() {
+                    writeln!(f, "{v} {}", monotonic_ns())?;
+                }
+            }
+        }
+        collector.step::<ActorError>(
+            |obs| match &policy {
+                Some(p) => Ok(exploration.actions(obs, p, &space, &mut rng)?),
+                None => Ok(exploration.warmup_actions(&space, &mut rng)),
+            },
+            version.unwrap_or(0),
+            &mut batch,
+            &mut finished,
+        )?;
+        if cfg.hide_reward {
+            // This step's transitions are the batch's last `envs`.
+            let n = batch.reward.len();
+            batch.reward[n - cfg.envs..].fill(0.0);
+        }
+        if !finished.is_empty() {
+            // This step's transitions are the batch's last `envs`, in env order.
+            exploration.episodes_finished(&batch.episode_id[batch.len() - cfg.envs..], &finished);
+        }
+        m_steps.inc_by(cfg.envs as u64);
+        for e in finished.drain(..) {
+            episodes += 1;
+            m_episodes.inc();
+            m_return.set(e.ret);
+        }
+        if batch.len() >= cfg.ship_every {
+            shipper.push(&mut batch);
+        } else if let Some(e) = shipper.flush() {
+            return Err(ActorError::Refused(e.to_string()));
+        }
+        if last_report.elapsed() >= Duration::from_secs(2) {
+            last_report = Instant::now();
+            m_sps.set(collector.env_steps as f64 / t0.elapsed().as_secs_f64().max(1e-9));
+            m_queued.set(shipper.queued() as f64);
+            m_failures.inc_by(shipper.stats.failures - failures_seen);
+            failures_seen = shipper.stats.failures;
+            tracing::info!(
+                env_steps = collector.env_steps,
+                episodes,
+                acked = shipper.stats.acked,
+                queued = shipper.queued(),
+                failures = shipper.stats.failures,
+                explore = %exploration.summary(),
+                "actor {}",
+                actor_id
+            );
+        }
+    }
+    // Ship the tail, waiting for the service as long as it takes to come back (bounded, so a
+    // gone service does not hang us forever; shorter when asked to stop).
+    shipper.push(&mut batch);
+    let wait = if stop.requested() {
+        DRAIN_WAIT_STOPPING
+    } else {
+        DRAIN_WAIT
+    };
+    let deadline = Instant::now() + wait;
+    while shipper.queued() > 0 {
+        if Instant::now() > deadline {
+            return Err(ActorError::Undelivered {
+                secs: wait.as_secs(),
+                queued: shipper.queued(),
+            });
+        }
+        if let Some(e) = shipper.flush() {
+            return Err(ActorError::Refused(e.to_string()));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(ActorSummary {
+        actor_id,
+        env_steps: collector.env_steps,
+        episodes,
+        acked: shipper.stats.acked,
+        insert_failures: shipper.stats.failures,
+        policy_version: version,
+        exploration: exploration.describe(),
+        wall_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// CLOCK_MONOTONIC in nanoseconds: one clock for every process on the host.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the struct we pass and nothing else.
+    unsafe {
+        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
+    }
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}

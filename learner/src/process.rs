@@ -1,0 +1,636 @@
+//! The learner process (`maxent learner`): samples batches from the replay service (prefetched
+//! on a thread, so sampling overlaps the update), relabels them with inverse RL's reward network
+//! when there is one, runs SAC updates, broadcasts the policy every K updates with a rising
+//! version, evaluates the deterministic policy every so often, checkpoints, and on restart
+//! resumes from its checkpoint: the update counter continues from the last checkpoint, never
+//! from zero. The replay's rate limiter (samples per insert) keeps updates per env step fixed
+//! however many actors run.
+//!
+//! [`LearnerConfig`] holds every knob with its default (it is also the `maxent learner` flags);
+//! [`run`] is the process.
+
+use crate::eval::{eval_seed, evaluate, EvalError, EvalResult};
+use crate::legacy_curve::LearningCurve;
+use crate::prefetch::{Prefetch, PrefetchError};
+use crate::publish::{Outlets, PublishError};
+use crate::run_dir::{self, RunDir};
+use crate::server::{state, LearnerHandle, LearnerServer, ServerError};
+use crate::tensorboard::EventWriter;
+use candle_core::Device;
+use maxent_core::irl::adversarial::{RewardError, RewardNet};
+use maxent_core::rng::{resume_seed, Rng};
+use maxent_core::sac::{checkpoint, Sac, SacError};
+use maxent_proto::client::{ClientError, ReplayClient};
+use maxent_proto::metrics::{Counter, Gauge, Histogram, Metrics};
+use maxent_proto::stop::Stop;
+use maxent_proto::weights::{WeightSource, WeightSourceError};
+use serde::Serialize;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Every knob of the learner, with its default.
+#[derive(clap::Args, Clone, Debug, Serialize)]
+pub struct LearnerConfig {
+    /// Replay service URL: shm://NAME or http://HOST:PORT.
+    #[arg(long)]
+    pub replay: String,
+    /// Replay table to sample from.
+    #[arg(long, default_value = "replay")]
+    pub table: String,
+    /// Shm name to publish policy weights on (actors pass shm://NAME to --weights); the same
+    /// flag as the reward learner's. `--weights` is its old name.
+    #[arg(long, visible_alias = "weights")]
+    pub publish: Option<String>,
+    /// Gymnasium id (sizes the networks; evaluation runs on it).
+    #[arg(long, default_value = "Pendulum-v1")]
+    pub env: String,
+    /// Stop after this many updates in total (a resumed learner counts those before the
+    /// restart).
+    #[arg(long, default_value_t = 20_000)]
+    pub updates: u64,
+    /// Updates between weight broadcasts.
+    #[arg(long, default_value_t = 50)]
+    pub publish_every: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Run directory for metrics and the checkpoint; a checkpoint already there is resumed
+    /// (default: runs/learner-ENV-sSEED).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Start from fresh networks even if --out holds a checkpoint (which is overwritten).
+    #[arg(long)]
+    pub fresh: bool,
+    /// Updates between checkpoints (the last one is always written). A restarted learner
+    /// loses at most this many updates.
+    #[arg(long, default_value_t = 1000)]
+    pub checkpoint_every: u64,
+    /// Updates between evaluations during training (default: a tenth of --updates).
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+    /// Deterministic evaluation episodes (periodic and final).
+    #[arg(long, default_value_t = 10)]
+    pub eval_episodes: usize,
+    /// Give up when the replay service has returned nothing for this many seconds.
+    #[arg(long, default_value_t = 300)]
+    pub replay_timeout: u64,
+    /// Serve PolicyService (spec, weight stream, Act) and LearnerService (info, for `maxent
+    /// status`) over gRPC on this address, e.g. 127.0.0.1:7071. Actors on other hosts pass
+    /// --weights http://HOST:PORT.
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
+    /// Prometheus metrics endpoint (updates, policy lag, sample waits, eval return).
+    #[arg(long)]
+    pub metrics_listen: Option<SocketAddr>,
+    /// After the last update, go on serving the final policy over gRPC (and shm) until SIGINT
+    /// or SIGTERM instead of exiting: for deployments where clients query the trained policy.
+    #[arg(long, requires = "listen")]
+    pub keep_serving: bool,
+    /// Run the twin critics' work on two threads (identical results; faster only when a
+    /// second core is free, as in `maxent up` where actors mostly wait on the rate limiter).
+    #[arg(long)]
+    pub parallel_critics: bool,
+    /// Inverse RL: the reward learner's network (shm://NAME or http://HOST:PORT of `maxent
+    /// reward`). Every sampled batch is relabeled with its latest version before the update;
+    /// the rewards stored in replay are never used, and training waits for the first version.
+    /// Empty: none.
+    #[arg(long, env = "MAXENT_REWARD")]
+    pub reward: Option<String>,
+}
+
+/// What a finished learner reports (the last line of `maxent learner --json`).
+#[derive(Clone, Debug, Serialize)]
+pub struct LearnerSummary {
+    pub env: String,
+    pub updates: u64,
+    pub seed: u64,
+    pub eval_return_mean: f64,
+    pub eval_return_std: f64,
+    pub updates_per_s: f64,
+    pub resumed_at: u64,
+    pub env_steps: Option<u64>,
+    pub reward_version: Option<u64>,
+    pub wall_s: f64,
+    pub run_dir: String,
+}
+
+/// A finished learner: its summary, and its outlets (the gRPC server and the shm broadcast),
+/// which go on serving the final policy for as long as this is kept (`--keep-serving`).
+pub struct Finished {
+    pub summary: LearnerSummary,
+    pub outlets: Outlets,
+}
+
+/// Why the learner stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error(transparent)]
+    Env(#[from] maxent_core::env::EnvError),
+    #[error("preset: {0}")]
+    Preset(#[from] crate::preset::PresetError),
+    #[error(transparent)]
+    Sac(#[from] SacError),
+    #[error("run directory {path}: {source}")]
+    RunDir {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error("resuming from {path}: {source}")]
+    Resume { path: PathBuf, source: SacError },
+    #[error("{path} was trained on {trained}, not {env}; pass --fresh or another --out")]
+    OtherEnv {
+        path: PathBuf,
+        trained: String,
+        env: String,
+    },
+    #[error("starting the learner's gRPC server: {0}")]
+    Server(#[from] ServerError),
+    #[error(transparent)]
+    Publish(#[from] PublishError),
+    #[error(transparent)]
+    Replay(#[from] ClientError),
+    #[error(transparent)]
+    Prefetch(#[from] PrefetchError),
+    #[error("weights: {0}")]
+    Weights(#[from] WeightSourceError),
+    #[error("reward network version {version}: {source}")]
+    Reward { version: u64, source: RewardError },
+    #[error(transparent)]
+    RewardNet(#[from] RewardError),
+    #[error(
+        "the reward network is for ({got_obs}, {got_act}) transitions, {env} has ({obs}, {act})"
+    )]
+    RewardShape {
+        got_obs: usize,
+        got_act: usize,
+        env: String,
+        obs: usize,
+        act: usize,
+    },
+    #[error("no reward network from {url} for {secs} s")]
+    NoReward { url: String, secs: u64 },
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+    #[error(
+        "stopped by a signal at {updates} updates; checkpoint saved in {dir}, a restart resumes"
+    )]
+    Stopped { updates: u64, dir: PathBuf },
+}
+
+/// The learner's Prometheus metrics.
+struct LearnerMetrics {
+    updates: Counter,
+    updates_per_s: Gauge,
+    version: Gauge,
+    lag: Histogram,
+    wait: Histogram,
+    eval: Gauge,
+    env_steps: Gauge,
+    insert_lag: Gauge,
+}
+
+impl LearnerMetrics {
+    fn new(m: &Metrics) -> Self {
+        Self {
+            updates: m.counter("maxent_learner_updates_total", "SAC updates done."),
+            updates_per_s: m.gauge(
+                "maxent_learner_updates_per_second",
+                "Updates per second of update time since this process started.",
+            ),
+            version: m.gauge(
+                "maxent_learner_policy_version",
+                "The last policy version broadcast.",
+            ),
+            lag: m.histogram(
+                "maxent_learner_sampled_age_updates",
+                "Per sampled transition: the learner's updates minus the policy version that \
+                 acted (the age of the data, which grows with the replay buffer).",
+                &[
+                    0.0, 10.0, 25.0, 50.0, 100.0, 250.0, 500.0, 1000.0, 2500.0, 5000.0, 10000.0,
+                ],
+            ),
+            wait: m.histogram(
+                "maxent_learner_sample_wait_seconds",
+                "Time the update loop waited for a batch (rate limiter waits and replay outages).",
+                &[1e-4, 1e-3, 1e-2, 0.1, 1.0, 10.0],
+            ),
+            eval: m.gauge(
+                "maxent_learner_eval_return",
+                "Mean return of the last deterministic evaluation.",
+            ),
+            env_steps: m.gauge(
+                "maxent_learner_env_steps",
+                "Transitions inserted into the replay table (env steps), as last seen.",
+            ),
+            insert_lag: m.gauge(
+                "maxent_learner_policy_lag_updates",
+                "How many updates old the acting policy was when transitions were inserted \
+                 (replay's insert_policy_lag_mean, over its last 1000 inserts).",
+            ),
+        }
+    }
+}
+
+/// Eval points already in `metrics.jsonl` (a resumed learner's curve starts with them).
+fn past_evals(path: &Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|r| r["kind"] == "eval")
+        .filter_map(|r| Some((r["step"].as_u64()?, r["eval_return_mean"].as_f64()?)))
+        .collect()
+}
+
+/// The replay table's info: env steps (its inserted count), the actors' training episodes,
+/// the insert-time policy lag.
+fn table_info(c: &mut ReplayClient, table: &str) -> Option<maxent_proto::v1::TableInfo> {
+    c.info(Duration::from_secs(1))
+        .ok()?
+        .tables
+        .into_iter()
+        .find(|t| t.name == table)
+}
+
+/// Inverse RL's reward network, followed by URL.
+struct RewardFeed {
+    url: String,
+    source: WeightSource,
+    latest: Option<(u64, RewardNet)>,
+    waiting_since: Instant,
+}
+
+impl RewardFeed {
+    /// Takes a newer network if one came; checks it fits the agent.
+    fn poll(&mut self, sac: &Sac, env: &str) -> Result<(), LearnerError> {
+        if let Some((v, bytes)) = self.source.latest()? {
+            let (net, _) = RewardNet::from_bytes(&bytes)
+                .map_err(|source| LearnerError::Reward { version: v, source })?;
+            if (net.obs_dim(), net.act_dim()) != (sac.obs_dim(), sac.act_dim()) {
+                return Err(LearnerError::RewardShape {
+                    got_obs: net.obs_dim(),
+                    got_act: net.act_dim(),
+                    env: env.to_string(),
+                    obs: sac.obs_dim(),
+                    act: sac.act_dim(),
+                });
+            }
+            if self.latest.is_none() {
+                tracing::info!("first reward network: version {v} from {}", self.url);
+            }
+            self.latest = Some((v, net));
+        }
+        Ok(())
+    }
+}
+
+/// Runs the learner until `cfg.updates` updates (then evaluates and returns its summary), or
+/// until `stop` is requested (then checkpoints and returns [`LearnerError::Stopped`]).
+pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
+    let t0 = Instant::now();
+    let env = maxent_core::env::make(&cfg.env)?;
+    let sac_cfg = crate::preset::sac_for(&cfg.env)?;
+    let batch = sac_cfg.batch_size;
+    let mut rng = Rng::seed(cfg.seed);
+    let mut sac = Sac::new(
+        sac_cfg,
+        &env.observation_space(),
+        &env.action_space(),
+        &mut rng.fork(2),
+        &Device::Cpu,
+    )?;
+    sac.set_parallel(cfg.parallel_critics);
+    let dir = cfg
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/learner-{}-s{}", cfg.env, cfg.seed)));
+    let mut run = RunDir::open(&dir).map_err(|source| LearnerError::RunDir {
+        path: dir.clone(),
+        source,
+    })?;
+    let ckpt = run.file(run_dir::CHECKPOINT);
+    if ckpt.exists() && !cfg.fresh {
+        let (tensors, meta) =
+            checkpoint::load(&ckpt, &Device::Cpu).map_err(|source| LearnerError::Resume {
+                path: ckpt.clone(),
+                source,
+            })?;
+        if let Some(e) = meta.get("env").filter(|e| **e != cfg.env) {
+            return Err(LearnerError::OtherEnv {
+                path: ckpt,
+                trained: e.clone(),
+                env: cfg.env.clone(),
+            });
+        }
+        sac.load_state(&tensors, &meta)?;
+        // A resumed learner draws from a stream fixed by the seed and the update it resumed at.
+        rng = Rng::seed(resume_seed(cfg.seed, sac.updates()));
+        tracing::info!(updates = sac.updates(), "resumed from {}", ckpt.display());
+        run.log(&serde_json::json!({
+            "kind": "resume", "updates": sac.updates(), "wall_s": t0.elapsed().as_secs_f64(),
+        }))?;
+    }
+    let resumed_at = sac.updates();
+    let server: Option<LearnerHandle> = match cfg.listen {
+        Some(addr) => {
+            let spec = maxent_proto::weights_grpc::policy_spec(
+                &cfg.env,
+                &env.observation_space(),
+                &env.action_space(),
+            );
+            let h = LearnerServer::start(addr, spec)?;
+            h.update_info(|i| {
+                i.env = cfg.env.clone();
+                i.target_updates = cfg.updates;
+                i.updates = resumed_at;
+            });
+            h.set_state(state::WAITING_FOR_DATA);
+            tracing::info!("learner gRPC at {}", h.url());
+            Some(h)
+        }
+        None => None,
+    };
+    let metrics = Metrics::new();
+    let m = LearnerMetrics::new(&metrics);
+    m.updates.inc_by(resumed_at);
+    if let Some(addr) = cfg.metrics_listen {
+        let bound = metrics.serve(addr)?;
+        tracing::info!("metrics at http://{bound}/metrics");
+    }
+    let mut tb = EventWriter::create(&dir)?;
+    let mut curve = LearningCurve::default();
+    for (step, ret) in past_evals(&run.file(run_dir::METRICS)) {
+        curve.push_eval(step, ret);
+    }
+    let mut env_steps: Option<u64> = None;
+    let prefetch = Prefetch::start(&cfg.replay, &cfg.table, batch)?;
+    let mut info_client = ReplayClient::connect(&cfg.replay)?;
+    let mut outlets = Outlets::new(cfg.publish.as_deref(), server.clone(), None)?;
+    let save = |sac: &Sac| -> Result<(), LearnerError> {
+        let mut meta = sac.metadata();
+        meta.insert("env".into(), cfg.env.clone());
+        Ok(checkpoint::save(&ckpt, sac.named_tensors()?, meta)?)
+    };
+    let eval_seed = eval_seed(cfg.seed);
+    let eval_every = cfg.eval_every.unwrap_or((cfg.updates / 10).max(1)).max(1);
+    let mut next_eval = (sac.updates() / eval_every + 1) * eval_every;
+    let ck_every = cfg.checkpoint_every.max(1);
+    let mut next_ckpt = (sac.updates() / ck_every + 1) * ck_every;
+    let replay_timeout = Duration::from_secs(cfg.replay_timeout.max(1));
+    let mut update_time = 0.0;
+    let mut last_report = Instant::now();
+    let mut last_eval: Option<f64> = None;
+    let mut published = 0u64;
+    // Env steps per second from replay's inserted count, since this process first saw it.
+    let mut first_seen: Option<(u64, Instant)> = None;
+    let mut fps = 0.0;
+    let mut episodes_plotted = 0u64;
+    let mut reward = match cfg.reward.as_deref().filter(|u| !u.is_empty()) {
+        Some(url) => Some(RewardFeed {
+            url: url.to_string(),
+            source: WeightSource::connect(url)?,
+            latest: None,
+            waiting_since: Instant::now(),
+        }),
+        None => None,
+    };
+    while sac.updates() < cfg.updates {
+        if stop.requested() {
+            save(&sac)?;
+            return Err(LearnerError::Stopped {
+                updates: sac.updates(),
+                dir,
+            });
+        }
+        if let Some(feed) = reward.as_mut() {
+            feed.poll(&sac, &cfg.env)?;
+            if feed.latest.is_none() {
+                if feed.waiting_since.elapsed() > replay_timeout {
+                    return Err(LearnerError::NoReward {
+                        url: feed.url.clone(),
+                        secs: replay_timeout.as_secs(),
+                    });
+                }
+                if let Some(h) = &server {
+                    h.set_state(state::WAITING_FOR_REWARD);
+                }
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+            feed.waiting_since = Instant::now();
+        }
+        let tw = Instant::now();
+        let mut s = match prefetch.next(replay_timeout, stop) {
+            Ok(s) => s,
+            // The check above saves the checkpoint and stops.
+            Err(PrefetchError::Stopped) => continue,
+            Err(e) => return Err(e.into()),
+        };
+        if let Some((_, net)) = reward.as_ref().and_then(|f| f.latest.as_ref()) {
+            net.relabel(&mut s.batch)?;
+        }
+        let tu = Instant::now();
+        m.wait.observe(tu.duration_since(tw).as_secs_f64());
+        let stats = sac.update(&s.batch, &mut rng)?;
+        update_time += tu.elapsed().as_secs_f64();
+        let updates = sac.updates();
+        m.updates.inc();
+        for &v in &s.batch.policy_version {
+            m.lag.observe(updates.saturating_sub(v) as f64);
+        }
+        if updates == resumed_at + 1 {
+            if let Some(h) = &server {
+                h.set_state(state::TRAINING);
+            }
+        }
+        // Versions 1, 1 + K, 1 + 2K, …: actors get a policy after the first update (and at
+        // once after a restart).
+        let due = (updates - 1) % cfg.publish_every.max(1) == 0 || updates == resumed_at + 1;
+        if due && !outlets.is_empty() {
+            outlets.publish(updates, sac.policy_bytes()?)?;
+            m.version.set(updates as f64);
+            published = updates;
+        }
+        if updates >= next_ckpt && updates < cfg.updates {
+            next_ckpt += ck_every;
+            save(&sac)?;
+        }
+        if updates >= next_eval && updates < cfg.updates {
+            next_eval += eval_every;
+            if let Some(h) = &server {
+                h.set_state(state::EVALUATING);
+            }
+            let r = evaluate(&sac, &cfg.env, cfg.eval_episodes, eval_seed)?;
+            last_eval = Some(r.mean);
+            m.eval.set(r.mean);
+            env_steps = table_info(&mut info_client, &cfg.table)
+                .map(|t| t.inserted)
+                .or(env_steps);
+            record_eval(
+                &mut run,
+                &mut tb,
+                &mut curve,
+                (env_steps, updates),
+                &r,
+                false,
+                t0.elapsed().as_secs_f64(),
+            )?;
+            curve_png(&curve, &run, &cfg.env);
+            if let Some(h) = &server {
+                h.update_info(|i| i.last_eval_return = Some(r.mean));
+                h.set_state(state::TRAINING);
+            }
+        }
+        if last_report.elapsed() >= Duration::from_secs(2) {
+            last_report = Instant::now();
+            let ups = (updates - resumed_at) as f64 / update_time.max(1e-9);
+            let info = table_info(&mut info_client, &cfg.table);
+            if let Some(t) = &info {
+                env_steps = Some(t.inserted);
+                m.env_steps.set(t.inserted as f64);
+                m.insert_lag.set(t.insert_policy_lag_mean);
+                let first = *first_seen.get_or_insert((t.inserted, Instant::now()));
+                fps = (t.inserted - first.0.min(t.inserted)) as f64
+                    / first.1.elapsed().as_secs_f64().max(1e-9);
+            }
+            let lag = info.as_ref().map_or(0.0, |t| t.insert_policy_lag_mean);
+            m.updates_per_s.set(ups);
+            if let Some(h) = &server {
+                h.update_info(|i| {
+                    i.updates = updates;
+                    i.updates_per_s = ups;
+                    i.policy_lag_mean = lag;
+                    i.env_steps_sampled = updates * batch as u64;
+                });
+            }
+            let step = env_steps.unwrap_or(updates);
+            let mut tags = vec![
+                ("train/critic_loss", stats.critic_loss),
+                ("train/actor_loss", stats.actor_loss),
+                ("train/ent_coef", stats.alpha),
+                ("train/ent_coef_loss", stats.alpha_loss),
+                ("train/entropy", stats.entropy),
+                ("train/n_updates", updates as f64),
+                ("train/updates_per_s", ups),
+                ("train/policy_lag_mean", lag),
+                ("time/fps", fps),
+            ];
+            // The actors' training episodes, as replay saw them inserted.
+            if let Some(t) = info.as_ref().filter(|t| t.episodes > 0) {
+                tags.push(("rollout/ep_rew_mean", t.episode_return_mean));
+                tags.push(("rollout/ep_len_mean", t.episode_length_mean));
+                tags.push(("time/episodes", t.episodes as f64));
+                if t.episodes > episodes_plotted {
+                    episodes_plotted = t.episodes;
+                    curve.push_train(step, t.episode_return_mean);
+                }
+            }
+            for (tag, v) in tags {
+                tb.scalar(tag, step as i64, v as f32)?;
+            }
+            tb.flush()?;
+            let reward_version = reward.as_ref().and_then(|f| f.latest.as_ref()).map(|r| r.0);
+            run.log(&serde_json::json!({
+                "kind": "learner", "updates": updates, "critic_loss": stats.critic_loss,
+                "actor_loss": stats.actor_loss, "alpha": stats.alpha,
+                "updates_per_s": ups, "policy_lag_mean": lag, "last_eval": last_eval,
+                "env_steps": env_steps, "reward_version": reward_version,
+                "wall_s": t0.elapsed().as_secs_f64(),
+            }))?;
+            tracing::info!(
+                updates,
+                updates_per_s = ups,
+                alpha = stats.alpha,
+                policy_lag = lag,
+                "learner"
+            );
+        }
+    }
+    save(&sac)?;
+    // The final policy reaches actors and clients even off the publish schedule.
+    if published < sac.updates() && !outlets.is_empty() {
+        outlets.publish(sac.updates(), sac.policy_bytes()?)?;
+        m.version.set(sac.updates() as f64);
+    }
+    if let Some(h) = &server {
+        h.set_state(state::EVALUATING);
+    }
+    let r = evaluate(&sac, &cfg.env, cfg.eval_episodes, eval_seed)?;
+    env_steps = table_info(&mut info_client, &cfg.table)
+        .map(|t| t.inserted)
+        .or(env_steps);
+    record_eval(
+        &mut run,
+        &mut tb,
+        &mut curve,
+        (env_steps, sac.updates()),
+        &r,
+        true,
+        t0.elapsed().as_secs_f64(),
+    )?;
+    curve_png(&curve, &run, &cfg.env);
+    if let Some(h) = &server {
+        h.update_info(|i| {
+            i.updates = sac.updates();
+            i.last_eval_return = Some(r.mean);
+        });
+        h.set_state(state::DONE);
+    }
+    let summary = LearnerSummary {
+        env: cfg.env.clone(),
+        updates: sac.updates(),
+        seed: cfg.seed,
+        eval_return_mean: r.mean,
+        eval_return_std: r.std,
+        updates_per_s: (sac.updates() - resumed_at) as f64 / update_time.max(1e-9),
+        resumed_at,
+        env_steps,
+        reward_version: reward.as_ref().and_then(|f| f.latest.as_ref()).map(|r| r.0),
+        wall_s: t0.elapsed().as_secs_f64(),
+        run_dir: dir.display().to_string(),
+    };
+    run.log(&serde_json::to_value(&summary).map_err(std::io::Error::other)?)?;
+    Ok(Finished { summary, outlets })
+}
+
+/// After [`run`] with `--keep-serving`: the server stays up (with the final policy) until
+/// `stop`. The caller keeps the process alive; this only waits.
+pub fn serve_until(stop: &Stop) {
+    tracing::info!("training done; serving the policy until SIGINT/SIGTERM");
+    while !stop.sleep(Duration::from_millis(200)) {}
+}
+
+/// An evaluation into metrics.jsonl, TensorBoard and the curve.
+fn record_eval(
+    run: &mut RunDir,
+    tb: &mut EventWriter,
+    curve: &mut LearningCurve,
+    (env_steps, updates): (Option<u64>, u64),
+    r: &EvalResult,
+    last: bool,
+    wall_s: f64,
+) -> Result<(), LearnerError> {
+    run.log(&serde_json::json!({
+        "kind": "eval", "step": env_steps, "updates": updates,
+        "eval_return_mean": r.mean, "eval_return_std": r.std, "final": last, "wall_s": wall_s,
+        "unix_s": std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64()),
+    }))?;
+    let step = env_steps.unwrap_or(updates);
+    tb.scalar("eval/mean_reward", step as i64, r.mean as f32)?;
+    tb.scalar("eval/std_reward", step as i64, r.std as f32)?;
+    tb.scalar("eval/mean_ep_length", step as i64, r.mean_length as f32)?;
+    tb.flush()?;
+    curve.push_eval(step, r.mean);
+    Ok(())
+}
+
+/// Rewrites `learning_curve.png`; a plotting failure is logged, not fatal.
+fn curve_png(curve: &LearningCurve, run: &RunDir, env: &str) {
+    if let Err(e) = curve.write(&run.file("learning_curve.png"), env) {
+        tracing::warn!("learning curve: {e:#}");
+    }
+}

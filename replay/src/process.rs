@@ -1,0 +1,170 @@
+//! The replay service as a process (`maxent replay`): gRPC, shared memory, metrics, periodic
+//! snapshots, on a tokio runtime of its own, until a stop request; then a last snapshot.
+//!
+//! [`ReplayProcessConfig`] holds every knob with its default (it is also the `maxent replay`
+//! flags); [`run`] is the process, [`table_config`] the tables it serves.
+//!
+//! Security of the gRPC port: `--auth-token-file` (else `MAXENT_AUTH_TOKEN`) makes every RPC
+//! but `Info` (and health/reflection) require `authorization: Bearer <token>`; `--tls-cert` with
+//! `--tls-key` serve TLS only. The shm transport is same-host and not authenticated.
+
+use crate::config::{ReplayConfig, TableConfig};
+use crate::server::{self, ServerOptions};
+use crate::service::Replay;
+use maxent_proto::serving::{Security, SecurityError};
+use maxent_proto::stop::Stop;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Every knob of the replay process, with its default.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ReplayProcessConfig {
+    /// gRPC address to serve on (loopback by default).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    /// Also serve shm://NAME (iceoryx2 shared memory) for processes on this host.
+    #[arg(long)]
+    pub shm: Option<String>,
+    /// Where the write-ahead log and snapshots live; restored from on start.
+    #[arg(long)]
+    pub data_dir: PathBuf,
+    /// TOML file with the tables (see replay/src/config.rs); else one table from the flags below.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Size the default table for this environment's transitions.
+    #[arg(long, default_value = "Pendulum-v1", conflicts_with = "config")]
+    pub env: String,
+    /// Name of the default table.
+    #[arg(long, default_value = "replay", conflicts_with = "config")]
+    pub table: String,
+    /// Capacity of the default table (FIFO eviction).
+    #[arg(long, default_value_t = 1_000_000, conflicts_with = "config")]
+    pub capacity: usize,
+    /// Transitions the default table must hold before sampling.
+    #[arg(long, default_value_t = 1, conflicts_with = "config")]
+    pub min_size: usize,
+    /// Samples per insert the default table's limiter holds (unset: only --min-size).
+    #[arg(long, conflicts_with = "config")]
+    pub samples_per_insert: Option<f64>,
+    /// Slack of the samples-per-insert ratio, in samples (default: 10 × --samples-per-insert).
+    #[arg(long, conflicts_with = "config")]
+    pub error_buffer: Option<f64>,
+    /// Prometheus metrics endpoint.
+    #[arg(long)]
+    pub metrics_listen: Option<SocketAddr>,
+    /// Seconds between background snapshots (0: only on request and at shutdown).
+    #[arg(long, default_value_t = 60)]
+    pub snapshot_every: u64,
+    /// File holding a bearer token that every gRPC call but Info must carry
+    /// (`authorization: Bearer <token>`). Unset: the token from MAXENT_AUTH_TOKEN, if any.
+    #[arg(long)]
+    pub auth_token_file: Option<PathBuf>,
+    /// PEM certificate chain: serve gRPC over TLS (needs --tls-key).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+}
+
+/// Why the replay process could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayProcessError {
+    #[error("{path}: {source}")]
+    ConfigFile {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("replay config: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Env(#[from] maxent_core::env::EnvError),
+    #[error(transparent)]
+    Security(#[from] SecurityError),
+    #[error("opening {dir}: {reason}")]
+    Open { dir: PathBuf, reason: String },
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error("replay service: {0}")]
+    Serve(String),
+}
+
+/// The tables the flags (or `--config`) describe.
+pub fn table_config(a: &ReplayProcessConfig) -> Result<ReplayConfig, ReplayProcessError> {
+    if let Some(path) = &a.config {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ReplayProcessError::ConfigFile {
+                path: path.clone(),
+                source,
+            })?;
+        return ReplayConfig::parse(&text)
+            .map_err(|e| ReplayProcessError::Config(format!("{}: {e}", path.display())));
+    }
+    let env = maxent_core::env::make(&a.env)?;
+    let mut t = TableConfig::new(
+        &a.table,
+        env.observation_space().flat_dim(),
+        env.action_space().flat_dim(),
+    );
+    t.capacity = a.capacity;
+    t.min_size_to_sample = a.min_size;
+    t.samples_per_insert = a.samples_per_insert;
+    if let Some(spi) = a.samples_per_insert {
+        t.error_buffer = a.error_buffer.unwrap_or(10.0 * spi);
+    }
+    let c = ReplayConfig::single(t);
+    c.validate().map_err(ReplayProcessError::Config)?;
+    Ok(c)
+}
+
+/// Restores the service from `a.data_dir` and serves it until `stop` is requested; then a
+/// final snapshot.
+pub fn run(a: &ReplayProcessConfig, stop: &Stop) -> Result<(), ReplayProcessError> {
+    let cfg = table_config(a)?;
+    let security = Security::from_flags(
+        a.auth_token_file.as_deref(),
+        a.tls_cert.as_deref(),
+        a.tls_key.as_deref(),
+    )?;
+    if security.requires_token() && a.shm.is_some() {
+        tracing::info!("the auth token guards gRPC only; shm:// is same-host and unauthenticated");
+    }
+    let (replay, report) =
+        Replay::open(cfg, &a.data_dir).map_err(|e| ReplayProcessError::Open {
+            dir: a.data_dir.clone(),
+            reason: e.to_string(),
+        })?;
+    for (name, size, inserted) in &report.tables {
+        tracing::info!(table = %name, size, inserted, "restored");
+    }
+    if let Some(t) = &report.wal_tail {
+        tracing::warn!("log tail cut: {t}");
+    }
+    let replay = Arc::new(replay);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let opts = ServerOptions {
+        listen: a.listen,
+        metrics: a.metrics_listen,
+        shm: a.shm.clone(),
+        snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
+    };
+    let stop = stop.clone();
+    rt.block_on(server::run_with_security(
+        replay,
+        opts,
+        security,
+        async move {
+            // Ctrl-C or SIGTERM (docker stop, Kubernetes) both stop cleanly with a last snapshot.
+            while !stop.requested() {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            tracing::info!("shutting down");
+        },
+    ))
+    .map_err(|e| ReplayProcessError::Serve(e.to_string()))
+}

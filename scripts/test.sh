@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# The README's test command: everything, on a fresh machine, with nothing passing by skipping.
+# Sets up the Python venv the tests need (clients/python/setup-venv.sh: grpcio, gymnasium, the
+# MuJoCo wheel), requires it, requires Docker where an engine answers, then runs
+# `cargo test --release --workspace`, which includes the Python package's own unittest suite
+# (tests/python_client.rs::python_unit_tests) and the tests against real Python processes.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash clients/python/setup-venv.sh
+export MAXENT_PYTHON="$PWD/clients/python/.venv/bin/python" MAXENT_REQUIRE_PYTHON=1
+if docker info >/dev/null 2>&1 && command -v docker-compose >/dev/null 2>&1; then
+  export MAXENT_REQUIRE_DOCKER=1
+else
+  echo "[test] no usable Docker engine here: the compose tests report themselves skipped" >&2
+fi
+cargo test --release --workspace "$@"
