@@ -1,8 +1,28 @@
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
-from typing import ClassVar as _ClassVar, Optional as _Optional
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
+
+class LearnerState(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    LEARNER_STATE_UNSPECIFIED: _ClassVar[LearnerState]
+    LEARNER_STATE_STARTING: _ClassVar[LearnerState]
+    LEARNER_STATE_WAITING_FOR_DATA: _ClassVar[LearnerState]
+    LEARNER_STATE_WAITING_FOR_REWARD: _ClassVar[LearnerState]
+    LEARNER_STATE_TRAINING: _ClassVar[LearnerState]
+    LEARNER_STATE_EVALUATING: _ClassVar[LearnerState]
+    LEARNER_STATE_DONE: _ClassVar[LearnerState]
+    LEARNER_STATE_SERVING: _ClassVar[LearnerState]
+LEARNER_STATE_UNSPECIFIED: LearnerState
+LEARNER_STATE_STARTING: LearnerState
+LEARNER_STATE_WAITING_FOR_DATA: LearnerState
+LEARNER_STATE_WAITING_FOR_REWARD: LearnerState
+LEARNER_STATE_TRAINING: LearnerState
+LEARNER_STATE_EVALUATING: LearnerState
+LEARNER_STATE_DONE: LearnerState
+LEARNER_STATE_SERVING: LearnerState
 
 class LearnerInfoRequest(_message.Message):
     __slots__ = ()
@@ -22,7 +42,7 @@ class LearnerInfo(_message.Message):
     UPTIME_S_FIELD_NUMBER: _ClassVar[int]
     PID_FIELD_NUMBER: _ClassVar[int]
     env: str
-    state: str
+    state: LearnerState
     updates: int
     target_updates: int
     updates_per_s: float
@@ -32,4 +52,4 @@ class LearnerInfo(_message.Message):
     env_steps_sampled: int
     uptime_s: float
     pid: int
-    def __init__(self, env: _Optional[str] = ..., state: _Optional[str] = ..., updates: _Optional[int] = ..., target_updates: _Optional[int] = ..., updates_per_s: _Optional[float] = ..., policy_version: _Optional[int] = ..., last_eval_return: _Optional[float] = ..., policy_lag_mean: _Optional[float] = ..., env_steps_sampled: _Optional[int] = ..., uptime_s: _Optional[float] = ..., pid: _Optional[int] = ...) -> None: ...
+    def __init__(self, env: _Optional[str] = ..., state: _Optional[_Union[LearnerState, str]] = ..., updates: _Optional[int] = ..., target_updates: _Optional[int] = ..., updates_per_s: _Optional[float] = ..., policy_version: _Optional[int] = ..., last_eval_return: _Optional[float] = ..., policy_lag_mean: _Optional[float] = ..., env_steps_sampled: _Optional[int] = ..., uptime_s: _Optional[float] = ..., pid: _Optional[int] = ...) -> None: ...

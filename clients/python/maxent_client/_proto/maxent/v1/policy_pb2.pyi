@@ -2,8 +2,7 @@ from maxent_client._proto.maxent.v1 import common_pb2 as _common_pb2
 from google.protobuf.internal import containers as _containers
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
-from collections.abc import Iterable as _Iterable, Mapping as _Mapping
-from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+from typing import ClassVar as _ClassVar, Iterable as _Iterable, Mapping as _Mapping, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
@@ -15,7 +14,7 @@ class ActRequest(_message.Message):
     observations: _containers.RepeatedScalarFieldContainer[float]
     batch_size: int
     deterministic: bool
-    def __init__(self, observations: _Optional[_Iterable[float]] = ..., batch_size: _Optional[int] = ..., deterministic: _Optional[bool] = ...) -> None: ...
+    def __init__(self, observations: _Optional[_Iterable[float]] = ..., batch_size: _Optional[int] = ..., deterministic: bool = ...) -> None: ...
 
 class ActResponse(_message.Message):
     __slots__ = ("actions", "log_probs", "policy_version", "action_dim")

@@ -2,8 +2,7 @@ from maxent_client._proto.maxent.v1 import common_pb2 as _common_pb2
 from google.protobuf.internal import containers as _containers
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
-from collections.abc import Iterable as _Iterable, Mapping as _Mapping
-from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+from typing import ClassVar as _ClassVar, Iterable as _Iterable, Mapping as _Mapping, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
@@ -104,7 +103,7 @@ class RateLimiterInfo(_message.Message):
     def __init__(self, min_size_to_sample: _Optional[int] = ..., samples_per_insert: _Optional[float] = ..., min_diff: _Optional[float] = ..., max_diff: _Optional[float] = ..., current_diff: _Optional[float] = ..., insert_waits: _Optional[int] = ..., sample_waits: _Optional[int] = ..., timeouts: _Optional[int] = ...) -> None: ...
 
 class TableInfo(_message.Message):
-    __slots__ = ("name", "obs_dim", "act_dim", "capacity", "size", "inserted", "sampled", "sampler", "limiter")
+    __slots__ = ("name", "obs_dim", "act_dim", "capacity", "size", "inserted", "sampled", "sampler", "limiter", "episodes", "episode_return_mean", "episode_length_mean", "insert_policy_lag_mean")
     NAME_FIELD_NUMBER: _ClassVar[int]
     OBS_DIM_FIELD_NUMBER: _ClassVar[int]
     ACT_DIM_FIELD_NUMBER: _ClassVar[int]
@@ -114,6 +113,10 @@ class TableInfo(_message.Message):
     SAMPLED_FIELD_NUMBER: _ClassVar[int]
     SAMPLER_FIELD_NUMBER: _ClassVar[int]
     LIMITER_FIELD_NUMBER: _ClassVar[int]
+    EPISODES_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_RETURN_MEAN_FIELD_NUMBER: _ClassVar[int]
+    EPISODE_LENGTH_MEAN_FIELD_NUMBER: _ClassVar[int]
+    INSERT_POLICY_LAG_MEAN_FIELD_NUMBER: _ClassVar[int]
     name: str
     obs_dim: int
     act_dim: int
@@ -123,7 +126,11 @@ class TableInfo(_message.Message):
     sampled: int
     sampler: str
     limiter: RateLimiterInfo
-    def __init__(self, name: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., capacity: _Optional[int] = ..., size: _Optional[int] = ..., inserted: _Optional[int] = ..., sampled: _Optional[int] = ..., sampler: _Optional[str] = ..., limiter: _Optional[_Union[RateLimiterInfo, _Mapping]] = ...) -> None: ...
+    episodes: int
+    episode_return_mean: float
+    episode_length_mean: float
+    insert_policy_lag_mean: float
+    def __init__(self, name: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., capacity: _Optional[int] = ..., size: _Optional[int] = ..., inserted: _Optional[int] = ..., sampled: _Optional[int] = ..., sampler: _Optional[str] = ..., limiter: _Optional[_Union[RateLimiterInfo, _Mapping]] = ..., episodes: _Optional[int] = ..., episode_return_mean: _Optional[float] = ..., episode_length_mean: _Optional[float] = ..., insert_policy_lag_mean: _Optional[float] = ...) -> None: ...
 
 class InfoResponse(_message.Message):
     __slots__ = ("tables", "wal_seq", "last_snapshot_seq")

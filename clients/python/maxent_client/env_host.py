@@ -1,0 +1,627 @@
+"""The environment host: Gymnasium environments served over maxent's EnvService (gRPC).
+
+    python -m maxent_client.env_host --listen 127.0.0.1:0 [--vector sync|async]
+
+Once serving, it prints exactly one line to stdout, ``{"listening": "HOST:PORT", "pid": N}``,
+and flushes it (a supervisor, e.g. ``maxent --env gym:ID``, spawns the host and reads that line
+to learn the port); everything else, its own log and whatever the environments print, goes to
+stderr. SIGTERM or SIGINT stops it gracefully: it reports NOT_SERVING, finishes the calls in
+flight and closes every session.
+
+Each ``CreateSession`` makes K copies of one environment, stepped together by a
+``gymnasium.vector`` env (``SyncVectorEnv``, or ``AsyncVectorEnv`` with ``--vector async``: one
+worker process per copy) in the same-step autoreset mode: when copy i's episode ends in a Step,
+its ``obs`` row is already the next episode's first observation and its ``final_obs`` row the
+last observation of the episode that ended (Gymnasium hands that back in
+``infos["final_obs"][i]``, masked by ``infos["_final_obs"]``). Ids in Gymnasium's
+``module:EnvId`` form import the module first, so a user's own package registers its
+environments without maxent knowing it. See ``proto/proto/maxent/v1/env.proto`` for the contract
+and the error codes; the host keeps serving its other sessions through every error.
+
+Besides EnvService it serves the standard gRPC health service (``grpc.health.v1``: SERVING for
+"" and "maxent.v1.EnvService") and server reflection, so generic clients (grpcurl and the like)
+can list and call it.
+
+It needs gymnasium (>= 1.1), grpcio-health-checking and grpcio-reflection: the package's
+``gymnasium`` extra (``pip install 'maxent-client[gymnasium]'``), or ``[mujoco]`` for MuJoCo.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import functools
+import importlib
+import importlib.util
+import json
+import logging
+import multiprocessing
+import os
+import platform
+import signal
+import sys
+import threading
+import uuid
+from concurrent import futures
+from typing import Callable, Dict, List, Optional
+
+import grpc
+import numpy as np
+
+from maxent_client._proto.maxent.v1 import env_pb2, env_pb2_grpc
+
+try:
+    import gymnasium
+    from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+    from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+    from grpc_reflection.v1alpha import reflection
+
+    from maxent_client.env_codec import ActionError, UnsupportedSpace, codec_for
+
+    _MISSING: Optional[ImportError] = None
+except ImportError as _e:  # reported by main() (or by EnvHost) with what to install
+    _MISSING = _e
+
+log = logging.getLogger("maxent_client.env_host")
+
+SERVICE_NAME = "maxent.v1.EnvService"
+INSTALL_HINT = (
+    "the env host needs gymnasium (>= 1.1), grpcio-health-checking and grpcio-reflection: "
+    "pip install 'maxent-client[gymnasium]' (or 'maxent-client[mujoco]' for the MuJoCo "
+    "environments; from a checkout: pip install './clients/python[mujoco]')"
+)
+MAX_MESSAGE_BYTES = 256 << 20
+
+
+def require_host_packages() -> None:
+    """Raises ImportError saying what to install when the host's packages are missing."""
+    if _MISSING is not None:
+        raise ImportError(f"{INSTALL_HINT} (import failed: {_MISSING})") from _MISSING
+
+
+class RpcFailure(Exception):
+    """A request that fails with a gRPC status: raised inside a handler, sent by :func:`_rpc`."""
+
+    def __init__(self, code: grpc.StatusCode, message: str):
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+def _invalid(msg: str) -> RpcFailure:
+    return RpcFailure(grpc.StatusCode.INVALID_ARGUMENT, msg)
+
+
+def _precondition(msg: str) -> RpcFailure:
+    return RpcFailure(grpc.StatusCode.FAILED_PRECONDITION, msg)
+
+
+def _describe(e: BaseException) -> str:
+    return f"{type(e).__name__}: {e}"
+
+
+def _clip(message: str, limit: int = 2000) -> str:
+    """A status message short enough for gRPC's trailing metadata."""
+    return message if len(message) <= limit else message[: limit - 15] + " ... (clipped)"
+
+
+def _rpc(method: Callable) -> Callable:
+    """Turns an ``RpcFailure`` (or an unexpected exception) in a handler into a gRPC status."""
+
+    @functools.wraps(method)
+    def handler(self, request, context):
+        try:
+            return method(self, request)
+        except RpcFailure as f:
+            log.warning("%s: %s: %s", method.__name__, f.code.name, f.message)
+            context.abort(f.code, _clip(f.message))
+        except Exception as e:  # a bug in the host itself: say so, keep serving
+            log.exception("%s failed", method.__name__)
+            context.abort(grpc.StatusCode.INTERNAL, _clip(f"env host error in {method.__name__}: {_describe(e)}"))
+
+    return handler
+
+
+# --- making environments ---------------------------------------------------------------------
+
+_mujoco_log_routed = False
+
+
+def route_mujoco_log() -> None:
+    """Sends MuJoCo's warnings to this process's log instead of ``./MUJOCO_LOG.TXT``.
+
+    MuJoCo's default warning handler appends to MUJOCO_LOG.TXT in the working directory (no
+    environment variable moves it); installing a handler of our own replaces that. Done once
+    per process (the host, and every AsyncVectorEnv worker), and only where mujoco is installed.
+    """
+    global _mujoco_log_routed
+    if _mujoco_log_routed:
+        return
+    _mujoco_log_routed = True
+    if importlib.util.find_spec("mujoco") is None:
+        return
+    try:
+        import mujoco
+
+        mujoco.set_mju_user_warning(_log_mujoco_warning)
+    except Exception as e:  # an old or odd mujoco: its default handler stays
+        log.debug("could not route MuJoCo warnings: %s", _describe(e))
+
+
+def _log_mujoco_warning(message: str) -> None:
+    log.warning("MuJoCo: %s", message)
+
+
+def worker_context() -> str:
+    """The multiprocessing start method of AsyncVectorEnv's workers.
+
+    Never "fork": forking a process that runs gRPC's threads is unsafe. "forkserver" where the
+    platform has it (workers fork from a clean server process that has gymnasium, this module
+    and mujoco imported once, so a session's workers start fast), else "spawn".
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return "spawn"
+    # Not this module itself: a worker runs the host's main module anew (as __mp_main__), and
+    # finding it imported already makes runpy warn.
+    preload = ["gymnasium", "grpc", "maxent_client.env_codec"]
+    if importlib.util.find_spec("mujoco") is not None:
+        preload.append("mujoco")
+    multiprocessing.set_forkserver_preload(preload)  # takes effect when the server starts
+    return "forkserver"
+
+
+def make_env(env_id: str, render: bool, kwargs: dict):
+    """One copy: ``gymnasium.make`` (module-level, so AsyncVectorEnv's workers can pickle it)."""
+    if multiprocessing.parent_process() is not None and not logging.getLogger().handlers:
+        logging.basicConfig(stream=sys.stderr, format="[env_host worker %(process)d] %(levelname)s %(message)s")
+    route_mujoco_log()
+    if render:
+        return gymnasium.make(env_id, render_mode="rgb_array", **kwargs)
+    return gymnasium.make(env_id, **kwargs)
+
+
+def resolve_env_id(env_id: str):
+    """The registered EnvSpec of ``env_id``, importing the module of a ``module:EnvId`` id.
+
+    Raises RpcFailure(INVALID_ARGUMENT) for an id that does not resolve, with Gymnasium's own
+    hint and the closest registered ids.
+    """
+    if not env_id:
+        raise _invalid("env_id is empty")
+    module, _, name = env_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except Exception as e:
+            raise _invalid(
+                f"unknown env id {env_id!r}: its module {module!r} could not be imported "
+                f"({_describe(e)})"
+            ) from e
+    spec = gymnasium.envs.registry.get(name)
+    if spec is not None:
+        return spec
+    try:
+        gymnasium.spec(name)
+        hint = f"no registered env with id {name!r}"
+    except Exception as e:
+        hint = str(e)
+    close = difflib.get_close_matches(name, list(gymnasium.envs.registry.keys()), n=3, cutoff=0.6)
+    if close:
+        near = "closest registered ids: " + ", ".join(close)
+    else:
+        near = (
+            "no registered id is close; an env of your own package is named "
+            "'your_package.module:YourEnv-v0' so that its module is imported first"
+        )
+    raise _invalid(f"unknown env id {env_id!r}: {hint} ({near})")
+
+
+def _parse_kwargs(kwargs_json: str) -> dict:
+    if not kwargs_json.strip():
+        return {}
+    try:
+        kwargs = json.loads(kwargs_json)
+    except ValueError as e:
+        raise _invalid(f"kwargs_json is not valid JSON ({e}): {kwargs_json[:200]!r}") from e
+    if not isinstance(kwargs, dict):
+        raise _invalid(f"kwargs_json must be a JSON object, got a JSON {type(kwargs).__name__}: {kwargs_json[:200]!r}")
+    if "render_mode" in kwargs:
+        raise _invalid("kwargs_json sets render_mode: use CreateSessionRequest.render instead")
+    return kwargs
+
+
+def _creation_failure(env_id: str, kwargs: dict, e: Exception) -> RpcFailure:
+    what = f"could not make {env_id!r} with kwargs {json.dumps(kwargs)}: {_describe(e)}"
+    if isinstance(e, gymnasium.error.DependencyNotInstalled):
+        return _precondition(f"{what} (this host lacks a package the environment needs; for MuJoCo: pip install 'maxent-client[mujoco]')")
+    if isinstance(e, (TypeError, ValueError, KeyError, gymnasium.error.Error)):
+        return _invalid(what)
+    return RpcFailure(grpc.StatusCode.INTERNAL, what)
+
+
+# --- sessions --------------------------------------------------------------------------------
+
+
+class Session:
+    """K copies of one environment behind a vector env, and where they stand.
+
+    ``state`` is "created" (not reset yet), "ready" (steppable) or "broken" (the environment
+    raised: it must be reset before it steps again). One call at a time works on a session
+    (``lock``); calls on other sessions run alongside.
+    """
+
+    def __init__(self, session_id, env_id, make_id, num_envs, seed, render, vector_mode, kwargs):
+        self.id = session_id
+        self.env_id = env_id  # as registered
+        self.make_id = make_id  # as the client named it (module prefix kept, for workers)
+        self.num_envs = num_envs
+        self.seed = seed
+        self.render = render
+        self.vector_mode = vector_mode
+        self.kwargs = kwargs
+        self.lock = threading.Lock()
+        self.state = "created"
+        self.broken_by = ""
+        self.rebuilds = 0  # times the copies were made anew after an error
+        self.needs_seeds = True  # no reset since the copies were made
+        self.vec = None
+        self.obs_codec = None
+        self.act_codec = None
+        self.max_episode_steps = 0
+
+    # The copies: a probe env checks the id, kwargs and spaces before K copies are made.
+    def build(self) -> None:
+        factory = functools.partial(make_env, self.make_id, self.render, self.kwargs)
+        try:
+            probe = factory()
+        except Exception as e:
+            raise _creation_failure(self.make_id, self.kwargs, e) from e
+        try:
+            self.obs_codec = codec_for(probe.observation_space, "observation")
+            self.act_codec = codec_for(probe.action_space, "action")
+        except UnsupportedSpace as e:
+            probe.close()
+            raise _invalid(f"{self.make_id}: {e}") from e
+        spec = probe.spec
+        self.max_episode_steps = int(spec.max_episode_steps or 0) if spec is not None else 0
+        if self.vector_mode == "sync":
+            fns = [lambda: probe] + [factory] * (self.num_envs - 1)
+        else:
+            probe.close()
+            fns = [factory] * self.num_envs
+        self.vec = self._vector_env(fns)
+
+    def _vector_env(self, fns):
+        try:
+            if self.vector_mode == "sync":
+                return SyncVectorEnv(fns, copy=False, autoreset_mode=AutoresetMode.SAME_STEP)
+            return AsyncVectorEnv(
+                fns, copy=False, context=worker_context(), autoreset_mode=AutoresetMode.SAME_STEP
+            )
+        except Exception as e:
+            raise _creation_failure(self.make_id, self.kwargs, e) from e
+
+    def rebuild(self) -> None:
+        """Makes the K copies anew, after an environment raised.
+
+        An environment that raised is in no known state, and neither are Gymnasium's wrappers
+        around it (PassiveEnvChecker cannot step after its first reset raised; AsyncVectorEnv
+        shuts a failed worker down), so the Reset after an error starts from fresh copies.
+        """
+        factory = functools.partial(make_env, self.make_id, self.render, self.kwargs)
+        fresh = self._vector_env([factory] * self.num_envs)
+        self.close()
+        self.vec = fresh
+        self.rebuilds += 1
+        self.needs_seeds = True
+
+    def default_seeds(self) -> Optional[List[int]]:
+        """Seeds for a Reset that names none.
+
+        The first Reset of the copies seeds copy i with ``seed + i``; later ones continue each
+        copy's own stream (None). Copies made anew after an error get seeds drawn from
+        ``SeedSequence([seed, rebuilds])``: reproducible, and not a repeat of the first episodes.
+        """
+        if not self.needs_seeds:
+            return None
+        if self.rebuilds == 0:
+            return [self.seed + i for i in range(self.num_envs)]
+        seq = np.random.SeedSequence([self.seed, self.rebuilds])
+        return [int(x) for x in seq.generate_state(self.num_envs, dtype=np.uint64)]
+
+    def mark_broken(self, where: str, e: BaseException) -> RpcFailure:
+        self.state = "broken"
+        self.broken_by = f"{where}: {_describe(e)}"
+        log.warning("session %s (%s) broken in %s", self.id, self.env_id, self.broken_by)
+        return RpcFailure(
+            grpc.StatusCode.INTERNAL,
+            f"the environment {self.env_id!r} raised in {self.broken_by}; session {self.id} "
+            f"must be reset (Reset) or closed before it steps again",
+        )
+
+    def close(self) -> None:
+        if self.vec is None:
+            return
+        vec, self.vec = self.vec, None
+        try:
+            if isinstance(vec, AsyncVectorEnv):
+                vec.close(terminate=self.state == "broken")
+            else:
+                vec.close()
+        except Exception as e:
+            log.warning("closing session %s: %s", self.id, _describe(e))
+
+
+class EnvHost(env_pb2_grpc.EnvServiceServicer):
+    """The EnvService: sessions by id, each a vector env of K copies."""
+
+    def __init__(self, vector_mode: str = "sync", max_envs: int = 4096):
+        require_host_packages()
+        if vector_mode not in ("sync", "async"):
+            raise ValueError(f"vector_mode must be 'sync' or 'async', not {vector_mode!r}")
+        self.vector_mode = vector_mode
+        self.max_envs = max_envs
+        self._sessions: Dict[str, Session] = {}
+        self._lock = threading.Lock()
+        self.description = (
+            f"gymnasium {gymnasium.__version__} (python {platform.python_version()}), "
+            f"{vector_mode} vector env"
+        )
+
+    def _session(self, session_id: str) -> Session:
+        with self._lock:
+            s = self._sessions.get(session_id)
+        if s is None:
+            raise RpcFailure(
+                grpc.StatusCode.NOT_FOUND,
+                f"no session {session_id!r} on this host (closed, or never created here)",
+            )
+        return s
+
+    @_rpc
+    def CreateSession(self, request):
+        if request.num_envs < 1:
+            raise _invalid("num_envs must be at least 1")
+        if request.num_envs > self.max_envs:
+            raise RpcFailure(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                f"num_envs {request.num_envs} is more than this host's limit of {self.max_envs} copies per session (--max-envs)",
+            )
+        kwargs = _parse_kwargs(request.kwargs_json)
+        spec = resolve_env_id(request.env_id)
+        s = Session(
+            session_id=uuid.uuid4().hex,
+            env_id=spec.id,
+            make_id=request.env_id,
+            num_envs=int(request.num_envs),
+            seed=int(request.seed),
+            render=bool(request.render),
+            vector_mode=self.vector_mode,
+            kwargs=kwargs,
+        )
+        s.build()
+        with self._lock:
+            self._sessions[s.id] = s
+        log.info("session %s: %d x %s %s (%s)", s.id, s.num_envs, s.env_id, json.dumps(kwargs), self.vector_mode)
+        return env_pb2.EnvSessionSpec(
+            session_id=s.id,
+            env_id=s.env_id,
+            num_envs=s.num_envs,
+            observation_space=s.obs_codec.to_proto(),
+            action_space=s.act_codec.to_proto(),
+            max_episode_steps=s.max_episode_steps,
+            host=self.description,
+        )
+
+    @_rpc
+    def Reset(self, request):
+        s = self._session(request.session_id)
+        k = s.num_envs
+        seeds: Optional[List[int]] = [int(x) for x in request.seeds]
+        if seeds and len(seeds) != k:
+            raise _invalid(f"{len(seeds)} seeds for {k} copies: give one per copy, or none")
+        with s.lock:
+            if s.vec is None:
+                raise RpcFailure(grpc.StatusCode.NOT_FOUND, f"session {s.id} is closed")
+            if s.state == "broken":
+                s.rebuild()
+            try:
+                obs, _ = s.vec.reset(seed=seeds or s.default_seeds())
+            except Exception as e:
+                raise s.mark_broken("reset", e) from e
+            s.needs_seeds = False
+            s.state = "ready"
+            return env_pb2.EnvResetResponse(obs=s.obs_codec.encode_batch(obs, k).tobytes())
+
+    @_rpc
+    def Step(self, request):
+        s = self._session(request.session_id)
+        k = s.num_envs
+        with s.lock:
+            if s.state != "ready":
+                if s.state == "created":
+                    raise _precondition(f"session {s.id} has not been reset: call Reset before Step")
+                if s.vec is None:
+                    raise RpcFailure(grpc.StatusCode.NOT_FOUND, f"session {s.id} is closed")
+                raise _precondition(
+                    f"session {s.id} must be reset before it steps again: the environment "
+                    f"raised in {s.broken_by}"
+                )
+            try:
+                actions = s.act_codec.decode_actions(request.actions, k)
+            except ActionError as e:
+                raise _invalid(f"{s.env_id}: {e}") from e
+            try:
+                obs, rewards, terminated, truncated, infos = s.vec.step(actions)
+            except Exception as e:
+                raise s.mark_broken("step", e) from e
+            obs32 = s.obs_codec.encode_batch(obs, k)
+            terminated = np.asarray(terminated, dtype=np.bool_)
+            truncated = np.asarray(truncated, dtype=np.bool_)
+            ended = terminated | truncated
+            final = b""
+            if ended.any():
+                # Same-step autoreset: obs rows of ended copies already start the next episode;
+                # the last observation of the one that ended is in infos["final_obs"][i].
+                last = infos["final_obs"]
+                final_obs = obs32.copy()
+                for i in np.flatnonzero(ended):
+                    final_obs[i] = s.obs_codec.encode_one(last[i])
+                final = final_obs.tobytes()
+            return env_pb2.EnvStepResponse(
+                obs=obs32.tobytes(),
+                rewards=np.asarray(rewards, dtype="<f4").tobytes(),
+                terminated=terminated.tobytes(),
+                truncated=truncated.tobytes(),
+                final_obs=final,
+            )
+
+    @_rpc
+    def Render(self, request):
+        s = self._session(request.session_id)
+        if not s.render:
+            raise _precondition(f"session {s.id} was created without render = true: it cannot render")
+        if request.index >= s.num_envs:
+            raise _invalid(f"index {request.index} is out of range: the session has {s.num_envs} copies")
+        with s.lock:
+            if s.state == "created":
+                raise _precondition(f"session {s.id} has not been reset: call Reset before Render")
+            if s.vec is None:
+                raise RpcFailure(grpc.StatusCode.NOT_FOUND, f"session {s.id} is closed")
+            try:
+                if isinstance(s.vec, SyncVectorEnv):
+                    frame = s.vec.envs[request.index].render()
+                else:
+                    frame = s.vec.call("render")[request.index]
+            except Exception as e:
+                raise RpcFailure(grpc.StatusCode.INTERNAL, f"{s.env_id} raised in render: {_describe(e)}") from e
+        frame = np.asarray(frame)
+        if frame.ndim != 3 or frame.shape[2] not in (3, 4):
+            raise RpcFailure(
+                grpc.StatusCode.INTERNAL,
+                f"{s.env_id}'s render gave an array of shape {frame.shape}, not height x width x 3",
+            )
+        rgb = np.ascontiguousarray(frame[:, :, :3], dtype=np.uint8)
+        return env_pb2.EnvFrame(width=rgb.shape[1], height=rgb.shape[0], rgb=rgb.tobytes())
+
+    @_rpc
+    def CloseSession(self, request):
+        with self._lock:
+            s = self._sessions.pop(request.session_id, None)
+        if s is not None:
+            with s.lock:
+                s.close()
+            log.info("session %s closed", s.id)
+        return env_pb2.CloseSessionResponse()
+
+    def close_all(self) -> None:
+        with self._lock:
+            sessions, self._sessions = list(self._sessions.values()), {}
+        for s in sessions:
+            with s.lock:
+                s.close()
+
+
+# --- the server ------------------------------------------------------------------------------
+
+
+class HostServer:
+    """A running host: the gRPC server, its EnvService, health and reflection."""
+
+    def __init__(self, listen: str, vector_mode: str = "sync", workers: int = 16, max_envs: int = 4096):
+        self.env_host = EnvHost(vector_mode, max_envs)
+        self.server = grpc.server(
+            futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="env-host"),
+            options=[
+                ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
+                ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
+                ("grpc.so_reuseport", 0),
+            ],
+        )
+        env_pb2_grpc.add_EnvServiceServicer_to_server(self.env_host, self.server)
+        self.health = health.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
+        reflection.enable_server_reflection(
+            (
+                env_pb2.DESCRIPTOR.services_by_name["EnvService"].full_name,
+                health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
+                reflection.SERVICE_NAME,
+            ),
+            self.server,
+        )
+        host, sep, port = listen.rpartition(":")
+        if not sep or not port.isdigit():
+            raise ValueError(f"--listen wants HOST:PORT (port 0 picks a free one), not {listen!r}")
+        try:
+            bound = self.server.add_insecure_port(listen)
+        except RuntimeError as e:
+            raise OSError(f"cannot listen on {listen}: {e}") from e
+        if bound == 0:
+            raise OSError(f"cannot listen on {listen}")
+        self.address = f"{host}:{bound}"
+
+    def start(self) -> "HostServer":
+        self.server.start()
+        for name in ("", SERVICE_NAME):
+            self.health.set(name, health_pb2.HealthCheckResponse.SERVING)
+        return self
+
+    def stop(self, grace_s: float = 2.0) -> None:
+        """NOT_SERVING, then the calls in flight finish (up to ``grace_s``), then sessions close."""
+        self.health.enter_graceful_shutdown()
+        self.server.stop(grace_s).wait()
+        self.env_host.close_all()
+
+
+def _parse_args(argv):
+    p = argparse.ArgumentParser(
+        prog="python -m maxent_client.env_host",
+        description="Serve Gymnasium environments over maxent's EnvService (gRPC).",
+    )
+    p.add_argument("--listen", default="127.0.0.1:0", help="HOST:PORT to serve on (port 0: a free port); default %(default)s")
+    p.add_argument("--vector", choices=("sync", "async"), default="sync",
+                   help="gymnasium.vector SyncVectorEnv (one process) or AsyncVectorEnv (a worker process per copy); default %(default)s")
+    p.add_argument("--workers", type=int, default=16, help="gRPC handler threads (sessions stepped at once); default %(default)s")
+    p.add_argument("--max-envs", type=int, default=4096, help="most copies one session may ask for; default %(default)s")
+    p.add_argument("--log-level", default="INFO", help="stderr log level; default %(default)s")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = _parse_args(argv)
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=getattr(logging, args.log_level.upper(), logging.INFO),
+        format="[env_host %(process)d] %(levelname)s %(message)s",
+    )
+    if _MISSING is not None:
+        print(f"error: {INSTALL_HINT}\n(import failed: {_MISSING})", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda signum, frame: stop.set())
+    try:
+        host = HostServer(args.listen, args.vector, args.workers, args.max_envs).start()
+    except (OSError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    sys.stdout.write(json.dumps({"listening": host.address, "pid": os.getpid()}) + "\n")
+    sys.stdout.flush()
+    # That line is the only thing on stdout: whatever prints later (an environment, MuJoCo's C
+    # code) lands on stderr, and a supervisor that stops reading stdout can never block us.
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+    log.info("serving %s on %s (%s)", SERVICE_NAME, host.address, host.env_host.description)
+    while not stop.wait(3600):
+        pass
+    log.info("stopping: closing %d session(s)", len(host.env_host._sessions))
+    host.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    # Run the importable module's main, not this __main__ copy's: AsyncVectorEnv's workers must
+    # unpickle make_env by reference to maxent_client.env_host (cloudpickle copies functions of
+    # __main__ by value, their module globals with them).
+    from maxent_client.env_host import main as _main
+
+    sys.exit(_main())
