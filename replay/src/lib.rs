@@ -1,6 +1,7 @@
 //! maxent-replay: the replay service — tables of transitions, samplers, the rate limiter, the
 //! write-ahead log and snapshots, and its gRPC and shared-memory servers.
 
+pub mod codec;
 pub mod config;
 pub mod error;
 pub mod grpc;
@@ -12,5 +13,8 @@ pub mod shm_server;
 pub mod snapshot;
 pub mod table;
 pub mod wal;
+
+#[cfg(test)]
+mod testing;
 
 pub use table::{Table, TableError};

@@ -8,7 +8,7 @@
 //! ```text
 //! "MXSNAP01" (8) | covered_seq u64 | n_tables u32
 //! per table:  meta_len u32 | meta JSON {name, spec, capacity, inserted, sampled, rows, extra}
-//!             batch_len u64 | batch (crate::wal::encode_batch)
+//!             batch_len u64 | batch (crate::codec::encode_batch)
 //! trailer:    body_len u64 (bytes before the trailer) | crc32 of those bytes u32 | "MXSNEND1"
 //! ```
 //!
@@ -44,8 +44,8 @@ use std::time::{Duration, Instant};
 use maxent_core::batch::{Batch, BatchSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::codec::{encode_batch, encoded_batch_len, read_batch, DecodeError, Reader};
 use crate::table::{Table, TableError};
-use crate::wal::{encode_batch, encoded_batch_len, read_batch, DecodeError, Reader};
 
 /// Snapshots kept on disk: the newest and one fallback.
 pub const KEEP_SNAPSHOTS: usize = 2;
