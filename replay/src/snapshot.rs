@@ -667,8 +667,8 @@ impl Drop for Snapshotter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::tmpdir;
     use maxent_core::batch::Transition;
-    use std::sync::atomic::{AtomicU64, Ordering};
 
     fn spec() -> BatchSpec {
         BatchSpec {
@@ -697,20 +697,9 @@ mod tests {
         t
     }
 
-    fn tmpdir(tag: &str) -> PathBuf {
-        static N: AtomicU64 = AtomicU64::new(0);
-        let d = std::env::temp_dir().join(format!(
-            "maxent-snap-unit-{tag}-{}-{}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed)
-        ));
-        let _ = fs::remove_dir_all(&d);
-        d
-    }
-
     #[test]
     fn write_read_round_trip_and_restore() {
-        let dir = tmpdir("rt");
+        let dir = tmpdir("snap", "rt");
         let mut a = table("a", 50, 40);
         a.set_counters(50, 123);
         let snaps = vec![
@@ -729,7 +718,7 @@ mod tests {
 
     #[test]
     fn every_truncation_and_byte_flip_is_detected() {
-        let dir = tmpdir("flip");
+        let dir = tmpdir("snap", "flip");
         let snaps = vec![TableSnapshot::capture(
             &table("a", 5, 8),
             serde_json::json!(1),
@@ -749,7 +738,7 @@ mod tests {
 
     #[test]
     fn rejects_inconsistent_snapshots_before_writing() {
-        let dir = tmpdir("bad");
+        let dir = tmpdir("snap", "bad");
         let mut s = TableSnapshot::capture(&table("a", 5, 8), serde_json::Value::Null);
         s.capacity = 4;
         assert!(matches!(
@@ -766,7 +755,7 @@ mod tests {
 
     #[test]
     fn keeps_two_and_reports_truncation_point() {
-        let dir = tmpdir("prune");
+        let dir = tmpdir("snap", "prune");
         assert_eq!(wal_truncation_point(&dir).unwrap(), 1);
         assert!(load_latest(&dir).unwrap().is_none());
         let s = vec![TableSnapshot::capture(
@@ -785,7 +774,7 @@ mod tests {
 
     #[test]
     fn snapshotter_writes_in_background_and_says_busy() {
-        let dir = tmpdir("bg");
+        let dir = tmpdir("snap", "bg");
         let snap = Snapshotter::new(&dir).unwrap();
         let s = vec![TableSnapshot::capture(
             &table("a", 1000, 1000),
