@@ -18,6 +18,7 @@
 pub mod apex;
 pub mod bandit;
 pub mod epsilon;
+mod grammar;
 pub mod spec;
 pub mod sw_ucb;
 pub mod thompson;

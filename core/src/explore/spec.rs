@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use super::epsilon::{EpsilonGreedy, EpsilonSchedule};
+use super::grammar;
 use super::sw_ucb::{SlidingWindowUcb, AGENT57_BETA, AGENT57_EPSILON, AGENT57_WINDOW};
 use super::thompson::{ThompsonBeta, ThompsonGaussian};
 use super::ucb::Ucb;
@@ -342,38 +343,24 @@ fn parse_value(text: &str) -> Value {
     }
 }
 
-impl FromStr for StrategySpec {
-    type Err = SpecError;
-
-    /// Parses `name` or `name:key=value,key=value`. For `epsilon_greedy`, `kind=linear` or
-    /// `kind=exponential` switches the schedule (then give `start`, `end` and `steps` or
-    /// `decay`); otherwise `epsilon=` sets a constant ε.
-    fn from_str(text: &str) -> Result<Self, SpecError> {
+impl StrategySpec {
+    /// `self` with the parameters `pairs` (`key=value` items, keys and values trimmed) put
+    /// over its own, as [`FromStr`] does with the items after the name; `text` is the spec as
+    /// written, for error messages. For `epsilon_greedy`, `kind=linear` or `kind=exponential`
+    /// drops the constant ε of `self`.
+    pub(crate) fn with_params(self, text: &str, pairs: &[(&str, &str)]) -> Result<Self, SpecError> {
         let syntax = |reason: &str| SpecError::Syntax {
             spec: text.to_string(),
             reason: reason.to_string(),
         };
-        let (name, rest) = match text.split_once(':') {
-            Some((n, r)) => (n.trim(), Some(r)),
-            None => (text.trim(), None),
-        };
-        let default =
-            Self::default_for(name).ok_or_else(|| SpecError::UnknownStrategy(name.to_string()))?;
-        let mut params = match default.params_json() {
+        let name = self.name();
+        let mut params = match self.params_json() {
             Value::Object(m) => m,
             _ => Map::new(),
         };
         let known: Vec<String> = params.keys().cloned().collect();
         let mut given = Vec::new();
-        for pair in rest.into_iter().flat_map(|r| r.split(',')) {
-            let pair = pair.trim();
-            if pair.is_empty() {
-                continue;
-            }
-            let (k, v) = pair
-                .split_once('=')
-                .ok_or_else(|| syntax(&format!("{pair:?} is not key=value")))?;
-            let (k, v) = (k.trim(), v.trim());
+        for &(k, v) in pairs {
             if k == "kind" && name == "epsilon_greedy" && v != "constant" {
                 // A decaying schedule: drop the constant default's `epsilon`.
                 params.remove("epsilon");
@@ -404,6 +391,29 @@ impl FromStr for StrategySpec {
         }
         spec.validate()?;
         Ok(spec)
+    }
+}
+
+impl FromStr for StrategySpec {
+    type Err = SpecError;
+
+    /// Parses `name` or `name:key=value,key=value`, unspecified keys taking the defaults of
+    /// [`StrategySpec::default_for`]. For
+    /// `epsilon_greedy`, `kind=linear` or `kind=exponential` switches the schedule (then give
+    /// `start`, `end` and `steps` or `decay`); otherwise `epsilon=` sets a constant ε.
+    fn from_str(text: &str) -> Result<Self, SpecError> {
+        let (name, rest) = grammar::split_name(text);
+        let default =
+            Self::default_for(name).ok_or_else(|| SpecError::UnknownStrategy(name.to_string()))?;
+        let pairs = grammar::items(rest)
+            .map(|item| {
+                item.pair.ok_or_else(|| SpecError::Syntax {
+                    spec: text.to_string(),
+                    reason: format!("{:?} is not key=value", item.text),
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        default.with_params(text, &pairs)
     }
 }
 
