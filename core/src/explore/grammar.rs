@@ -1,7 +1,8 @@
-//! The text form specs of this module are written in: `NAME[:ITEM,ITEM,...]`, an item being
-//! `key=value` or a bare value. [`StrategySpec`](super::StrategySpec) (`ucb:c=2`) splits its
-//! text here; which names, keys and bare values a spec takes, and what those mean, is its own
-//! to say.
+//! The text form every spec of this module is written in: `NAME[:ITEM,ITEM,...]`, an item
+//! being `key=value` or a bare value. [`StrategySpec`](super::StrategySpec) (`ucb:c=2`) and
+//! [`ExplorationSpec`](super::ExplorationSpec) (`eps:start=1,end=0.05,steps=20000`,
+//! `bandit:ucb,c=2`) both split their text here; which names, keys and bare values they take,
+//! and what those mean, is theirs to say.
 
 /// One item of a spec.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

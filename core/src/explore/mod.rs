@@ -3,7 +3,9 @@
 //! Two uses share this module:
 //!
 //! * **Actors** pick actions with [`epsilon::epsilon_greedy`] under an
-//!   [`epsilon::EpsilonSchedule`], with the Ape-X per-actor ε of [`apex`].
+//!   [`epsilon::EpsilonSchedule`], with the Ape-X per-actor ε of [`apex`]. How an actor
+//!   explores is an [`ExplorationSpec`] (the `--explore` flag: `policy`, `eps:…`, `apex:…`,
+//!   `bandit:…`), which sets each env's [`Arm`] (ε, noise scale); the actor crate runs it.
 //! * **Arm selection** (a bandit over exploration settings, e.g. Agent57's meta-controller
 //!   choosing an arm per episode from episode returns, or the textbook bandit experiments) goes
 //!   through the [`Strategy`] trait: ε-greedy ([`epsilon::EpsilonGreedy`]), UCB
@@ -12,12 +14,18 @@
 //!   A [`StrategySpec`] names a strategy and its parameters (serialisable, parseable from
 //!   `name:key=value,...`) and builds it.
 //!
+//! Both specs are written in one text form, `NAME[:ITEM,ITEM,...]` (an item `key=value` or a
+//! bare value), split in one place (`grammar.rs`); `bandit:ucb,c=2` hands its strategy's items
+//! to [`StrategySpec`] as they are.
+//!
 //! [`bandit`] holds the experiment runners (the 10-armed Gaussian testbed and the Bernoulli
 //! regret experiment with its theoretical bounds); they are pure and deterministic given a seed.
 
 pub mod apex;
+pub mod arm;
 pub mod bandit;
 pub mod epsilon;
+pub mod exploration_spec;
 mod grammar;
 pub mod spec;
 pub mod sw_ucb;
@@ -25,7 +33,9 @@ pub mod thompson;
 pub mod ucb;
 
 pub use apex::{apex_epsilon, apex_epsilons, APEX_ALPHA, APEX_EPSILON};
+pub use arm::Arm;
 pub use epsilon::{epsilon_greedy, EpsilonGreedy, EpsilonSchedule};
+pub use exploration_spec::{BanditReward, BanditSpec, ExplorationSpec, ExplorationSpecError};
 pub use spec::{SpecError, StrategySpec};
 pub use sw_ucb::SlidingWindowUcb;
 pub use thompson::{ThompsonBeta, ThompsonGaussian};
