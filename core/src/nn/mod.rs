@@ -1,9 +1,15 @@
 //! Multilayer perceptrons with hand-written backward passes on candle-core matmuls, and Adam.
 //!
-//! For the small networks of SAC (256-256) candle's autograd spends several times the forward
-//! pass in backward; [`Mlp::backward`] computes the same gradients directly (checked against
-//! autograd in the tests), so an update is a fixed sequence of matmuls. Weights are stored as
-//! `(in, out)` so a layer is `x·W + b`; checkpoints store them transposed, in PyTorch's layout.
+//! An [`Mlp`] has a hidden [`Activation`] (ReLU, SAC's and the default, or tanh), an [`Init`]
+//! and a dtype (f32 unless chosen). For the small networks of SAC (256-256) candle's autograd
+//! spends several times the forward pass in backward; [`Mlp::backward`] computes the same
+//! gradients directly (checked against autograd in the tests, for both activations), so an
+//! update is a fixed sequence of matmuls. Weights are stored as `(in, out)` so a layer is
+//! `x·W + b`; checkpoints store them transposed, in PyTorch's layout ([`Linear::from_torch`],
+//! [`Linear::torch_weight`]).
+//!
+//! The elementwise work (a layer's bias and activation, the activation's backward) runs
+//! as fused kernels on f32 CPU tensors (`ops.rs`) and as ordinary tensor ops otherwise.
 
 mod adam;
 mod ops;
@@ -12,7 +18,31 @@ pub use adam::{Adam, AdamConfig, ScalarAdam};
 pub use ops::polyak_update;
 
 use crate::rng::Rng;
-use candle_core::{DType, Device, Result, Tensor};
+use candle_core::{bail, DType, Device, Result, Tensor};
+
+/// The nonlinearity after every hidden layer of an [`Mlp`] (the output layer is linear).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Activation {
+    /// `max(0, x)`: SAC's networks.
+    #[default]
+    Relu,
+    /// `tanh(x)`: the IRL reward networks (smooth, bounded features).
+    Tanh,
+}
+
+/// How a [`Linear`] layer's parameters are drawn (always from our own RNG).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Init {
+    /// PyTorch's `nn.Linear` default: W and b uniform in ±1/sqrt(in); W drawn in `(in, out)`
+    /// order, then b.
+    #[default]
+    Torch,
+    /// Glorot (Xavier) uniform: W uniform in ±sqrt(6/(in + out)), b = 0; W drawn row by row
+    /// of its `(out, in)` (PyTorch) layout.
+    GlorotUniform,
+    /// LeCun normal: W ~ N(0, 1/in), b = 0; W drawn row by row of its `(out, in)` layout.
+    LecunNormal,
+}
 
 /// One affine layer `x·W + b` with `W: (in, out)`, `b: (out,)`.
 #[derive(Debug)]
@@ -22,19 +52,68 @@ pub struct Linear {
 }
 
 impl Linear {
-    /// PyTorch's default init: W and b uniform in ±1/sqrt(in), drawn from our own RNG.
+    /// PyTorch's default init ([`Init::Torch`]), f32.
     pub fn new(inp: usize, out: usize, rng: &mut Rng, device: &Device) -> Result<Self> {
-        let bound = 1.0 / (inp as f64).sqrt();
-        let w: Vec<f32> = (0..inp * out)
-            .map(|_| rng.uniform_in(-bound, bound) as f32)
-            .collect();
-        let b: Vec<f32> = (0..out)
-            .map(|_| rng.uniform_in(-bound, bound) as f32)
-            .collect();
+        Self::init(inp, out, Init::Torch, DType::F32, rng, device)
+    }
+
+    /// A layer drawn by `init`, with parameters of `dtype`.
+    pub fn init(
+        inp: usize,
+        out: usize,
+        init: Init,
+        dtype: DType,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> Result<Self> {
+        let zeros = || Tensor::zeros(out, dtype, device);
+        let layer = match init {
+            Init::Torch => {
+                let bound = 1.0 / (inp as f64).sqrt();
+                let w: Vec<f64> = (0..inp * out)
+                    .map(|_| rng.uniform_in(-bound, bound))
+                    .collect();
+                let b: Vec<f64> = (0..out).map(|_| rng.uniform_in(-bound, bound)).collect();
+                Self {
+                    w: Tensor::from_vec(w, (inp, out), device)?.to_dtype(dtype)?,
+                    b: Tensor::from_vec(b, out, device)?.to_dtype(dtype)?,
+                }
+            }
+            Init::GlorotUniform => {
+                let a = (6.0 / (inp + out) as f64).sqrt();
+                let w: Vec<f64> = (0..inp * out).map(|_| rng.uniform_in(-a, a)).collect();
+                let w = Tensor::from_vec(w, (out, inp), device)?.to_dtype(dtype)?;
+                Self::from_torch(&w, &zeros()?)?
+            }
+            Init::LecunNormal => {
+                let s = 1.0 / (inp as f64).sqrt();
+                let w: Vec<f64> = (0..inp * out).map(|_| s * rng.normal()).collect();
+                let w = Tensor::from_vec(w, (out, inp), device)?.to_dtype(dtype)?;
+                Self::from_torch(&w, &zeros()?)?
+            }
+        };
+        Ok(layer)
+    }
+
+    /// A layer from PyTorch's layout: `weight (out, in)`, `bias (out,)`.
+    pub fn from_torch(weight: &Tensor, bias: &Tensor) -> Result<Self> {
+        let (out, _) = weight.dims2()?;
+        if bias.dims() != [out] {
+            bail!(
+                "a bias of shape {:?} for a weight of shape {:?}",
+                bias.dims(),
+                weight.dims()
+            );
+        }
         Ok(Self {
-            w: Tensor::from_vec(w, (inp, out), device)?,
-            b: Tensor::from_vec(b, out, device)?,
+            w: ops::transpose(weight)?,
+            b: bias.copy()?,
         })
+    }
+
+    /// The weight in PyTorch's layout, `(out, in)`.
+    pub fn torch_weight(&self) -> Result<Tensor> {
+        ops::transpose(&self.w)
     }
 
     pub fn in_dim(&self) -> usize {
@@ -45,9 +124,9 @@ impl Linear {
         self.w.dims()[1]
     }
 
-    /// `x·W + b`, then ReLU when `relu`.
-    fn forward(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
-        ops::bias_act(&x.matmul(&self.w)?, &self.b, relu)
+    /// `x·W + b`, then `act` (none for an output layer).
+    fn forward(&self, x: &Tensor, act: Option<Activation>) -> Result<Tensor> {
+        ops::bias_act(&x.matmul(&self.w)?, &self.b, act)
     }
 
     /// A deep copy (fresh storage), e.g. for a target network.
@@ -59,10 +138,11 @@ impl Linear {
     }
 }
 
-/// A ReLU MLP: hidden layers with ReLU, a linear output layer.
+/// An MLP: hidden layers with an [`Activation`] (ReLU unless chosen), a linear output layer.
 #[derive(Debug)]
 pub struct Mlp {
     pub layers: Vec<Linear>,
+    pub activation: Activation,
 }
 
 /// What [`Mlp::forward_cached`] keeps for the backward pass: the input of every layer.
@@ -79,14 +159,53 @@ pub struct LinearGrad {
 }
 
 impl Mlp {
-    /// An MLP `sizes[0] → sizes[1] → … → sizes[last]`.
+    /// A ReLU MLP `sizes[0] → sizes[1] → … → sizes[last]`, PyTorch's init, f32: SAC's.
     pub fn new(sizes: &[usize], rng: &mut Rng, device: &Device) -> Result<Self> {
-        assert!(sizes.len() >= 2, "an MLP needs an input and an output size");
+        Self::with_init(
+            sizes,
+            Activation::Relu,
+            Init::Torch,
+            DType::F32,
+            rng,
+            device,
+        )
+    }
+
+    /// An MLP `sizes[0] → … → sizes[last]` with the given hidden activation, init and dtype.
+    pub fn with_init(
+        sizes: &[usize],
+        activation: Activation,
+        init: Init,
+        dtype: DType,
+        rng: &mut Rng,
+        device: &Device,
+    ) -> Result<Self> {
+        if sizes.len() < 2 {
+            bail!("an MLP needs an input and an output size, got {sizes:?}");
+        }
         let layers = sizes
             .windows(2)
-            .map(|w| Linear::new(w[0], w[1], rng, device))
+            .map(|w| Linear::init(w[0], w[1], init, dtype, rng, device))
             .collect::<Result<_>>()?;
-        Ok(Self { layers })
+        Ok(Self { layers, activation })
+    }
+
+    /// An MLP of existing layers, checking that each one's input is the previous one's output.
+    pub fn from_layers(layers: Vec<Linear>, activation: Activation) -> Result<Self> {
+        if layers.is_empty() {
+            bail!("an MLP needs at least one layer");
+        }
+        for (i, pair) in layers.windows(2).enumerate() {
+            if pair[0].out_dim() != pair[1].in_dim() {
+                bail!(
+                    "layer {i} has {} outputs, layer {} {} inputs",
+                    pair[0].out_dim(),
+                    i + 1,
+                    pair[1].in_dim()
+                );
+            }
+        }
+        Ok(Self { layers, activation })
     }
 
     pub fn in_dim(&self) -> usize {
@@ -110,6 +229,12 @@ impl Mlp {
             .collect()
     }
 
+    /// `true` for the weights and `false` for the biases, in the order of [`Mlp::params`]: the
+    /// mask for weight decay on weights alone ([`Adam::with_decay_mask`]).
+    pub fn weight_mask(&self) -> Vec<bool> {
+        self.layers.iter().flat_map(|_| [true, false]).collect()
+    }
+
     /// The number of scalar parameters.
     pub fn num_params(&self) -> usize {
         self.layers
@@ -126,15 +251,20 @@ impl Mlp {
                 .iter()
                 .map(Linear::deep_clone)
                 .collect::<Result<_>>()?,
+            activation: self.activation,
         })
+    }
+
+    /// The activation after layer `i`: the hidden one, none after the output layer.
+    fn act_after(&self, i: usize) -> Option<Activation> {
+        (i + 1 < self.layers.len()).then_some(self.activation)
     }
 
     /// The output for a batch `x: (B, in)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
-        let last = self.layers.len() - 1;
         for (i, l) in self.layers.iter().enumerate() {
-            h = l.forward(&h, i < last)?;
+            h = l.forward(&h, self.act_after(i))?;
         }
         Ok(h)
     }
@@ -143,10 +273,9 @@ impl Mlp {
     pub fn forward_cached(&self, x: &Tensor) -> Result<(Tensor, MlpCache)> {
         let mut inputs = Vec::with_capacity(self.layers.len());
         let mut h = x.clone();
-        let last = self.layers.len() - 1;
         for (i, l) in self.layers.iter().enumerate() {
             inputs.push(h.clone());
-            h = l.forward(&h, i < last)?;
+            h = l.forward(&h, self.act_after(i))?;
         }
         Ok((h, MlpCache { inputs }))
     }
@@ -167,7 +296,7 @@ impl Mlp {
         let mut grads = Vec::with_capacity(if param_grads { n } else { 0 });
         let mut dz = dout.clone();
         let batch = dout.dims()[0];
-        let ones = Tensor::ones((1, batch), DType::F32, dout.device())?;
+        let ones = Tensor::ones((1, batch), dout.dtype(), dout.device())?;
         let mut dx = None;
         for i in (0..n).rev() {
             let a = &cache.inputs[i];
@@ -181,8 +310,8 @@ impl Mlp {
             if i > 0 || input_grad {
                 let da = dz.matmul(&ops::transpose(&layer.w)?)?;
                 if i > 0 {
-                    // a = relu(z): the ReLU passes gradient where its output is positive.
-                    dz = ops::relu_backward(&da, a)?;
+                    // a = act(z) of the layer below: back through the activation, from its output.
+                    dz = ops::activation_backward(&da, a, self.activation)?;
                 } else {
                     dx = Some(da);
                 }
@@ -216,15 +345,35 @@ mod tests {
             .unwrap()
     }
 
-    /// The hand-written backward pass equals candle's autograd to 1e-5.
-    #[test]
-    fn backward_matches_autograd() {
+    /// The hand-written backward pass of an MLP with `activation` and `dtype` equals candle's
+    /// autograd to 1e-5.
+    fn backward_matches_autograd(activation: Activation, dtype: DType) {
         let dev = Device::Cpu;
         let mut rng = Rng::seed(11);
-        let mlp = Mlp::new(&[5, 32, 16, 3], &mut rng, &dev).unwrap();
+        let mlp = Mlp::with_init(
+            &[5, 32, 16, 3],
+            activation,
+            Init::Torch,
+            dtype,
+            &mut rng,
+            &dev,
+        )
+        .unwrap();
         let b = 8;
-        let x = Tensor::from_vec(rng.normal_vec_f32(b * 5), (b, 5), &dev).unwrap();
-        let r = Tensor::from_vec(rng.normal_vec_f32(b * 3), (b, 3), &dev).unwrap();
+        let normal = |rng: &mut Rng, shape: (usize, usize)| {
+            Tensor::from_vec(rng.normal_vec_f32(shape.0 * shape.1), shape, &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap()
+        };
+        let x = normal(&mut rng, (b, 5));
+        let r = normal(&mut rng, (b, 3));
+        let diff = |a: &Tensor, b: &Tensor| {
+            max_abs_diff(
+                &a.to_dtype(DType::F32).unwrap(),
+                &b.to_dtype(DType::F32).unwrap(),
+            )
+        };
 
         // Autograd: the same network built from Vars; loss = Σ out ⊙ r.
         let vars: Vec<Var> = mlp
@@ -241,29 +390,93 @@ mod tests {
                 .broadcast_add(vars[2 * i + 1].as_tensor())
                 .unwrap();
             if i < 2 {
-                h = h.relu().unwrap();
+                h = match activation {
+                    Activation::Relu => h.relu().unwrap(),
+                    Activation::Tanh => h.tanh().unwrap(),
+                };
             }
         }
         let loss = (&h * &r).unwrap().sum_all().unwrap();
         let store = loss.backward().unwrap();
 
         let (out, cache) = mlp.forward_cached(&x).unwrap();
-        assert!(max_abs_diff(&out, &h) < 1e-6);
+        assert_eq!(out.dtype(), dtype);
+        assert!(diff(&out, &h) < 1e-6);
         let (grads, dx) = mlp.backward(&cache, &r, true, true).unwrap();
         let grads = flatten_grads(grads);
         for (g, v) in grads.iter().zip(&vars) {
             let want = store.get(v.as_tensor()).unwrap();
             assert_eq!(g.dims(), want.dims());
-            let d = max_abs_diff(g, want);
-            assert!(d < 1e-5, "param grad differs by {d}");
+            let d = diff(g, want);
+            assert!(
+                d < 1e-5,
+                "{activation:?} {dtype:?}: param grad differs by {d}"
+            );
         }
         let want_dx = store.get(xv.as_tensor()).unwrap();
-        assert!(max_abs_diff(dx.as_ref().unwrap(), want_dx) < 1e-5);
+        assert!(diff(dx.as_ref().unwrap(), want_dx) < 1e-5);
 
         // Input gradient alone is the same as with parameter gradients.
         let (none, dx2) = mlp.backward(&cache, &r, false, true).unwrap();
         assert!(none.is_empty());
-        assert!(max_abs_diff(dx.as_ref().unwrap(), dx2.as_ref().unwrap()) < 1e-7);
+        assert!(diff(dx.as_ref().unwrap(), dx2.as_ref().unwrap()) < 1e-7);
+    }
+
+    #[test]
+    fn relu_backward_matches_autograd() {
+        backward_matches_autograd(Activation::Relu, DType::F32);
+    }
+
+    #[test]
+    fn tanh_backward_matches_autograd() {
+        backward_matches_autograd(Activation::Tanh, DType::F32);
+        // The tabular IRL's MLP runs in f64, on the tensor-op path.
+        backward_matches_autograd(Activation::Tanh, DType::F64);
+    }
+
+    #[test]
+    fn default_is_relu_and_weight_mask_marks_the_weights() {
+        let mlp = Mlp::new(&[3, 4, 2], &mut Rng::seed(1), &Device::Cpu).unwrap();
+        assert_eq!(mlp.activation, Activation::Relu);
+        assert_eq!(Activation::default(), Activation::Relu);
+        assert_eq!(mlp.weight_mask(), vec![true, false, true, false]);
+        assert!(Mlp::new(&[3], &mut Rng::seed(1), &Device::Cpu).is_err());
+        let l = |i, o| Linear::new(i, o, &mut Rng::seed(2), &Device::Cpu).unwrap();
+        assert!(Mlp::from_layers(vec![l(3, 4), l(5, 1)], Activation::Tanh).is_err());
+        assert!(Mlp::from_layers(vec![], Activation::Tanh).is_err());
+    }
+
+    /// PyTorch layout in and out; Glorot and LeCun draw row by row of that layout.
+    #[test]
+    fn torch_layout_round_trips_and_inits_draw_in_it() {
+        let d = Device::Cpu;
+        let w = Tensor::arange(0f32, 6.0, &d)
+            .unwrap()
+            .reshape((2, 3))
+            .unwrap();
+        let b = Tensor::new(&[1f32, 2.0], &d).unwrap();
+        let l = Linear::from_torch(&w, &b).unwrap();
+        assert_eq!((l.in_dim(), l.out_dim()), (3, 2));
+        assert_eq!(
+            l.torch_weight().unwrap().to_vec2::<f32>().unwrap(),
+            w.to_vec2::<f32>().unwrap()
+        );
+        assert!(Linear::from_torch(&w, &Tensor::new(&[1f32], &d).unwrap()).is_err());
+
+        let l = Linear::init(3, 2, Init::GlorotUniform, DType::F32, &mut Rng::seed(4), &d).unwrap();
+        let mut rng = Rng::seed(4);
+        let a = (6.0f64 / 5.0).sqrt();
+        let want: Vec<f32> = (0..6).map(|_| rng.uniform_in(-a, a) as f32).collect();
+        let got = l.torch_weight().unwrap().flatten_all().unwrap();
+        assert_eq!(got.to_vec1::<f32>().unwrap(), want);
+        assert_eq!(l.b.to_vec1::<f32>().unwrap(), vec![0.0; 2]);
+
+        let l = Linear::init(3, 2, Init::LecunNormal, DType::F64, &mut Rng::seed(4), &d).unwrap();
+        let mut rng = Rng::seed(4);
+        let s = 1.0 / 3f64.sqrt();
+        let want: Vec<f64> = (0..6).map(|_| s * rng.normal()).collect();
+        let got = l.torch_weight().unwrap().flatten_all().unwrap();
+        assert_eq!(got.to_vec1::<f64>().unwrap(), want);
     }
 
     #[test]

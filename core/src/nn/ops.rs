@@ -1,9 +1,11 @@
-//! Fused elementwise kernels for the update step: ReLU backward, Adam's moment and parameter
-//! updates, and Polyak averaging.
+//! Fused elementwise kernels for the update step: a layer's bias-and-activation epilogue, the
+//! activation backward (ReLU, tanh), Adam's moment and parameter updates, and Polyak averaging.
 //!
 //! On the CPU each is one pass over contiguous f32 memory, in place where the result replaces
-//! its input. On other devices the same arithmetic runs as ordinary candle tensor ops.
+//! its input. On other devices, and for other dtypes (the tabular IRL runs its MLP in f64), the
+//! same arithmetic runs as ordinary candle tensor ops.
 
+use super::Activation;
 use candle_core::{
     bail, CpuStorage, CustomOp1, CustomOp2, DType, InplaceOp2, InplaceOp3, Layout, Result, Shape,
     Tensor,
@@ -63,13 +65,25 @@ pub fn transpose(t: &Tensor) -> Result<Tensor> {
     }
 }
 
-struct BiasRelu {
-    relu: bool,
+struct BiasAct {
+    act: Option<Activation>,
 }
 
-impl CustomOp2 for BiasRelu {
+/// `f(x + b)` on every row of `x` (rows of `b.len()`), `f` inlined so the loop vectorizes.
+fn rows_plus_bias(x: &[f32], b: &[f32], f: impl Fn(f32) -> f32) -> Vec<f32> {
+    let mut out = Vec::with_capacity(x.len());
+    if b.is_empty() {
+        return out; // rows of width 0
+    }
+    for row in x.chunks_exact(b.len()) {
+        out.extend(row.iter().zip(b).map(|(v, b)| f(v + b)));
+    }
+    out
+}
+
+impl CustomOp2 for BiasAct {
     fn name(&self) -> &'static str {
-        "bias-relu"
+        "bias-act"
     }
     fn cpu_fwd(
         &self,
@@ -81,30 +95,34 @@ impl CustomOp2 for BiasRelu {
         let (x, b) = (f32_slice(s1, l1)?, f32_slice(s2, l2)?);
         let (_, n) = l1.shape().dims2()?;
         if b.len() != n {
-            bail!("bias-relu: bias of {} for rows of {n}", b.len());
+            bail!("bias-act: bias of {} for rows of {n}", b.len());
         }
-        let mut out = Vec::with_capacity(x.len());
-        for row in x.chunks_exact(n) {
-            if self.relu {
-                out.extend(row.iter().zip(b).map(|(v, b)| (v + b).max(0.0)));
-            } else {
-                out.extend(row.iter().zip(b).map(|(v, b)| v + b));
-            }
-        }
+        let out = match self.act {
+            None => rows_plus_bias(x, b, |v| v),
+            Some(Activation::Relu) => rows_plus_bias(x, b, |v| v.max(0.0)),
+            Some(Activation::Tanh) => rows_plus_bias(x, b, f32::tanh),
+        };
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
 
-/// `x + b` on every row, then ReLU when `relu`: a layer's epilogue in one pass.
-pub fn bias_act(x: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> {
-    if x.device().is_cpu() && x.is_contiguous() && b.is_contiguous() && x.rank() == 2 {
-        x.apply_op2_no_bwd(b, &BiasRelu { relu })
+/// `x + b` on every row, then the activation `act` (none for an output layer): a layer's
+/// epilogue in one pass.
+pub fn bias_act(x: &Tensor, b: &Tensor, act: Option<Activation>) -> Result<Tensor> {
+    if x.device().is_cpu()
+        && x.dtype() == DType::F32
+        && b.dtype() == DType::F32
+        && x.is_contiguous()
+        && b.is_contiguous()
+        && x.rank() == 2
+    {
+        x.apply_op2_no_bwd(b, &BiasAct { act })
     } else {
         let y = x.broadcast_add(b)?;
-        if relu {
-            y.relu()
-        } else {
-            Ok(y)
+        match act {
+            None => Ok(y),
+            Some(Activation::Relu) => y.relu(),
+            Some(Activation::Tanh) => y.tanh(),
         }
     }
 }
@@ -137,11 +155,59 @@ impl CustomOp2 for ReluBackward {
 
 /// `da ⊙ [a > 0]`: the gradient through a ReLU whose output was `a`.
 pub fn relu_backward(da: &Tensor, a: &Tensor) -> Result<Tensor> {
-    if da.device().is_cpu() && da.is_contiguous() && a.is_contiguous() {
+    if fused(da, a) {
         da.apply_op2_no_bwd(a, &ReluBackward)
     } else {
-        da * a.gt(0f32)?.to_dtype(DType::F32)?
+        da * a.gt(&a.zeros_like()?)?.to_dtype(da.dtype())?
     }
+}
+
+struct TanhBackward;
+
+impl CustomOp2 for TanhBackward {
+    fn name(&self) -> &'static str {
+        "tanh-backward"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (da, a) = (f32_slice(s1, l1)?, f32_slice(s2, l2)?);
+        if da.len() != a.len() {
+            bail!("tanh-backward: {} vs {} elements", da.len(), a.len());
+        }
+        let out: Vec<f32> = da.iter().zip(a).map(|(&g, &y)| g * (1.0 - y * y)).collect();
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// `da ⊙ (1 − a²)`: the gradient through a tanh whose output was `a`.
+pub fn tanh_backward(da: &Tensor, a: &Tensor) -> Result<Tensor> {
+    if fused(da, a) {
+        da.apply_op2_no_bwd(a, &TanhBackward)
+    } else {
+        da * a.sqr()?.affine(-1.0, 1.0)?
+    }
+}
+
+/// The gradient through the activation `act` whose output was `a`.
+pub fn activation_backward(da: &Tensor, a: &Tensor, act: Activation) -> Result<Tensor> {
+    match act {
+        Activation::Relu => relu_backward(da, a),
+        Activation::Tanh => tanh_backward(da, a),
+    }
+}
+
+/// Whether the fused CPU kernels apply: f32 on the CPU, contiguous.
+fn fused(x: &Tensor, y: &Tensor) -> bool {
+    x.device().is_cpu()
+        && x.dtype() == DType::F32
+        && y.dtype() == DType::F32
+        && x.is_contiguous()
+        && y.is_contiguous()
 }
 
 /// dst ← decay·dst + (1 − decay)·f(src), with f the identity or the square.
@@ -331,21 +397,48 @@ mod tests {
     }
 
     #[test]
+    fn tanh_backward_scales_by_one_minus_the_square() {
+        let d = Device::Cpu;
+        let da = Tensor::new(&[[1f32, 2.0, 3.0]], &d).unwrap();
+        let a = Tensor::new(&[[0.5f32, 0.0, -1.0]], &d).unwrap();
+        let out = tanh_backward(&da, &a).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(out, vec![vec![0.75, 2.0, 0.0]]);
+        // The tensor-op path (f64) agrees.
+        let out = tanh_backward(
+            &da.to_dtype(DType::F64).unwrap(),
+            &a.to_dtype(DType::F64).unwrap(),
+        )
+        .unwrap()
+        .to_vec2::<f64>()
+        .unwrap();
+        assert_eq!(out, vec![vec![0.75, 2.0, 0.0]]);
+    }
+
+    /// The fused epilogue equals candle's ops for every activation, and f64 (the tensor-op
+    /// path) gives the same values.
+    #[test]
     fn bias_act_matches_candle_ops() {
         let d = Device::Cpu;
         let x = Tensor::new(&[[1f32, -2.0, 3.0], [-4.0, 5.0, -6.0]], &d).unwrap();
         let b = Tensor::new(&[0.5f32, 1.0, -10.0], &d).unwrap();
-        let want = x.broadcast_add(&b).unwrap();
-        let got = bias_act(&x, &b, false).unwrap();
-        assert_eq!(
-            got.to_vec2::<f32>().unwrap(),
-            want.to_vec2::<f32>().unwrap()
-        );
-        let got = bias_act(&x, &b, true).unwrap();
-        assert_eq!(
-            got.to_vec2::<f32>().unwrap(),
-            want.relu().unwrap().to_vec2::<f32>().unwrap()
-        );
+        let y = x.broadcast_add(&b).unwrap();
+        for (act, want) in [
+            (None, y.clone()),
+            (Some(Activation::Relu), y.relu().unwrap()),
+            (Some(Activation::Tanh), y.tanh().unwrap()),
+        ] {
+            let want = want.to_vec2::<f32>().unwrap();
+            let got = bias_act(&x, &b, act).unwrap().to_vec2::<f32>().unwrap();
+            for (g, w) in got.iter().flatten().zip(want.iter().flatten()) {
+                assert!((g - w).abs() <= 1e-6, "{act:?}: {got:?} vs {want:?}");
+            }
+            let x64 = x.to_dtype(DType::F64).unwrap();
+            let b64 = b.to_dtype(DType::F64).unwrap();
+            let got = bias_act(&x64, &b64, act).unwrap().to_vec2::<f64>().unwrap();
+            for (g, w) in got.iter().flatten().zip(want.iter().flatten()) {
+                assert!((g - *w as f64).abs() <= 1e-6, "{act:?} f64: {got:?}");
+            }
+        }
     }
 
     #[test]
