@@ -1,4 +1,5 @@
-//! Multilayer perceptrons with hand-written backward passes on candle-core matmuls, and Adam.
+//! Multilayer perceptrons with hand-written backward passes on candle-core matmuls, and Adam
+//! (optionally with decoupled weight decay, AdamW).
 //!
 //! An [`Mlp`] has a hidden [`Activation`] (ReLU, SAC's and the default, or tanh), an [`Init`]
 //! and a dtype (f32 unless chosen). For the small networks of SAC (256-256) candle's autograd
@@ -8,7 +9,7 @@
 //! `x·W + b`; checkpoints store them transposed, in PyTorch's layout ([`Linear::from_torch`],
 //! [`Linear::torch_weight`]).
 //!
-//! The elementwise work (a layer's bias and activation, the activation's backward) runs
+//! The elementwise work (a layer's bias and activation, the activation's backward, Adam) runs
 //! as fused kernels on f32 CPU tensors (`ops.rs`) and as ordinary tensor ops otherwise.
 
 mod adam;

@@ -5,6 +5,7 @@
 //! its input. On other devices, and for other dtypes (the tabular IRL runs its MLP in f64), the
 //! same arithmetic runs as ordinary candle tensor ops.
 
+use super::adam::{adam_param, first_moment, second_moment, AdamStep};
 use super::Activation;
 use candle_core::{
     bail, CpuStorage, CustomOp1, CustomOp2, DType, InplaceOp2, InplaceOp3, Layout, Result, Shape,
@@ -210,15 +211,15 @@ fn fused(x: &Tensor, y: &Tensor) -> bool {
         && y.is_contiguous()
 }
 
-/// dst ← decay·dst + (1 − decay)·f(src), with f the identity or the square.
-struct Ema {
-    decay: f32,
-    square: bool,
+/// `dst ← β·dst + (1 − β)·g` (the first moment) or `… ·g²` (the second), by Adam's rule.
+struct Moment {
+    beta: f32,
+    second: bool,
 }
 
-impl InplaceOp2 for Ema {
+impl InplaceOp2 for Moment {
     fn name(&self) -> &'static str {
-        "ema"
+        "adam-moment"
     }
     fn cpu_fwd(
         &self,
@@ -230,27 +231,25 @@ impl InplaceOp2 for Ema {
         let src = f32_slice(s2, l2)?;
         let dst = f32_slice_mut(s1, l1)?;
         if dst.len() != src.len() {
-            bail!("ema: {} vs {} elements", dst.len(), src.len());
+            bail!("adam-moment: {} vs {} elements", dst.len(), src.len());
         }
-        let (d, c) = (self.decay, 1.0 - self.decay);
-        if self.square {
-            for (m, &g) in dst.iter_mut().zip(src) {
-                *m = d * *m + c * g * g;
+        let (b, c) = (self.beta, 1.0 - self.beta);
+        if self.second {
+            for (v, &g) in dst.iter_mut().zip(src) {
+                *v = second_moment(*v, g, b, c);
             }
         } else {
             for (m, &g) in dst.iter_mut().zip(src) {
-                *m = d * *m + c * g;
+                *m = first_moment(*m, g, b, c);
             }
         }
         Ok(())
     }
 }
 
-/// θ ← θ − step·m / (sqrt(v)·inv_sqrt_bc2 + eps).
+/// `θ ← decay·θ − step·m / (sqrt(v)·inv_sqrt_bc2 + eps)`, by Adam's rule.
 struct AdamApply {
-    step: f32,
-    inv_sqrt_bc2: f32,
-    eps: f32,
+    step: AdamStep<f32>,
 }
 
 impl InplaceOp3 for AdamApply {
@@ -272,8 +271,9 @@ impl InplaceOp3 for AdamApply {
         if p.len() != m.len() || p.len() != v.len() {
             bail!("adam-apply: mismatched lengths");
         }
+        let s = &self.step;
         for ((p, &m), &v) in p.iter_mut().zip(m).zip(v) {
-            *p -= self.step * m / (v.sqrt() * self.inv_sqrt_bc2 + self.eps);
+            *p = adam_param(*p, m, v, s);
         }
         Ok(())
     }
@@ -284,53 +284,50 @@ pub(crate) fn adam_moments(
     m: &mut Tensor,
     v: &mut Tensor,
     g: &Tensor,
-    b1: f32,
-    b2: f32,
+    b1: f64,
+    b2: f64,
 ) -> Result<()> {
-    if m.device().is_cpu() {
+    if fused(m, g) && fused(v, g) {
+        let (beta1, beta2) = (b1 as f32, b2 as f32);
         m.inplace_op2(
             g,
-            &Ema {
-                decay: b1,
-                square: false,
+            &Moment {
+                beta: beta1,
+                second: false,
             },
         )?;
         v.inplace_op2(
             g,
-            &Ema {
-                decay: b2,
-                square: true,
+            &Moment {
+                beta: beta2,
+                second: true,
             },
         )?;
     } else {
-        *m = ((&*m * b1 as f64)? + (g * (1.0 - b1) as f64)?)?;
-        *v = ((&*v * b2 as f64)? + (g.sqr()? * (1.0 - b2) as f64)?)?;
+        *m = ((&*m * b1)? + (g * (1.0 - b1))?)?;
+        *v = ((&*v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
     }
     Ok(())
 }
 
-/// `θ ← θ − step·m / (sqrt(v)·inv_sqrt_bc2 + eps)`, in place on the CPU.
+/// `θ ← decay·θ − step·m / (sqrt(v)·inv_sqrt_bc2 + eps)`, in place on the CPU.
 pub(crate) fn adam_apply(
     p: &mut Tensor,
     m: &Tensor,
     v: &Tensor,
-    step: f32,
-    inv_sqrt_bc2: f32,
-    eps: f32,
+    step: AdamStep<f64>,
 ) -> Result<()> {
-    if p.device().is_cpu() {
+    if fused(p, m) && fused(p, v) {
         p.inplace_op3(
             m,
             v,
             &AdamApply {
-                step,
-                inv_sqrt_bc2,
-                eps,
+                step: step.to_f32(),
             },
         )
     } else {
-        let denom = ((v.sqrt()? * inv_sqrt_bc2 as f64)? + eps as f64)?;
-        *p = (&*p - (m / denom)? * step as f64)?;
+        let denom = ((v.sqrt()? * step.inv_sqrt_bc2)? + step.eps)?;
+        *p = ((&*p * step.decay)? - ((m / denom)? * step.step)?)?;
         Ok(())
     }
 }
@@ -373,7 +370,7 @@ pub fn polyak_update(targets: Vec<&mut Tensor>, sources: Vec<&Tensor>, tau: f32)
         );
     }
     for (t, s) in targets.into_iter().zip(sources) {
-        if t.device().is_cpu() {
+        if fused(t, s) {
             t.inplace_op2(s, &Polyak { tau })?;
         } else {
             *t = ((&*t * (1.0 - tau) as f64)? + (s * tau as f64)?)?;

@@ -76,13 +76,14 @@ impl Default for SacConfig {
 }
 
 impl SacConfig {
-    /// The Adam settings shared by every optimizer.
+    /// The Adam settings shared by every optimizer: plain Adam, no weight decay (as SB3).
     pub fn adam(&self) -> AdamConfig {
         AdamConfig {
             lr: self.learning_rate,
             beta1: self.adam_beta1,
             beta2: self.adam_beta2,
             eps: self.adam_eps,
+            weight_decay: 0.0,
         }
     }
 
