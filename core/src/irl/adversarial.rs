@@ -24,14 +24,17 @@
 //! state-action `f` also learns to tell the agent's exploration noise from the expert's
 //! deterministic actions.
 //!
-//! [`RewardNet`] is `f`: a small tanh MLP on the normalized `s` or `(s, a)`, written out in f32 with
-//! its own backward pass (a few thousand parameters; no tensor library needed). Its safetensors
-//! form ([`RewardNet::to_bytes`]) is what the reward learner publishes and the SAC learner loads
-//! to relabel every sampled batch ([`RewardNet::relabel`]).
+//! [`RewardNet`] is `f`: a small tanh [`Mlp`] (f32, on the CPU, Glorot-initialized) on the
+//! normalized `s` or `(s, a)`; the [`Discriminator`] steps it with the crate's [`Adam`] with
+//! decoupled weight decay on the weights (AdamW). Its safetensors form
+//! ([`RewardNet::to_bytes`]) is what the reward learner publishes and the SAC learner loads to
+//! relabel every sampled batch ([`RewardNet::relabel`]).
 
 use crate::batch::Batch;
+use crate::nn::{flatten_grads, Activation, Adam, AdamConfig, Init, Linear, Mlp};
 use crate::rng::Rng;
 use crate::space::Space;
+use candle_core::{DType, Device, Tensor};
 use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 use std::collections::HashMap;
@@ -44,6 +47,9 @@ pub const FORMAT: &str = "maxent-reward-v1";
 pub enum RewardError {
     #[error("reward network: {0}")]
     Invalid(String),
+    /// A tensor operation failed (not expected on the CPU: shapes are checked before).
+    #[error("reward network: tensor operation: {0}")]
+    Tensor(#[from] candle_core::Error),
 }
 
 type Result<T> = std::result::Result<T, RewardError>;
@@ -80,50 +86,9 @@ impl Default for DiscriminatorConfig {
     }
 }
 
-/// One fully connected layer, `w` row-major `(out, inp)`.
-#[derive(Clone, Debug, PartialEq)]
-struct Dense {
-    inp: usize,
-    out: usize,
-    w: Vec<f32>,
-    b: Vec<f32>,
-}
-
-impl Dense {
-    fn new(inp: usize, out: usize, rng: &mut Rng) -> Self {
-        // Glorot uniform.
-        let a = (6.0 / (inp + out) as f64).sqrt();
-        let w = (0..inp * out)
-            .map(|_| rng.uniform_in(-a, a) as f32)
-            .collect();
-        Self {
-            inp,
-            out,
-            w,
-            b: vec![0.0; out],
-        }
-    }
-
-    /// `y = x Wᵀ + b` for `n` rows of `x`.
-    fn forward(&self, x: &[f32], n: usize, tanh: bool) -> Vec<f32> {
-        let mut y = vec![0.0f32; n * self.out];
-        for r in 0..n {
-            let xr = &x[r * self.inp..(r + 1) * self.inp];
-            let yr = &mut y[r * self.out..(r + 1) * self.out];
-            for (j, yj) in yr.iter_mut().enumerate() {
-                let wj = &self.w[j * self.inp..(j + 1) * self.inp];
-                let s: f32 = wj.iter().zip(xr).map(|(w, x)| w * x).sum();
-                let z = s + self.b[j];
-                *yj = if tanh { z.tanh() } else { z };
-            }
-        }
-        y
-    }
-}
-
 /// The reward network `f(s, a)` (or `f(s)`): inputs normalized as `(x − offset) / scale`, tanh
 /// hidden layers, one linear output.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Debug)]
 pub struct RewardNet {
     obs_dim: usize,
     act_dim: usize,
@@ -131,8 +96,45 @@ pub struct RewardNet {
     use_action: bool,
     offset: Vec<f32>,
     scale: Vec<f32>,
-    layers: Vec<Dense>,
+    /// `inp → hidden… → 1`, tanh, f32 on the CPU.
+    mlp: Mlp,
     clip: f32,
+}
+
+/// A deep copy: Adam updates parameters in place, so a clone that shared storage would train
+/// along with the original.
+impl Clone for RewardNet {
+    fn clone(&self) -> Self {
+        Self {
+            offset: self.offset.clone(),
+            scale: self.scale.clone(),
+            mlp: self.mlp.deep_clone().expect("copying CPU tensors"),
+            ..*self
+        }
+    }
+}
+
+/// Equal dims, normalization, clip and parameter values.
+impl PartialEq for RewardNet {
+    fn eq(&self, other: &Self) -> bool {
+        let values = |n: &Self| -> Option<Vec<(Vec<usize>, Vec<f32>)>> {
+            n.mlp
+                .params()
+                .into_iter()
+                .map(|t| Some((t.dims().to_vec(), host(t).ok()?)))
+                .collect()
+        };
+        (self.obs_dim, self.act_dim, self.use_action, self.clip)
+            == (other.obs_dim, other.act_dim, other.use_action, other.clip)
+            && (&self.offset, &self.scale) == (&other.offset, &other.scale)
+            && self.mlp.activation == other.mlp.activation
+            && matches!((values(self), values(other)), (Some(a), Some(b)) if a == b)
+    }
+}
+
+/// A tensor's values, flat.
+fn host(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.flatten_all()?.to_vec1::<f32>()?)
 }
 
 /// Normalization of `(s, a)` for the network: the midpoint and half-width of each finite Box
@@ -197,17 +199,21 @@ impl RewardNet {
         let mut sizes = vec![inp];
         sizes.extend(cfg.hidden.iter().copied().filter(|&h| h > 0));
         sizes.push(1);
-        let layers = sizes
-            .windows(2)
-            .map(|w| Dense::new(w[0], w[1], rng))
-            .collect();
+        let mlp = Mlp::with_init(
+            &sizes,
+            Activation::Tanh,
+            Init::GlorotUniform,
+            DType::F32,
+            rng,
+            &Device::Cpu,
+        )?;
         Ok(Self {
             obs_dim,
             act_dim,
             use_action: !cfg.state_only,
             offset,
             scale,
-            layers,
+            mlp,
             clip: cfg.reward_clip,
         })
     }
@@ -231,7 +237,7 @@ impl RewardNet {
 
     /// Scalar parameters in all.
     pub fn num_params(&self) -> usize {
-        self.layers.iter().map(|l| l.w.len() + l.b.len()).sum()
+        self.mlp.num_params()
     }
 
     fn inputs(&self, obs: &[f32], act: &[f32]) -> Result<(Vec<f32>, usize)> {
@@ -263,23 +269,18 @@ impl RewardNet {
         Ok((x, n))
     }
 
-    /// `f` for `n` rows, with every layer's input kept for the backward pass.
-    fn forward_cached(&self, x: Vec<f32>, n: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
-        let last = self.layers.len() - 1;
-        let mut acts = Vec::with_capacity(self.layers.len());
-        let mut h = x;
-        for (i, l) in self.layers.iter().enumerate() {
-            let y = l.forward(&h, n, i < last);
-            acts.push(h);
-            h = y;
-        }
-        (h, acts)
+    /// The normalized inputs of [`RewardNet::inputs`] as an `(n, inputs)` tensor.
+    fn input_tensor(&self, x: Vec<f32>, n: usize) -> Result<Tensor> {
+        Ok(Tensor::from_vec(x, (n, self.input_dim()), &Device::Cpu)?)
     }
 
     /// `f(s, a)` for rows of observations (`n × obs_dim`) and actions (`n × act_dim`).
     pub fn f(&self, obs: &[f32], act: &[f32]) -> Result<Vec<f32>> {
         let (x, n) = self.inputs(obs, act)?;
-        Ok(self.forward_cached(x, n).0)
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        host(&self.mlp.forward(&self.input_tensor(x, n)?)?)
     }
 
     /// The reward: `f(s, a)` clipped to `±reward_clip`.
@@ -313,9 +314,14 @@ impl RewardNet {
             ("offset".into(), vec![self.offset.len()], le(&self.offset)),
             ("scale".into(), vec![self.scale.len()], le(&self.scale)),
         ];
-        for (i, l) in self.layers.iter().enumerate() {
-            blobs.push((format!("layer{i}.w"), vec![l.out, l.inp], le(&l.w)));
-            blobs.push((format!("layer{i}.b"), vec![l.out], le(&l.b)));
+        for (i, l) in self.mlp.layers.iter().enumerate() {
+            let (inp, out) = (l.in_dim(), l.out_dim());
+            blobs.push((
+                format!("layer{i}.w"),
+                vec![out, inp],
+                le(&host(&l.torch_weight()?)?),
+            ));
+            blobs.push((format!("layer{i}.b"), vec![out], le(&host(&l.b)?)));
         }
         let views = blobs
             .iter()
@@ -329,7 +335,7 @@ impl RewardNet {
         meta.insert("format".into(), FORMAT.into());
         meta.insert("obs_dim".into(), self.obs_dim.to_string());
         meta.insert("act_dim".into(), self.act_dim.to_string());
-        meta.insert("layers".into(), self.layers.len().to_string());
+        meta.insert("layers".into(), self.mlp.layers.len().to_string());
         let inputs = if self.use_action {
             "state-action"
         } else {
@@ -403,12 +409,11 @@ impl RewardNet {
             if sw.len() != 2 || sw[1] != prev || sb != [sw[0]] {
                 return Err(invalid(format!("layer {i} has shapes {sw:?} and {sb:?}")));
             }
-            layers.push(Dense {
-                inp: prev,
-                out: sw[0],
-                w,
-                b,
-            });
+            let dev = &Device::Cpu;
+            layers.push(Linear::from_torch(
+                &Tensor::from_vec(w, (sw[0], prev), dev)?,
+                &Tensor::from_vec(b, sw[0], dev)?,
+            )?);
             prev = sw[0];
         }
         if prev != 1 {
@@ -421,7 +426,7 @@ impl RewardNet {
                 use_action,
                 offset,
                 scale,
-                layers,
+                mlp: Mlp::from_layers(layers, Activation::Tanh)?,
                 clip,
             },
             meta,
@@ -453,14 +458,21 @@ pub struct DiscStats {
     pub agent_f: f64,
 }
 
-/// The discriminator: a [`RewardNet`] and its Adam state.
-#[derive(Clone, Debug)]
+/// The discriminator: a [`RewardNet`] and its Adam state (AdamW: the weights decay, the biases
+/// do not).
+#[derive(Debug)]
 pub struct Discriminator {
     pub net: RewardNet,
-    cfg: DiscriminatorConfig,
-    m: Vec<Vec<f32>>,
-    v: Vec<Vec<f32>>,
-    t: u64,
+    opt: Adam,
+}
+
+impl Clone for Discriminator {
+    fn clone(&self) -> Self {
+        Self {
+            net: self.net.clone(),
+            opt: self.opt.deep_clone().expect("copying CPU tensors"),
+        }
+    }
 }
 
 fn softplus(x: f64) -> f64 {
@@ -477,29 +489,36 @@ fn sigmoid(x: f64) -> f64 {
 
 impl Discriminator {
     pub fn new(net: RewardNet, cfg: DiscriminatorConfig) -> Self {
-        let zeros = |n: &RewardNet| {
-            n.layers
-                .iter()
-                .flat_map(|l| [vec![0.0; l.w.len()], vec![0.0; l.b.len()]])
-                .collect::<Vec<Vec<f32>>>()
+        let adam = AdamConfig {
+            lr: cfg.lr,
+            weight_decay: cfg.weight_decay,
+            ..AdamConfig::default()
         };
-        Self {
-            m: zeros(&net),
-            v: zeros(&net),
-            net,
-            cfg,
-            t: 0,
-        }
+        // Zeroed moments for CPU tensors: an allocation, nothing that can fail on input.
+        let opt = Adam::with_decay_mask(adam, &net.mlp.params(), net.mlp.weight_mask())
+            .expect("Adam state for CPU tensors");
+        Self { net, opt }
     }
 
     /// Steps taken.
     pub fn updates(&self) -> u64 {
-        self.t
+        self.opt.t
     }
 
     /// One Adam step on the logistic loss `½ mean_E softplus(−g) + ½ mean_A softplus(g)`,
     /// `g = f − log π` (or `g = f` without log π).
     pub fn step(&mut self, expert: Samples<'_>, agent: Samples<'_>) -> Result<DiscStats> {
+        let (stats, grads) = self.loss_and_grads(expert, agent)?;
+        self.opt.step(self.net.mlp.params_mut(), &grads)?;
+        Ok(stats)
+    }
+
+    /// The statistics of the loss and its gradient, in the order of [`Mlp::params`].
+    fn loss_and_grads(
+        &self,
+        expert: Samples<'_>,
+        agent: Samples<'_>,
+    ) -> Result<(DiscStats, Vec<Tensor>)> {
         let (xe, ne) = self.net.inputs(expert.obs, expert.act)?;
         let (xa, na) = self.net.inputs(agent.obs, agent.act)?;
         if ne == 0 || na == 0 {
@@ -514,12 +533,11 @@ impl Discriminator {
                 }
             }
         }
-        let inp = self.net.input_dim();
         let mut x = xe;
         x.extend_from_slice(&xa);
         let n = ne + na;
-        debug_assert_eq!(x.len(), n * inp);
-        let (f, acts) = self.net.forward_cached(x, n);
+        let (out, cache) = self.net.mlp.forward_cached(&self.net.input_tensor(x, n)?)?;
+        let f = host(&out)?;
         let lp = |s: &Samples<'_>, i: usize| s.log_pi.map_or(0.0, |l| l[i] as f64);
         let mut stats = DiscStats::default();
         // dL/df per row.
@@ -544,82 +562,9 @@ impl Discriminator {
                 delta[i] = (0.5 * sigmoid(g) / na as f64) as f32;
             }
         }
-        let grads = self.backward(&acts, delta, n);
-        self.adam(grads);
-        Ok(stats)
-    }
-
-    /// Parameter gradients in the order (w0, b0, w1, b1, …) for `delta = dL/df`.
-    fn backward(&self, acts: &[Vec<f32>], mut delta: Vec<f32>, n: usize) -> Vec<Vec<f32>> {
-        let layers = &self.net.layers;
-        let mut grads = vec![Vec::new(); 2 * layers.len()];
-        for li in (0..layers.len()).rev() {
-            let l = &layers[li];
-            let a = &acts[li];
-            let mut gw = vec![0.0f32; l.w.len()];
-            let mut gb = vec![0.0f32; l.out];
-            for r in 0..n {
-                let ar = &a[r * l.inp..(r + 1) * l.inp];
-                let dr = &delta[r * l.out..(r + 1) * l.out];
-                for (j, &d) in dr.iter().enumerate() {
-                    if d == 0.0 {
-                        continue;
-                    }
-                    gb[j] += d;
-                    for (g, x) in gw[j * l.inp..(j + 1) * l.inp].iter_mut().zip(ar) {
-                        *g += d * x;
-                    }
-                }
-            }
-            if li > 0 {
-                // The layer's input is a tanh output: dz = da · (1 − a²).
-                let mut prev = vec![0.0f32; n * l.inp];
-                for r in 0..n {
-                    let dr = &delta[r * l.out..(r + 1) * l.out];
-                    let pr = &mut prev[r * l.inp..(r + 1) * l.inp];
-                    for (j, &d) in dr.iter().enumerate() {
-                        for (p, w) in pr.iter_mut().zip(&l.w[j * l.inp..(j + 1) * l.inp]) {
-                            *p += d * w;
-                        }
-                    }
-                    for (p, x) in pr.iter_mut().zip(&a[r * l.inp..(r + 1) * l.inp]) {
-                        *p *= 1.0 - x * x;
-                    }
-                }
-                delta = prev;
-            }
-            grads[2 * li] = gw;
-            grads[2 * li + 1] = gb;
-        }
-        grads
-    }
-
-    fn adam(&mut self, grads: Vec<Vec<f32>>) {
-        self.t += 1;
-        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
-        let bc1 = 1.0 - b1.powi(self.t as i32);
-        let bc2 = 1.0 - b2.powi(self.t as i32);
-        let lr = self.cfg.lr;
-        let decay = (1.0 - lr * self.cfg.weight_decay) as f32;
-        let params = self
-            .net
-            .layers
-            .iter_mut()
-            .flat_map(|l| [(&mut l.w, true), (&mut l.b, false)]);
-        for (k, (p, is_weight)) in params.enumerate() {
-            let (m, v, g) = (&mut self.m[k], &mut self.v[k], &grads[k]);
-            for i in 0..p.len() {
-                let gi = g[i] as f64;
-                m[i] = (b1 * m[i] as f64 + (1.0 - b1) * gi) as f32;
-                v[i] = (b2 * v[i] as f64 + (1.0 - b2) * gi * gi) as f32;
-                let mh = m[i] as f64 / bc1;
-                let vh = v[i] as f64 / bc2;
-                if is_weight {
-                    p[i] *= decay;
-                }
-                p[i] -= (lr * mh / (vh.sqrt() + eps)) as f32;
-            }
-        }
+        let delta = Tensor::from_vec(delta, (n, 1), &Device::Cpu)?;
+        let (grads, _) = self.net.mlp.backward(&cache, &delta, true, false)?;
+        Ok((stats, flatten_grads(grads)))
     }
 }
 
@@ -674,51 +619,30 @@ mod tests {
             act: &aa,
             log_pi: Some(&lpa),
         };
-        // Analytic gradients.
-        let (xe, ne) = d.net.inputs(e.obs, e.act).unwrap();
-        let (xa, na) = d.net.inputs(a.obs, a.act).unwrap();
-        let mut x = xe;
-        x.extend(xa);
-        let (f, acts) = d.net.forward_cached(x, ne + na);
-        let mut delta = vec![0.0f32; ne + na];
-        for i in 0..ne + na {
-            delta[i] = if i < ne {
-                let g = f[i] as f64 - lpe[i] as f64;
-                (0.5 * (sigmoid(g) - 1.0) / ne as f64) as f32
-            } else {
-                let g = f[i] as f64 - lpa[i - ne] as f64;
-                (0.5 * sigmoid(g) / na as f64) as f32
-            };
-        }
-        let grads = d.backward(&acts, delta, ne + na);
+        // Analytic gradients, in the order of `Mlp::params` (w0, b0, w1, b1, …).
+        let (_, grads) = d.loss_and_grads(e, a).unwrap();
         let h = 1e-3f32;
         let mut checked = 0;
-        for li in 0..d.net.layers.len() {
-            for (k, is_w) in [(2 * li, true), (2 * li + 1, false)] {
-                let len = if is_w {
-                    d.net.layers[li].w.len()
-                } else {
-                    d.net.layers[li].b.len()
-                };
-                for i in 0..len {
-                    let mut plus = d.clone();
-                    let mut minus = d.clone();
-                    let (pp, pm) = if is_w {
-                        (&mut plus.net.layers[li].w, &mut minus.net.layers[li].w)
-                    } else {
-                        (&mut plus.net.layers[li].b, &mut minus.net.layers[li].b)
-                    };
-                    pp[i] += h;
-                    pm[i] -= h;
-                    let num = (loss(&plus, e, a) - loss(&minus, e, a)) / (2.0 * h as f64);
-                    let ana = grads[k][i] as f64;
-                    assert!(
-                        (num - ana).abs() < 2e-3 * (1.0 + num.abs()),
-                        "layer {li} {} [{i}]: numeric {num} vs analytic {ana}",
-                        if is_w { "w" } else { "b" }
-                    );
-                    checked += 1;
-                }
+        for (k, g) in grads.iter().enumerate() {
+            let g = host(g).unwrap();
+            let (li, what) = (k / 2, if k % 2 == 0 { "w" } else { "b" });
+            // `d` with parameter tensor `k`, element `i`, moved by `dx`.
+            let moved = |i: usize, dx: f32| {
+                let mut c = d.clone();
+                let p = &mut c.net.mlp.params_mut()[k];
+                let mut v = host(p).unwrap();
+                v[i] += dx;
+                **p = Tensor::from_vec(v, p.dims(), &Device::Cpu).unwrap();
+                c
+            };
+            for (i, &ana) in g.iter().enumerate() {
+                let num = (loss(&moved(i, h), e, a) - loss(&moved(i, -h), e, a)) / (2.0 * h as f64);
+                let ana = ana as f64;
+                assert!(
+                    (num - ana).abs() < 2e-3 * (1.0 + num.abs()),
+                    "layer {li} {what} [{i}]: numeric {num} vs analytic {ana}"
+                );
+                checked += 1;
             }
         }
         assert_eq!(checked, d.net.num_params());
@@ -794,6 +718,53 @@ mod tests {
         .unwrap();
         let e = RewardNet::from_bytes(&other).unwrap_err().to_string();
         assert!(e.contains(FORMAT), "{e}");
+    }
+
+    /// The `maxent-reward-v1` layout, pinned by a file built by hand: `layer{i}.w` is
+    /// `(out, in)` (PyTorch's), hidden layers tanh, inputs `((s, a) − offset) / scale`.
+    #[test]
+    fn reads_a_hand_built_v1_file() {
+        let le = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let tensors = [
+            ("offset", vec![2], le(&[0.0, 0.0])),
+            ("scale", vec![2], le(&[1.0, 2.0])),
+            ("layer0.w", vec![2, 2], le(&[1.0, 2.0, 3.0, 4.0])),
+            ("layer0.b", vec![2], le(&[0.5, -0.5])),
+            ("layer1.w", vec![1, 2], le(&[1.0, -1.0])),
+            ("layer1.b", vec![1], le(&[0.25])),
+        ];
+        let views = tensors.iter().map(|(k, shape, data)| {
+            (
+                *k,
+                TensorView::new(Dtype::F32, shape.clone(), data).unwrap(),
+            )
+        });
+        let meta: HashMap<String, String> = [
+            ("format", FORMAT),
+            ("obs_dim", "1"),
+            ("act_dim", "1"),
+            ("layers", "2"),
+            ("inputs", "state-action"),
+            ("reward_clip", "10"),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        let bytes = safetensors::serialize(views, Some(meta)).unwrap();
+        let (n, _) = RewardNet::from_bytes(&bytes).unwrap();
+        // x = (0.1, 0.4 / 2): z = (0.1 + 0.4 + 0.5, 0.3 + 0.8 − 0.5).
+        let want = 1f32.tanh() - 0.6f32.tanh() + 0.25;
+        let got = n.f(&[0.1], &[0.4]).unwrap();
+        assert!((got[0] - want).abs() < 1e-6, "{got:?} vs {want}");
+        assert_eq!(n.num_params(), 9);
+        // Written back, every tensor is as it was, in the same layout.
+        let back = n.to_bytes(&HashMap::new()).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&back).unwrap();
+        for (k, shape, data) in &tensors {
+            let t = st.tensor(k).unwrap();
+            assert_eq!((t.shape(), t.data()), (&shape[..], &data[..]), "{k}");
+        }
+        assert_eq!(RewardNet::from_bytes(&back).unwrap().0, n);
     }
 
     #[test]
