@@ -46,7 +46,9 @@ use super::soft_vi::{
     Backward, Policy, SoftConfig,
 };
 use super::{invalid, Result};
+use crate::nn::{Adam, AdamConfig};
 use crate::rng::Rng;
+use candle_core::{Device, Tensor};
 
 /// One demonstration: `s_0..s_H` and `a_0..a_H`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -126,7 +128,8 @@ pub enum Optimizer {
         /// Number of stored (s, y) pairs.
         memory: usize,
     },
-    /// Adam (β1 = 0.9, β2 = 0.999, ε = 1e-8) with a fixed learning rate.
+    /// Adam (the crate's [`crate::nn::Adam`] on f64 parameters: β1 = 0.9, β2 = 0.999,
+    /// ε = 1e-8, no weight decay) with a fixed learning rate.
     Adam {
         /// Step size.
         lr: f64,
@@ -340,19 +343,18 @@ pub fn learn_reward(
             if !(lr.is_finite() && lr > 0.0) {
                 return invalid(format!("Adam learning rate must be positive, got {lr}"));
             }
-            let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
-            let mut m = vec![0.0; x.len()];
-            let mut v = vec![0.0; x.len()];
+            let adam = AdamConfig {
+                lr,
+                ..AdamConfig::default()
+            };
+            let dev = &Device::Cpu;
+            let mut params = Tensor::from_slice(&x, x.len(), dev)?;
+            let mut opt = Adam::new(adam, &[&params])?;
             while iterations < cfg.max_iters && cur.gap >= cfg.tol {
                 iterations += 1;
-                let k = iterations as i32;
-                for i in 0..x.len() {
-                    m[i] = b1 * m[i] + (1.0 - b1) * cur.g[i];
-                    v[i] = b2 * v[i] + (1.0 - b2) * cur.g[i] * cur.g[i];
-                    let mh = m[i] / (1.0 - b1.powi(k));
-                    let vh = v[i] / (1.0 - b2.powi(k));
-                    x[i] -= lr * mh / (vh.sqrt() + eps);
-                }
+                let g = Tensor::from_slice(&cur.g, x.len(), dev)?;
+                opt.step(vec![&mut params], &[g])?;
+                x = params.to_vec1::<f64>()?;
                 cur = eval(model, &x)?;
                 progress(iterations, cur.gap, cur.f);
             }

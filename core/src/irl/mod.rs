@@ -10,8 +10,8 @@
 //!   the log). The forward pass gives state and state-action visitation frequencies of the
 //!   time-indexed policy `π_t(a|s)`; expected returns follow exactly from them.
 //! - [`features`]: feature matrices φ(s,a) and feature expectations.
-//! - [`reward`]: reward models on features — linear `θ·φ` and a tiny MLP with a hand-written
-//!   f64 backward pass.
+//! - [`reward`]: reward models on features — linear `θ·φ` and a tiny tanh MLP (the crate's
+//!   [`crate::nn::Mlp`], in f64).
 //! - [`adversarial`]: the sample-based learner for continuous control — an AIRL-style
 //!   discriminator whose logit `f(s,a)` is the reward, published to the SAC learner.
 //! - [`learn`]: the learner. The gradient of the MaxEnt objective is expert feature expectations
@@ -47,6 +47,15 @@ pub enum IrlError {
     /// A parameter is outside its valid range; the message says which and why.
     #[error("invalid IRL parameter: {0}")]
     Invalid(String),
+    /// A tensor operation of the optimizer failed (not expected on the CPU).
+    #[error("IRL tensor operation: {0}")]
+    Tensor(String),
+}
+
+impl From<candle_core::Error> for IrlError {
+    fn from(e: candle_core::Error) -> Self {
+        IrlError::Tensor(e.to_string())
+    }
 }
 
 /// Shorthand for results with [`IrlError`].

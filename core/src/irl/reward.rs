@@ -1,12 +1,15 @@
-//! Reward models on features: linear `r(s,a) = θ·φ(s,a)` and a one-hidden-layer tanh MLP,
-//! both with exact f64 gradients.
+//! Reward models on features: linear `r(s,a) = θ·φ(s,a)` and a one-hidden-layer tanh MLP
+//! (the crate's [`Mlp`] in f64), both with exact f64 gradients.
 //!
 //! The learner only needs the reward table and the vector–Jacobian product
 //! `Σ_{s,a} w(s,a) ∂r(s,a)/∂ψ` ([`RewardModel::vjp`]): with `w = D_E − D_ψ` that is the
-//! MaxEnt IRL gradient.
+//! MaxEnt IRL gradient. For the MLP that product is [`Mlp::backward`] with `w` as the output
+//! gradient.
 
 use super::features::Features;
+use crate::nn::{flatten_grads, Activation, Init, Linear, Mlp};
 use crate::rng::Rng;
+use candle_core::{DType, Device, Tensor};
 
 /// A differentiable reward on a feature matrix.
 pub trait RewardModel {
@@ -53,8 +56,12 @@ impl RewardModel for LinearReward {
     }
 }
 
-/// `r(x) = w2·tanh(W1 x + b1) + b2` on features `x = φ(s,a)`. Parameters, flat:
-/// `W1` (hidden × K, row-major), `b1` (hidden), `w2` (hidden), `b2` (1).
+/// `r(x) = w2·tanh(W1 x + b1) + b2` on features `x = φ(s,a)`: an [`Mlp`] `K → hidden → 1`
+/// with tanh, in f64 on the CPU. Parameters, flat, in PyTorch's layout: `W1` (hidden × K,
+/// row-major), `b1` (hidden), `w2` (hidden), `b2` (1).
+///
+/// The features must have `dim` columns and a `vjp`'s weights one value per feature row;
+/// anything else is a programming error and panics.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MlpReward {
     /// Input dimension `K`.
@@ -65,34 +72,64 @@ pub struct MlpReward {
     pub params: Vec<f64>,
 }
 
+/// Unwraps a tensor result of [`MlpReward`], whose shapes are checked before any tensor op.
+fn checked<T>(r: candle_core::Result<T>) -> T {
+    r.expect("MlpReward: f64 CPU tensor operation on checked shapes")
+}
+
+/// `(W (in, out), b)` pairs flattened in PyTorch's layout: `W` as `(out, in)` row-major, then `b`.
+fn flatten_torch_layout(pairs: &[(&Tensor, &Tensor)]) -> candle_core::Result<Vec<f64>> {
+    let mut flat = Vec::new();
+    for (w, b) in pairs {
+        flat.extend(w.t()?.contiguous()?.flatten_all()?.to_vec1::<f64>()?);
+        flat.extend(b.to_vec1::<f64>()?);
+    }
+    Ok(flat)
+}
+
 impl MlpReward {
-    /// Random init: `W1 ~ N(0, 1/K)`, `w2 ~ N(0, 1/hidden)`, biases 0, all draws from `rng`.
+    /// Random init ([`Init::LecunNormal`]): `W1 ~ N(0, 1/K)`, `w2 ~ N(0, 1/hidden)`, biases 0,
+    /// all draws from `rng`.
     pub fn new(dim: usize, hidden: usize, rng: &mut Rng) -> Self {
-        let mut params = Vec::with_capacity(hidden * dim + 2 * hidden + 1);
-        let s1 = 1.0 / (dim as f64).sqrt();
-        params.extend((0..hidden * dim).map(|_| s1 * rng.normal()));
-        params.extend(std::iter::repeat_n(0.0, hidden));
-        let s2 = 1.0 / (hidden as f64).sqrt();
-        params.extend((0..hidden).map(|_| s2 * rng.normal()));
-        params.push(0.0);
+        let mlp = checked(Mlp::with_init(
+            &[dim, hidden, 1],
+            Activation::Tanh,
+            Init::LecunNormal,
+            DType::F64,
+            rng,
+            &Device::Cpu,
+        ));
+        let pairs: Vec<_> = mlp.layers.iter().map(|l| (&l.w, &l.b)).collect();
         Self {
             dim,
             hidden,
-            params,
+            params: checked(flatten_torch_layout(&pairs)),
         }
     }
 
-    fn hidden_act(&self, x: &[f64], h: &mut [f64]) {
-        let (w1, rest) = self.params.split_at(self.hidden * self.dim);
-        for (j, hj) in h.iter_mut().enumerate() {
-            let z: f64 = w1[j * self.dim..(j + 1) * self.dim]
-                .iter()
-                .zip(x)
-                .map(|(w, x)| w * x)
-                .sum::<f64>()
-                + rest[j];
-            *hj = z.tanh();
-        }
+    /// The network of the current parameters.
+    fn mlp(&self) -> candle_core::Result<Mlp> {
+        let (k, h, p) = (self.dim, self.hidden, &self.params);
+        let dev = &Device::Cpu;
+        let first = Linear::from_torch(
+            &Tensor::from_slice(&p[..h * k], (h, k), dev)?,
+            &Tensor::from_slice(&p[h * k..h * k + h], h, dev)?,
+        )?;
+        let second = Linear::from_torch(
+            &Tensor::from_slice(&p[h * k + h..h * k + 2 * h], (1, h), dev)?,
+            &Tensor::from_slice(&p[h * k + 2 * h..], 1, dev)?,
+        )?;
+        Mlp::from_layers(vec![first, second], Activation::Tanh)
+    }
+
+    /// The feature matrix as a `(rows, K)` tensor.
+    fn inputs(&self, f: &Features) -> candle_core::Result<Tensor> {
+        assert_eq!(
+            f.dim, self.dim,
+            "features of dimension {} for an MLP reward on {}",
+            f.dim, self.dim
+        );
+        Tensor::from_slice(&f.phi, (f.rows, f.dim), &Device::Cpu)
     }
 }
 
@@ -104,39 +141,19 @@ impl RewardModel for MlpReward {
         self.params.copy_from_slice(params);
     }
     fn rewards(&self, f: &Features) -> Vec<f64> {
-        let nh = self.hidden;
-        let w2 = &self.params[nh * self.dim + nh..nh * self.dim + 2 * nh];
-        let b2 = self.params[nh * self.dim + 2 * nh];
-        let mut h = vec![0.0; nh];
-        (0..f.rows)
-            .map(|i| {
-                self.hidden_act(f.row(i), &mut h);
-                h.iter().zip(w2).map(|(h, w)| h * w).sum::<f64>() + b2
-            })
-            .collect()
+        let r = self.mlp().and_then(|m| m.forward(&self.inputs(f)?));
+        checked(r.and_then(|r| r.flatten_all()?.to_vec1::<f64>()))
     }
     fn vjp(&self, f: &Features, weights: &[f64]) -> Vec<f64> {
-        let (nh, k) = (self.hidden, self.dim);
-        let w2_off = nh * k + nh;
-        let mut g = vec![0.0; self.params.len()];
-        let mut h = vec![0.0; nh];
-        for (i, &wi) in weights.iter().enumerate().take(f.rows) {
-            if wi == 0.0 {
-                continue;
-            }
-            let x = f.row(i);
-            self.hidden_act(x, &mut h);
-            for j in 0..nh {
-                // ∂r/∂w2_j = h_j; ∂r/∂z_j = w2_j (1 − h_j²).
-                g[w2_off + j] += wi * h[j];
-                let dz = wi * self.params[w2_off + j] * (1.0 - h[j] * h[j]);
-                g[nh * k + j] += dz;
-                for (gw, xv) in g[j * k..(j + 1) * k].iter_mut().zip(x) {
-                    *gw += dz * xv;
-                }
-            }
-            g[w2_off + nh] += wi;
-        }
-        g
+        assert_eq!(weights.len(), f.rows, "one vjp weight per feature row");
+        let g = || -> candle_core::Result<Vec<f64>> {
+            let mlp = self.mlp()?;
+            let (_, cache) = mlp.forward_cached(&self.inputs(f)?)?;
+            let dout = Tensor::from_slice(weights, (f.rows, 1), &Device::Cpu)?;
+            let (grads, _) = mlp.backward(&cache, &dout, true, false)?;
+            let grads = flatten_grads(grads);
+            flatten_torch_layout(&[(&grads[0], &grads[1]), (&grads[2], &grads[3])])
+        };
+        checked(g())
     }
 }

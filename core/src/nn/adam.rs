@@ -1,7 +1,8 @@
 //! Adam (Kingma & Ba) as PyTorch implements it, with optional decoupled weight decay (AdamW,
 //! Loshchilov & Hutter).
 //!
-//! SAC's networks and log α step with it. The rule is m and v moments, bias correction, ε
+//! The one Adam of the crate: SAC's networks and log α, the AIRL reward network, and the
+//! tabular IRL learner all step with it. The rule is m and v moments, bias correction, ε
 //! outside the square root, and — when `weight_decay > 0` — `θ ← (1 − lr·wd)·θ` before the
 //! step, on the parameters chosen to decay (PyTorch's `AdamW` decays all; the reward network
 //! decays its weights, not its biases). It is written once, per coordinate ([`first_moment`],

@@ -1,13 +1,14 @@
-//! Multilayer perceptrons with hand-written backward passes on candle-core matmuls, and Adam
-//! (optionally with decoupled weight decay, AdamW).
+//! Multilayer perceptrons with hand-written backward passes on candle-core matmuls, and Adam.
 //!
-//! An [`Mlp`] has a hidden [`Activation`] (ReLU, SAC's and the default, or tanh), an [`Init`]
-//! and a dtype (f32 unless chosen). For the small networks of SAC (256-256) candle's autograd
-//! spends several times the forward pass in backward; [`Mlp::backward`] computes the same
-//! gradients directly (checked against autograd in the tests, for both activations), so an
-//! update is a fixed sequence of matmuls. Weights are stored as `(in, out)` so a layer is
-//! `x·W + b`; checkpoints store them transposed, in PyTorch's layout ([`Linear::from_torch`],
-//! [`Linear::torch_weight`]).
+//! One MLP type for every network of the crate: SAC's actor and critics (ReLU, f32, the
+//! defaults), the AIRL reward network (tanh, f32, [`crate::irl::adversarial`]) and the tabular
+//! IRL's MLP reward (tanh, f64, [`crate::irl::reward`]); and one [`Adam`] (optionally AdamW)
+//! for all of them (the tabular learner defaults to L-BFGS). For the small networks of SAC
+//! (256-256) candle's autograd spends several times the forward pass in backward;
+//! [`Mlp::backward`] computes the same gradients directly (checked against autograd in the
+//! tests, for both activations), so an update is a fixed sequence of matmuls. Weights are
+//! stored as `(in, out)` so a layer is `x·W + b`; checkpoints store them transposed, in
+//! PyTorch's layout ([`Linear::from_torch`], [`Linear::torch_weight`]).
 //!
 //! The elementwise work (a layer's bias and activation, the activation's backward, Adam) runs
 //! as fused kernels on f32 CPU tensors (`ops.rs`) and as ordinary tensor ops otherwise.
