@@ -1,8 +1,10 @@
 //! maxent-learner: what the learner process does besides the SAC update itself — evaluation,
-//! presets, run directories; (to come) batch prefetching, weight publishing and PolicyService.
+//! presets, run directories, PNG plots; (to come) batch prefetching,
+//! weight publishing and PolicyService.
 
 pub mod eval;
 pub mod inference;
+pub mod plot;
 pub mod preset;
 pub mod run_dir;
 pub mod server;
