@@ -17,7 +17,7 @@ use maxent_core::explore::{EpsilonSchedule, StrategySpec};
 use serde::ser::SerializeMap;
 use serde::Serialize;
 
-use maxent_learner::legacy_plot::{line_plot, line_plot_with, PlotOptions, Series};
+use maxent_learner::plot::{line_plot, line_plot_with, PlotOptions, Series};
 
 /// The bandit experiments.
 #[derive(Subcommand, Debug)]
@@ -182,13 +182,14 @@ fn plot_testbed(out: &Path, cfg: &TestbedConfig, curves: &[TestbedCurve]) -> Res
     let curve = |f: &dyn Fn(&TestbedCurve) -> &[f64], scale: f64| -> Vec<Series> {
         curves
             .iter()
-            .map(|c| Series {
-                label: c.spec.label(),
-                points: f(c)
-                    .iter()
-                    .enumerate()
-                    .map(|(t, &v)| ((t + 1) as f64, scale * v))
-                    .collect(),
+            .map(|c| {
+                Series::new(
+                    c.spec.label(),
+                    f(c).iter()
+                        .enumerate()
+                        .map(|(t, &v)| ((t + 1) as f64, scale * v))
+                        .collect(),
+                )
             })
             .collect()
     };
@@ -411,25 +412,28 @@ fn plot_bernoulli(
         let idx = subsample(cfg.horizon, 800, log);
         let mut series: Vec<Series> = curves
             .iter()
-            .map(|c| Series {
-                label: c.spec.label(),
-                points: idx
-                    .iter()
-                    .map(|&i| ((i + 1) as f64, c.mean_regret[i]))
-                    .collect(),
+            .map(|c| {
+                Series::new(
+                    c.spec.label(),
+                    idx.iter()
+                        .map(|&i| ((i + 1) as f64, c.mean_regret[i]))
+                        .collect(),
+                )
             })
             .collect();
-        let bound = |label: &str, f: &dyn Fn(f64) -> f64| Series {
-            label: label.to_string(),
-            points: idx
-                .iter()
-                .map(|&i| {
-                    let t = (i + 1) as f64;
-                    (t, f(t))
-                })
-                .collect(),
+        // The bounds are dashed.
+        let bound = |label: &str, f: &dyn Fn(f64) -> f64| {
+            Series::new(
+                label,
+                idx.iter()
+                    .map(|&i| {
+                        let t = (i + 1) as f64;
+                        (t, f(t))
+                    })
+                    .collect(),
+            )
+            .dashed()
         };
-        let first_bound = series.len();
         series.push(bound("Lai–Robbins lower bound", &|t| {
             lai_robbins_bound(&cfg.means, t)
         }));
@@ -458,7 +462,6 @@ fn plot_bernoulli(
                 // Scaled to the strategies and the lower bound: the UCB1 bound, often far
                 // above every curve, runs off the top rather than flattening them.
                 y_range: Some((0.0, y_max)),
-                dashed: vec![first_bound, first_bound + 1],
                 ..PlotOptions::default()
             },
         )?;

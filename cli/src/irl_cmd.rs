@@ -2,8 +2,6 @@
 //! `maxent_core::irl`; this module parses flags, runs the gridworld experiment, prints progress
 //! and the metrics (and a JSON line), and writes the true and recovered reward heatmaps.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -250,8 +248,8 @@ fn gridworld(a: GridworldArgs) -> Result<()> {
     let scale = zt.iter().chain(&zl).map(|v| v.abs()).fold(1e-12, f64::max);
     let true_png = out.join("irl_true_reward.png");
     let learned_png = out.join("irl_learned_reward.png");
-    heatmap(&true_png, a.size, &zt, scale)?;
-    heatmap(&learned_png, a.size, &zl, scale)?;
+    heatmap(&true_png, "true reward", a.size, &zt, scale)?;
+    heatmap(&learned_png, "learned reward", a.size, &zl, scale)?;
     let summary = Summary {
         iterations: result.iterations,
         visitation_gap_inf: m.visitation_gap_inf,
@@ -301,57 +299,15 @@ fn standardise(x: &[f64]) -> Vec<f64> {
     x.iter().map(|v| (v - m) / sd).collect()
 }
 
-/// Blue (−scale) – white (0) – red (+scale).
-fn colour(v: f64, scale: f64) -> [u8; 3] {
-    let t = (v / scale).clamp(-1.0, 1.0);
-    let k = |x: f64| (255.0 * (1.0 - x)).round() as u8;
-    if t >= 0.0 {
-        [255, k(t * 0.85), k(t * 0.85)]
-    } else {
-        [k(-t * 0.85), k(-t * 0.85), 255]
+/// Writes a `size × size` heatmap of `values` (row-major, row 0 on top): blue (−scale) –
+/// white (0) – red (+scale), the value in each cell, a colour bar.
+fn heatmap(path: &Path, title: &str, size: usize, values: &[f64], scale: f64) -> Result<()> {
+    use maxent_learner::plot::{ColourScale, Heatmap};
+    Heatmap {
+        scale: ColourScale::Diverging { limit: scale },
+        colour_bar_label: "reward (z-score)".into(),
+        ..Heatmap::new(title, size, size, values.to_vec())
     }
-}
-
-/// Writes a `size × size` heatmap of `values` (row-major, row 0 on top) as an RGB PNG: 48
-/// pixel cells with a 2 pixel grey grid.
-fn heatmap(path: &Path, size: usize, values: &[f64], scale: f64) -> Result<()> {
-    const CELL: usize = 48;
-    const LINE: usize = 2;
-    let side = size * CELL + (size + 1) * LINE;
-    let mut px = vec![160u8; side * side * 3];
-    for r in 0..size {
-        for c in 0..size {
-            let rgb = colour(values[r * size + c], scale);
-            let (y0, x0) = (LINE + r * (CELL + LINE), LINE + c * (CELL + LINE));
-            for y in y0..y0 + CELL {
-                for x in x0..x0 + CELL {
-                    px[(y * side + x) * 3..(y * side + x) * 3 + 3].copy_from_slice(&rgb);
-                }
-            }
-        }
-    }
-    let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), side as u32, side as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    let mut w = enc
-        .write_header()
-        .with_context(|| format!("writing {}", path.display()))?;
-    w.write_image_data(&px)
-        .with_context(|| format!("writing {}", path.display()))?;
-    w.finish()
-        .with_context(|| format!("finishing {}", path.display()))?;
+    .write(path)?;
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn colours_span_blue_white_red() {
-        assert_eq!(colour(0.0, 1.0), [255, 255, 255]);
-        assert_eq!(colour(1.0, 1.0)[0], 255);
-        assert_eq!(colour(-1.0, 1.0)[2], 255);
-    }
 }

@@ -9,8 +9,8 @@ use maxent_actor::{Collector, EpisodeStat};
 use maxent_core::batch::Batch;
 use maxent_core::rng::Rng;
 use maxent_core::sac::{checkpoint, EntCoef, Sac, SacConfig};
-use maxent_learner::legacy_curve::LearningCurve;
 use maxent_learner::tensorboard::EventWriter;
+use maxent_learner::LearningCurve;
 use maxent_learner::{evaluate, preset, run_dir, RunDir};
 use maxent_proto::stop::Stop;
 use maxent_replay::Table;
@@ -365,7 +365,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
                 maxent_learner::eval::eval_seed(cfg.seed),
             )?;
             last_eval = Some(r.mean);
-            curve.push_eval(progress.env_steps, r.mean);
+            curve.push_eval(progress.env_steps, r.mean, r.std);
             run.log(&serde_json::json!({
                 "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
                 "eval_return_mean": r.mean, "eval_return_std": r.std,
@@ -452,7 +452,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         ("eval/mean_ep_length", r.mean_length),
     ];
     scalars(&mut tb, progress.env_steps, &eval)?;
-    curve.push_eval(progress.env_steps, r.mean);
+    curve.push_eval(progress.env_steps, r.mean, r.std);
     if let Err(e) = curve.write(&run.file("learning_curve.png"), &cfg.env) {
         tracing::warn!("learning curve not written: {e:#}");
     }

@@ -13,11 +13,13 @@
 //! | [`preset`] | per-environment TOML presets (embedded) |
 //! | [`run_dir`] | the run directory every training process writes |
 //! | [`tensorboard`] | TensorBoard event files, written without dependencies |
+//! | [`plot`] | PNG line plots and heatmaps on plotters (text from an embedded font) |
+//! | [`curve`] | the learning curve: training-episode returns and evaluations with their spread |
 
+pub mod curve;
 pub mod eval;
 pub mod inference;
-pub mod legacy_curve;
-pub mod legacy_plot;
+pub mod plot;
 pub mod prefetch;
 pub mod preset;
 pub mod process;
@@ -27,6 +29,7 @@ pub mod run_dir;
 pub mod server;
 pub mod tensorboard;
 
+pub use curve::LearningCurve;
 pub use eval::{evaluate, evaluate_random, EvalResult};
 pub use preset::Preset;
 pub use run_dir::RunDir;

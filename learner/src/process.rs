@@ -9,8 +9,8 @@
 //! [`LearnerConfig`] holds every knob with its default (it is also the `maxent learner` flags);
 //! [`run`] is the process.
 
+use crate::curve::LearningCurve;
 use crate::eval::{eval_seed, evaluate, EvalError, EvalResult};
-use crate::legacy_curve::LearningCurve;
 use crate::prefetch::{Prefetch, PrefetchError};
 use crate::publish::{Outlets, PublishError};
 use crate::run_dir::{self, RunDir};
@@ -233,14 +233,21 @@ impl LearnerMetrics {
     }
 }
 
-/// Eval points already in `metrics.jsonl` (a resumed learner's curve starts with them).
-fn past_evals(path: &Path) -> Vec<(u64, f64)> {
+/// Eval points (step, mean, std) already in `metrics.jsonl` (a resumed learner's curve starts
+/// with them).
+fn past_evals(path: &Path) -> Vec<(u64, f64, f64)> {
     std::fs::read_to_string(path)
         .unwrap_or_default()
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .filter(|r| r["kind"] == "eval")
-        .filter_map(|r| Some((r["step"].as_u64()?, r["eval_return_mean"].as_f64()?)))
+        .filter_map(|r| {
+            Some((
+                r["step"].as_u64()?,
+                r["eval_return_mean"].as_f64()?,
+                r["eval_return_std"].as_f64().unwrap_or(0.0),
+            ))
+        })
         .collect()
 }
 
@@ -361,8 +368,8 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     }
     let mut tb = EventWriter::create(&dir)?;
     let mut curve = LearningCurve::default();
-    for (step, ret) in past_evals(&run.file(run_dir::METRICS)) {
-        curve.push_eval(step, ret);
+    for (step, mean, std) in past_evals(&run.file(run_dir::METRICS)) {
+        curve.push_eval(step, mean, std);
     }
     let mut env_steps: Option<u64> = None;
     let prefetch = Prefetch::start(&cfg.replay, &cfg.table, batch)?;
@@ -624,7 +631,7 @@ fn record_eval(
     tb.scalar("eval/std_reward", step as i64, r.std as f32)?;
     tb.scalar("eval/mean_ep_length", step as i64, r.mean_length as f32)?;
     tb.flush()?;
-    curve.push_eval(step, r.mean);
+    curve.push_eval(step, r.mean, r.std);
     Ok(())
 }
 
