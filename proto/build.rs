@@ -19,6 +19,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "proto/maxent/v1/replay.proto",
                 "proto/maxent/v1/policy.proto",
                 "proto/maxent/v1/learner.proto",
+                "proto/maxent/v1/env.proto",
             ],
             &["proto"],
         )?;

@@ -351,3 +351,124 @@ fn python_unit_tests() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// A Python env host (`python -m maxent_client.env_host`), killed when dropped.
+struct EnvHost {
+    child: Child,
+    addr: String,
+}
+
+impl EnvHost {
+    fn start(py: &Path) -> EnvHost {
+        let scratch = std::env::temp_dir();
+        let mut child = Command::new(py)
+            .args(["-m", "maxent_client.env_host", "--listen", "127.0.0.1:0"])
+            .env("PYTHONPATH", client_dir())
+            .current_dir(scratch)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("the env host starts");
+        let mut line = String::new();
+        std::io::BufRead::read_line(
+            &mut std::io::BufReader::new(child.stdout.take().unwrap()),
+            &mut line,
+        )
+        .expect("the env host's ready line");
+        let v: serde_json::Value = serde_json::from_str(&line).expect("a JSON ready line");
+        let addr = v["listening"].as_str().expect("listening").to_string();
+        EnvHost { child, addr }
+    }
+}
+
+impl Drop for EnvHost {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// `maxent env step --env grpc://HOST:PORT/Pendulum-v1` through the Python env host gives
+/// Gymnasium's own numbers: the same observations, rewards and flags as `gymnasium.make` reset
+/// with the same seed and stepped with the same actions, across an episode's end (truncation
+/// at 200, the final observation, then the next episode's start). A bad action is refused with
+/// the host's message.
+#[test]
+fn env_step_through_the_protocol_gives_gymnasiums_numbers() {
+    let Some(py) = python("env_step_through_the_protocol_gives_gymnasiums_numbers") else {
+        return;
+    };
+    let host = EnvHost::start(&py);
+    let actions: Vec<f64> = (0..230)
+        .map(|i| ((i * 37) % 9) as f64 / 2.0 - 2.0)
+        .collect();
+    let stdin: String = actions.iter().map(|a| format!("[{a}]\n")).collect();
+    let url = format!("grpc://{}/Pendulum-v1", host.addr);
+    let o = common::run(&["env", "step", "--env", &url, "--seed", "3"], &stdin);
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let ours = common::stdout_lines(&o);
+    // The reference: Gymnasium's Pendulum-v1 in the same Python, no protocol in between.
+    let script = format!(
+        r#"
+import json, gymnasium as gym
+env = gym.make("Pendulum-v1")
+obs, _ = env.reset(seed=3)
+print(json.dumps({{"obs": obs.tolist()}}))
+for a in {actions:?}:
+    obs, r, term, trunc, _ = env.step([a])
+    print(json.dumps({{"obs": obs.tolist(), "reward": float(r), "terminated": bool(term), "truncated": bool(trunc)}}))
+    if term or trunc:
+        obs, _ = env.reset()
+        print(json.dumps({{"obs": obs.tolist(), "reset": True}}))
+"#
+    );
+    let r = Command::new(&py)
+        .args(["-c", &script])
+        .output()
+        .expect("python runs");
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let theirs: Vec<serde_json::Value> = String::from_utf8_lossy(&r.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        ours.len(),
+        theirs.len(),
+        "one line per step, plus the resets"
+    );
+    assert_eq!(
+        ours.len(),
+        1 + 230 + 1,
+        "one episode end (truncation at 200)"
+    );
+    for (i, (a, b)) in ours.iter().zip(&theirs).enumerate() {
+        for k in ["reward", "terminated", "truncated", "reset"] {
+            if k == "reward" {
+                let (x, y) = (a[k].as_f64(), b[k].as_f64());
+                assert_eq!(x.is_some(), y.is_some(), "line {i}: {a} vs {b}");
+                if let (Some(x), Some(y)) = (x, y) {
+                    assert!((x - y).abs() < 1e-5, "line {i}: reward {x} vs {y}");
+                }
+            } else {
+                assert_eq!(a[k], b[k], "line {i}: {k}");
+            }
+        }
+        let (x, y) = (a["obs"].as_array().unwrap(), b["obs"].as_array().unwrap());
+        assert_eq!(x.len(), 3);
+        for (u, v) in x.iter().zip(y) {
+            let (u, v) = (u.as_f64().unwrap(), v.as_f64().unwrap());
+            assert!((u - v).abs() < 1e-5, "line {i}: obs {x:?} vs {y:?}");
+        }
+    }
+    assert_eq!(ours[200]["truncated"], true);
+    assert_eq!(ours[201]["reset"], true);
+    // An action outside Pendulum's [-2, 2]: the host's INVALID_ARGUMENT, with its message.
+    let o = common::run(&["env", "step", "--env", &url, "--seed", "3"], "[5.0]\n");
+    assert!(!o.status.success());
+    let e = common::stderr(&o);
+    assert!(
+        e.contains("InvalidArgument") && e.contains("stdin line 1"),
+        "{e}"
+    );
+}

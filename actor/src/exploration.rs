@@ -231,7 +231,9 @@ impl Exploration {
         let mode = match spec {
             ExplorationSpec::Policy => Mode::Policy,
             ExplorationSpec::Epsilon { schedule, scale } => {
-                schedule.validate().map_err(ExplorationError::Config)?;
+                schedule
+                    .validate()
+                    .map_err(|e| ExplorationError::Config(e.0))?;
                 check_scale(*scale).map_err(ExplorationError::Config)?;
                 Mode::Fixed {
                     schedule: schedule.clone(),
@@ -251,7 +253,9 @@ impl Exploration {
                 }
                 let schedule =
                     EpsilonSchedule::constant(apex_epsilon(actor_id, num_actors, *epsilon, *alpha));
-                schedule.validate().map_err(ExplorationError::Config)?;
+                schedule
+                    .validate()
+                    .map_err(|e| ExplorationError::Config(e.0))?;
                 check_scale(*scale).map_err(ExplorationError::Config)?;
                 Mode::Fixed {
                     schedule,

@@ -18,7 +18,9 @@ pub enum EnvCmd {
 
 #[derive(clap::Args, Debug)]
 pub struct StepArgs {
-    /// Gymnasium id (Pendulum-v1, MountainCarContinuous-v0, CartPole-v1).
+    /// A built-in Gymnasium id (Pendulum-v1, MountainCarContinuous-v0, CartPole-v1), or an env
+    /// on an environment host: grpc://HOST:PORT/ENV_ID (e.g. one `python -m
+    /// maxent_client.env_host` serves), reset with --seed as `gymnasium.make(ID).reset(seed=N)`.
     #[arg(long)]
     env: String,
     /// Seed for the reset distribution.
@@ -64,7 +66,47 @@ fn parse_action(line: &str) -> Result<Vec<f32>> {
         .with_context(|| format!("action {line:?} must be a number or an array of numbers"))
 }
 
+/// What one step printed: the true next observation, reward, flags, and the next episode's
+/// start when this one ended.
+struct Stepped {
+    obs: Vec<f32>,
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    reset: Option<Vec<f32>>,
+}
+
+/// Prints the reset observation, then reads actions from stdin and prints one line per step
+/// (and one per new episode start).
+fn drive(first: Vec<f32>, mut step: impl FnMut(&[f32]) -> Result<Stepped>) -> Result<()> {
+    let out = std::io::stdout();
+    let mut out = out.lock();
+    writeln!(out, "{}", serde_json::json!({ "obs": first }))?;
+    for (n, line) in std::io::stdin().lock().lines().enumerate() {
+        let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let action = parse_action(line.trim()).with_context(|| format!("stdin line {}", n + 1))?;
+        let s = step(&action).with_context(|| format!("stdin line {}", n + 1))?;
+        writeln!(
+            out,
+            "{}",
+            serde_json::json!({
+                "obs": s.obs, "reward": s.reward, "terminated": s.terminated, "truncated": s.truncated
+            })
+        )?;
+        if let Some(obs) = s.reset {
+            writeln!(out, "{}", serde_json::json!({ "obs": obs, "reset": true }))?;
+        }
+    }
+    Ok(())
+}
+
 fn step(a: StepArgs) -> Result<()> {
+    if let Some(url) = maxent_proto::env_client::EnvUrl::parse(&a.env) {
+        return step_remote(&url, &a);
+    }
     let mut e = env::make(&a.env)?;
     let mut rng = Rng::seed(a.seed.unwrap_or(0));
     let obs = match &a.state {
@@ -78,30 +120,40 @@ fn step(a: StepArgs) -> Result<()> {
         }
         None => e.reset(&mut rng),
     };
-    let out = std::io::stdout();
-    let mut out = out.lock();
-    writeln!(out, "{}", serde_json::json!({ "obs": obs }))?;
-    for (n, line) in std::io::stdin().lock().lines().enumerate() {
-        let line = line?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let action = parse_action(line.trim()).with_context(|| format!("stdin line {}", n + 1))?;
-        let s = match e.step(&action) {
-            Ok(s) => s,
-            Err(err) => bail!("stdin line {}: {err}", n + 1),
-        };
-        writeln!(
-            out,
-            "{}",
-            serde_json::json!({
-                "obs": s.obs, "reward": s.reward, "terminated": s.terminated, "truncated": s.truncated
-            })
-        )?;
-        if s.terminated || s.truncated {
-            let obs = e.reset(&mut rng);
-            writeln!(out, "{}", serde_json::json!({ "obs": obs, "reset": true }))?;
-        }
+    drive(obs, |action| {
+        let s = e.step(action)?;
+        let done = s.terminated || s.truncated;
+        Ok(Stepped {
+            obs: s.obs,
+            reward: s.reward,
+            terminated: s.terminated,
+            truncated: s.truncated,
+            reset: done.then(|| e.reset(&mut rng)),
+        })
+    })
+}
+
+/// `env step` through the environment protocol: one copy, reset from `--seed`; after an
+/// episode ends, the step line shows its final observation and the next line the new start.
+fn step_remote(url: &maxent_proto::env_client::EnvUrl, a: &StepArgs) -> Result<()> {
+    use maxent_proto::env_client::{EnvSession, DEFAULT_TIMEOUT};
+    if a.state.is_some() {
+        bail!(
+            "--state is for the built-in environments; {} is remote",
+            a.env
+        );
     }
-    Ok(())
+    let mut e = EnvSession::create(url, "", 1, a.seed.unwrap_or(0), DEFAULT_TIMEOUT)?;
+    let obs = e.reset(&[a.seed.unwrap_or(0)])?;
+    drive(obs, |action| {
+        let s = e.step(action)?;
+        let done = s.terminated[0] || s.truncated[0];
+        Ok(Stepped {
+            obs: s.next_obs,
+            reward: s.rewards[0],
+            terminated: s.terminated[0],
+            truncated: s.truncated[0],
+            reset: done.then_some(s.obs),
+        })
+    })
 }

@@ -132,7 +132,11 @@ impl Batch {
     }
 
     /// Checks that the arrays agree in length with each other and with the dimensions.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::Invalid> {
+        self.validate_problems().map_err(crate::Invalid)
+    }
+
+    fn validate_problems(&self) -> Result<(), String> {
         let n = self.reward.len();
         let checks = [
             ("obs", self.obs.len(), n * self.obs_dim),
@@ -200,6 +204,6 @@ mod tests {
         assert!(b.validate().is_err());
         b.reward[1] = 0.0;
         b.obs.pop();
-        assert!(b.validate().unwrap_err().contains("obs"));
+        assert!(b.validate().unwrap_err().0.contains("obs"));
     }
 }

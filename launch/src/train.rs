@@ -185,7 +185,7 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
     if let Some(e) = &a.ent_coef {
         sac.ent_coef = parse_ent_coef(e)?;
     }
-    sac.validate().map_err(TrainError::Invalid)?;
+    sac.validate().map_err(|e| TrainError::Invalid(e.0))?;
     let steps = a.steps.unwrap_or(p.steps);
     if steps == 0 {
         return Err(TrainError::Invalid("--steps must be at least 1".into()));

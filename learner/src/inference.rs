@@ -171,7 +171,12 @@ impl Engine {
     /// Makes `bytes` (policy safetensors from [`Sac::policy_bytes`], or a whole checkpoint) the
     /// policy as `version`. Reads only the header here; the thread loads the tensors before its
     /// next batch. An unreadable header is an error and changes nothing.
-    pub fn publish(&self, version: u64, bytes: Bytes) -> Result<(), String> {
+    pub fn publish(&self, version: u64, bytes: Bytes) -> Result<(), maxent_core::Invalid> {
+        self.publish_problems(version, bytes)
+            .map_err(maxent_core::Invalid)
+    }
+
+    fn publish_problems(&self, version: u64, bytes: Bytes) -> Result<(), String> {
         let meta = policy_metadata(&bytes).map_err(|e| e.to_string())?;
         let num = |k: &str| -> Result<usize, String> {
             meta.get(k)

@@ -78,7 +78,7 @@ pub fn sac_for(env_id: &str) -> Result<SacConfig, PresetError> {
 /// Parses a preset from TOML text.
 pub fn parse(text: &str) -> Result<Preset, PresetError> {
     let p: Preset = toml::from_str(text)?;
-    p.sac.validate().map_err(PresetError::Invalid)?;
+    p.sac.validate().map_err(|e| PresetError::Invalid(e.0))?;
     Ok(p)
 }
 

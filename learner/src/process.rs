@@ -347,13 +347,13 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
                 &env.observation_space(),
                 &env.action_space(),
             );
-            let h = LearnerServer::start(addr, spec)?;
-            h.update_info(|i| {
-                i.env = cfg.env.clone();
-                i.target_updates = cfg.updates;
-                i.updates = resumed_at;
-            });
-            h.set_state(state::WAITING_FOR_DATA);
+            let h = LearnerServer::start_training(
+                addr,
+                spec,
+                Default::default(),
+                cfg.updates,
+                resumed_at,
+            )?;
             tracing::info!("learner gRPC at {}", h.url());
             Some(h)
         }

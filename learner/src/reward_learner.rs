@@ -288,13 +288,7 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
                 ),
                 ..Default::default()
             };
-            let h = LearnerServer::start_with(addr, spec, opts)?;
-            h.update_info(|i| {
-                i.env = demos.env_id.clone();
-                i.target_updates = a.updates;
-                i.updates = resumed;
-            });
-            h.set_state(state::WAITING_FOR_DATA);
+            let h = LearnerServer::start_training(addr, spec, opts, a.updates, resumed)?;
             tracing::info!("reward gRPC at {}", h.url());
             Some(h)
         }

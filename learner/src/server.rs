@@ -174,6 +174,27 @@ impl State {
 pub struct LearnerServer;
 
 impl LearnerServer {
+    /// [`LearnerServer::start_with`] for a training process: `Info` starts with the spec's env,
+    /// the update target and the updates already done (a resumed process), in state "waiting
+    /// for data".
+    pub fn start_training(
+        addr: SocketAddr,
+        spec: PolicySpec,
+        opts: ServerOptions,
+        target_updates: u64,
+        updates: u64,
+    ) -> Result<LearnerHandle, ServerError> {
+        let env = spec.env_id.clone();
+        let h = Self::start_with(addr, spec, opts)?;
+        h.update_info(|i| {
+            i.env = env;
+            i.target_updates = target_updates;
+            i.updates = updates;
+        });
+        h.set_state(state::WAITING_FOR_DATA);
+        Ok(h)
+    }
+
     /// Binds `addr` (port 0 picks a free port, see [`LearnerHandle::local_addr`]) and serves
     /// `PolicyService` and `LearnerService` on a thread of its own until the last handle is
     /// dropped or [`LearnerHandle::shutdown`] is called. `spec.policy_version` is ignored: the

@@ -8,12 +8,14 @@
 //! | [`shm`] | the iceoryx2 request-response transport (QoS, server and client sides) |
 //! | [`weights`] | versioned weight broadcast over iceoryx2, and [`weights::WeightSource`] by URL |
 //! | [`weights_grpc`] | the gRPC weight stream subscriber, `LearnerClient`, `PolicyClient`, spaces on the wire |
+//! | [`env_client`] | `EnvService` sessions: K copies of an env on a host (`grpc://HOST:PORT/ENV_ID`), stepped together |
 //! | [`serving`] | what every tonic server adds: health, reflection, bearer tokens, TLS |
 //! | [`metrics`] | the one Prometheus metrics layer (prometheus-client) and its HTTP endpoint |
 //! | [`stop`] | [`stop::Stop`]: SIGINT/SIGTERM or a test asking a process's loop to stop |
 
 pub mod client;
 pub mod convert;
+pub mod env_client;
 pub mod metrics;
 pub mod serving;
 pub mod shm;

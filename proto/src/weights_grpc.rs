@@ -136,7 +136,7 @@ fn endpoint(url: &str) -> Result<Endpoint, GrpcError> {
 
 /// A channel to `url` that connects on first use, and the runtime that drives it (the
 /// blocking clients' setup).
-fn lazy_channel(url: &str) -> Result<(tokio::runtime::Runtime, Channel), GrpcError> {
+pub(crate) fn lazy_channel(url: &str) -> Result<(tokio::runtime::Runtime, Channel), GrpcError> {
     let ep = endpoint(url)?;
     let rt = runtime(url)?;
     let channel = {
@@ -187,7 +187,11 @@ pub fn space_to_wire(s: &Space) -> crate::v1::Space {
 }
 
 /// A wire space as a `core` space; an empty or inconsistent message is an error that says why.
-pub fn space_from_wire(s: &crate::v1::Space) -> Result<Space, String> {
+pub fn space_from_wire(s: &crate::v1::Space) -> Result<Space, maxent_core::Invalid> {
+    space_from_wire_problems(s).map_err(maxent_core::Invalid)
+}
+
+fn space_from_wire_problems(s: &crate::v1::Space) -> Result<Space, String> {
     match &s.kind {
         Some(space::Kind::Box(b)) => {
             if b.low.len() != b.high.len() {
@@ -605,14 +609,14 @@ impl PolicyClient {
     }
 }
 
-fn request<T>(m: T, timeout: Duration) -> tonic::Request<T> {
+pub(crate) fn request<T>(m: T, timeout: Duration) -> tonic::Request<T> {
     let mut r = tonic::Request::new(m);
     r.set_timeout(timeout);
     r
 }
 
 /// Runs one call with a hard `timeout` (the deadline header alone does not bound connecting).
-async fn unary<T>(
+pub(crate) async fn unary<T>(
     url: &str,
     timeout: Duration,
     call: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,

@@ -55,7 +55,11 @@ impl TableConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), maxent_core::Invalid> {
+        self.validate_problems().map_err(maxent_core::Invalid)
+    }
+
+    fn validate_problems(&self) -> Result<(), String> {
         if self.name.is_empty() {
             return Err("table name must not be empty".into());
         }
@@ -119,19 +123,27 @@ impl ReplayConfig {
         }
     }
 
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, maxent_core::Invalid> {
+        Self::parse_problems(text).map_err(maxent_core::Invalid)
+    }
+
+    fn parse_problems(text: &str) -> Result<Self, String> {
         let c: Self = toml::from_str(text).map_err(|e| e.to_string())?;
-        c.validate()?;
+        c.validate().map_err(|e| e.0)?;
         Ok(c)
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), maxent_core::Invalid> {
+        self.validate_problems().map_err(maxent_core::Invalid)
+    }
+
+    fn validate_problems(&self) -> Result<(), String> {
         if self.tables.is_empty() {
             return Err("the replay service needs at least one table".into());
         }
         let mut names = std::collections::HashSet::new();
         for t in &self.tables {
-            t.validate()?;
+            t.validate().map_err(|e| e.0)?;
             if !names.insert(&t.name) {
                 return Err(format!("table {:?} is defined twice", t.name));
             }

@@ -56,7 +56,11 @@ impl SamplerKind {
     }
 
     /// Checks the parameters: α, β and ε finite and non-negative.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), maxent_core::Invalid> {
+        self.validate_problems().map_err(maxent_core::Invalid)
+    }
+
+    fn validate_problems(&self) -> Result<(), String> {
         if let SamplerKind::Prioritized { alpha, beta, eps } = *self {
             for (name, v) in [("alpha", alpha), ("beta", beta), ("eps", eps)] {
                 if !(v.is_finite() && v >= 0.0) {
@@ -475,6 +479,6 @@ mod tests {
             beta: 0.4,
             eps: 0.0,
         };
-        assert!(bad.validate().unwrap_err().contains("alpha"));
+        assert!(bad.validate().unwrap_err().0.contains("alpha"));
     }
 }

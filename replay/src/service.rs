@@ -91,7 +91,9 @@ impl Replay {
         config: ReplayConfig,
         data_dir: &Path,
     ) -> Result<(Self, RestoreReport), ReplayError> {
-        config.validate().map_err(ReplayError::InvalidArgument)?;
+        config
+            .validate()
+            .map_err(|e| ReplayError::InvalidArgument(e.0))?;
         let snap_dir = data_dir.join("snapshots");
         let wal_dir = data_dir.join("wal");
         let loaded = snapshot::load_latest_report(&snap_dir).map_err(internal)?;

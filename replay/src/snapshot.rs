@@ -155,7 +155,7 @@ impl TableSnapshot {
                 self.capacity
             )));
         }
-        self.contents.validate().map_err(invalid)?;
+        self.contents.validate().map_err(|e| invalid(e.0))?;
         if !self.contents.weights.is_empty() {
             return Err(invalid("contents carry sampling weights".into()));
         }

@@ -435,7 +435,7 @@ impl Table {
                 got: batch.spec(),
             });
         }
-        batch.validate().map_err(TableError::Invalid)
+        batch.validate().map_err(|e| TableError::Invalid(e.0))
     }
 
     /// Inserts every transition of `batch`, evicting the oldest when full. All or nothing: a

@@ -60,7 +60,11 @@ impl EpsilonSchedule {
     }
 
     /// Checks that every ε the schedule can produce lies in [0, 1].
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::Invalid> {
+        self.validate_problems().map_err(crate::Invalid)
+    }
+
+    fn validate_problems(&self) -> Result<(), String> {
         let in_unit = |name: &str, v: f64| {
             if (0.0..=1.0).contains(&v) {
                 Ok(())

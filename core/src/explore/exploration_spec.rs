@@ -287,7 +287,7 @@ impl ExplorationSpec {
                 }
             }
         };
-        schedule.validate().map_err(|e| items.err(e))?;
+        schedule.validate().map_err(|e| items.err(e.0))?;
         Ok(Self::Epsilon {
             schedule,
             scale: items.scale()?,

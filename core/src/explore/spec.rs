@@ -233,7 +233,7 @@ impl StrategySpec {
                 initial,
             } => {
                 finite("initial", initial)?;
-                schedule.validate().map_err(invalid)
+                schedule.validate().map_err(|e| invalid(e.0))
             }
             Self::Ucb { c } => {
                 if c >= 0.0 && c.is_finite() {

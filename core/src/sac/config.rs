@@ -88,7 +88,11 @@ impl SacConfig {
     }
 
     /// Checks values a user could get wrong in a preset or on the command line.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::Invalid> {
+        self.validate_problems().map_err(crate::Invalid)
+    }
+
+    fn validate_problems(&self) -> Result<(), String> {
         let bad = |what: &str| Err(format!("invalid SAC config: {what}"));
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
             return bad("learning_rate must be positive");

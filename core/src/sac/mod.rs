@@ -69,7 +69,7 @@ impl Sac {
         rng: &mut Rng,
         device: &Device,
     ) -> Result<Self> {
-        cfg.validate().map_err(SacError::Config)?;
+        cfg.validate().map_err(|e| SacError::Config(e.0))?;
         let obs_dim = match obs_space {
             Space::Box { low, .. } => low.len(),
             Space::Discrete { .. } => {

@@ -266,7 +266,7 @@ impl Wal {
             table: table.to_owned(),
             reason,
         };
-        batch.validate().map_err(invalid)?;
+        batch.validate().map_err(|e| invalid(e.0))?;
         if !batch.weights.is_empty() && batch.weights.len() != batch.len() {
             return Err(invalid(format!(
                 "{} weights for {} transitions",
