@@ -31,6 +31,39 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
+    /// Bearer token: the replay server requires it on every call but Info (`maxent replay`),
+    /// and every client sends it (actors, learner, status, …). Prefer the environment variable
+    /// or the replay's --auth-token-file: a flag's value shows in the process list.
+    #[arg(long, global = true, env = maxent_proto::serving::TOKEN_ENV, hide_env_values = true)]
+    auth_token: Option<String>,
+    /// PEM CA certificate that https:// clients trust (default: the host's CA store).
+    #[arg(long, global = true, env = maxent_proto::serving::CA_ENV)]
+    tls_ca: Option<std::path::PathBuf>,
+    /// iceoryx2 config file for every shm:// endpoint (default: the settings maxent sets).
+    #[arg(long, global = true, env = "MAXENT_IOX2_CONFIG")]
+    iox2_config: Option<std::path::PathBuf>,
+}
+
+/// The global flags as the environment variables the transport layer reads (set before any
+/// thread starts), so a child process that `maxent up` starts inherits them too.
+fn export_globals(cli: &Cli) {
+    let set = |k: &str, v: Option<&std::ffi::OsStr>| {
+        if let Some(v) = v {
+            std::env::set_var(k, v);
+        }
+    };
+    set(
+        maxent_proto::serving::TOKEN_ENV,
+        cli.auth_token.as_deref().map(std::ffi::OsStr::new),
+    );
+    set(
+        maxent_proto::serving::CA_ENV,
+        cli.tls_ca.as_deref().map(|p| p.as_os_str()),
+    );
+    set(
+        "MAXENT_IOX2_CONFIG",
+        cli.iox2_config.as_deref().map(|p| p.as_os_str()),
+    );
 }
 
 #[derive(Subcommand, Debug)]
@@ -104,6 +137,7 @@ fn main() {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
+    export_globals(&cli);
     let result = match cli.cmd {
         Cmd::Train(args) => train_cmd::run(args),
         Cmd::Up(args) => up_cmd::run(args),

@@ -153,29 +153,13 @@ impl Security {
         tls_cert: Option<&Path>,
         tls_key: Option<&Path>,
     ) -> Result<Self, SecurityError> {
-        Self::from_flags_and_token(None, token_file, tls_cert, tls_key)
-    }
-
-    /// [`Security::from_flags`] with the token's value given (a flag that clap fills from
-    /// `MAXENT_AUTH_TOKEN`, so `--help` shows the variable); `token_file` wins over it, and the
-    /// environment variable is read when neither is given.
-    pub fn from_flags_and_token(
-        token: Option<&str>,
-        token_file: Option<&Path>,
-        tls_cert: Option<&Path>,
-        tls_key: Option<&Path>,
-    ) -> Result<Self, SecurityError> {
-        let given = token
-            .map(str::to_string)
-            .or_else(|| std::env::var(TOKEN_ENV).ok());
         let token = match token_file {
             Some(p) => Some(read_token_file(p)?),
-            None => match given {
-                Some(t) if !t.trim().is_empty() => {
+            None => match std::env::var(TOKEN_ENV) {
+                Ok(t) if !t.trim().is_empty() => {
                     let t = t.trim().to_string();
-                    valid_token(&t).map_err(|e| {
-                        SecurityError::Invalid(format!("--auth-token ({TOKEN_ENV}): {e}"))
-                    })?;
+                    valid_token(&t)
+                        .map_err(|e| SecurityError::Invalid(format!("{TOKEN_ENV}: {e}")))?;
                     Some(t)
                 }
                 _ => None,

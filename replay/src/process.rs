@@ -58,13 +58,10 @@ pub struct ReplayProcessConfig {
     #[arg(long, default_value_t = 60)]
     pub snapshot_every: u64,
     /// File holding a bearer token that every gRPC call but Info must carry
-    /// (`authorization: Bearer <token>`). Wins over --auth-token.
+    /// (`authorization: Bearer <token>`). Unset: the token of `maxent --auth-token` (the
+    /// environment variable MAXENT_AUTH_TOKEN), if any.
     #[arg(long)]
     pub auth_token_file: Option<PathBuf>,
-    /// The bearer token itself (prefer --auth-token-file or the environment variable: a flag's
-    /// value shows in the process list).
-    #[arg(long, env = "MAXENT_AUTH_TOKEN", hide_env_values = true)]
-    pub auth_token: Option<String>,
     /// PEM certificate chain: serve gRPC over TLS (needs --tls-key).
     #[arg(long, requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -127,8 +124,7 @@ pub fn table_config(a: &ReplayProcessConfig) -> Result<ReplayConfig, ReplayProce
 /// final snapshot.
 pub fn run(a: &ReplayProcessConfig, stop: &Stop) -> Result<(), ReplayProcessError> {
     let cfg = table_config(a)?;
-    let security = Security::from_flags_and_token(
-        a.auth_token.as_deref(),
+    let security = Security::from_flags(
         a.auth_token_file.as_deref(),
         a.tls_cert.as_deref(),
         a.tls_key.as_deref(),
