@@ -68,11 +68,8 @@ impl LearningCurve {
         let mut series = Vec::new();
         if !self.train.is_empty() {
             series.push(
-                Series::new(
-                    "training episode return (mean of last 10)",
-                    self.train.clone(),
-                )
-                .colour(PALETTE[0]),
+                Series::new("training episode return (recent mean)", self.train.clone())
+                    .colour(PALETTE[0]),
             );
         }
         if !self.eval.is_empty() {
