@@ -25,7 +25,16 @@ mod tests {
         actor: ActorConfig,
     }
 
+    /// Held while a test parses flags or sets MAXENT_HIDE_REWARD: parsing reads the variable,
+    /// and tests run in parallel.
+    static ENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
     fn parse(args: &[&str]) -> Result<ActorConfig, clap::Error> {
+        let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
+        parse_locked(args)
+    }
+
+    fn parse_locked(args: &[&str]) -> Result<ActorConfig, clap::Error> {
         Cli::try_parse_from(["actor", "--replay", "shm://r"].iter().chain(args)).map(|c| c.actor)
     }
 
@@ -35,7 +44,7 @@ mod tests {
         assert!(!parse(&[]).unwrap().hide_reward);
         assert!(parse(&["--hide-reward"]).unwrap().hide_reward);
         assert!(!parse(&["--hide-reward=false"]).unwrap().hide_reward);
-        // One test touches the variable, so no other test sees it set.
+        // Under the lock, so no other test parses while the variable is set.
         for (v, want) in [
             ("true", Some(true)),
             ("1", Some(true)),
@@ -44,8 +53,9 @@ mod tests {
             ("", Some(false)),
             ("maybe", None),
         ] {
+            let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
             std::env::set_var("MAXENT_HIDE_REWARD", v);
-            let got = parse(&[]).map(|a| a.hide_reward).ok();
+            let got = parse_locked(&[]).map(|a| a.hide_reward).ok();
             std::env::remove_var("MAXENT_HIDE_REWARD");
             assert_eq!(got, want, "MAXENT_HIDE_REWARD={v:?}");
         }

@@ -455,10 +455,8 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
         // Versions 1, 1 + K, 1 + 2K, …: actors get a policy after the first update (and at
         // once after a restart).
         let due = (updates - 1) % cfg.publish_every.max(1) == 0 || updates == resumed_at + 1;
-        if due && !outlets.is_empty() {
-            outlets.publish(updates, sac.policy_bytes()?)?;
-            m.version.set(updates as f64);
-            published = updates;
+        if due {
+            published = publish(&mut outlets, &sac, &m)?;
         }
         if updates >= next_ckpt && updates < cfg.updates {
             next_ckpt += ck_every;
@@ -472,19 +470,13 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
             let r = evaluate(&sac, &cfg.env, cfg.eval_episodes, eval_seed)?;
             last_eval = Some(r.mean);
             m.eval.set(r.mean);
-            env_steps = table_info(&mut info_client, &cfg.table)
-                .map(|t| t.inserted)
-                .or(env_steps);
-            record_eval(
-                &mut run,
-                &mut tb,
-                &mut curve,
-                (env_steps, updates),
-                &r,
-                false,
-                t0.elapsed().as_secs_f64(),
-            )?;
-            curve_png(&curve, &run, &cfg.env);
+            let mut out = EvalOutputs {
+                run: &mut run,
+                tb: &mut tb,
+                curve: &mut curve,
+                replay: &mut info_client,
+            };
+            out.record(cfg, &mut env_steps, updates, &r, false, t0)?;
             if let Some(h) = &server {
                 h.update_info(|i| i.last_eval_return = Some(r.mean));
                 h.set_state(state::TRAINING);
@@ -557,27 +549,20 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     }
     save(&sac)?;
     // The final policy reaches actors and clients even off the publish schedule.
-    if published < sac.updates() && !outlets.is_empty() {
-        outlets.publish(sac.updates(), sac.policy_bytes()?)?;
-        m.version.set(sac.updates() as f64);
+    if published < sac.updates() {
+        publish(&mut outlets, &sac, &m)?;
     }
     if let Some(h) = &server {
         h.set_state(state::EVALUATING);
     }
     let r = evaluate(&sac, &cfg.env, cfg.eval_episodes, eval_seed)?;
-    env_steps = table_info(&mut info_client, &cfg.table)
-        .map(|t| t.inserted)
-        .or(env_steps);
-    record_eval(
-        &mut run,
-        &mut tb,
-        &mut curve,
-        (env_steps, sac.updates()),
-        &r,
-        true,
-        t0.elapsed().as_secs_f64(),
-    )?;
-    curve_png(&curve, &run, &cfg.env);
+    let mut out = EvalOutputs {
+        run: &mut run,
+        tb: &mut tb,
+        curve: &mut curve,
+        replay: &mut info_client,
+    };
+    out.record(cfg, &mut env_steps, sac.updates(), &r, true, t0)?;
     if let Some(h) = &server {
         h.update_info(|i| {
             i.updates = sac.updates();
@@ -609,30 +594,60 @@ pub fn serve_until(stop: &Stop) {
     while !stop.sleep(Duration::from_millis(200)) {}
 }
 
-/// An evaluation into metrics.jsonl, TensorBoard and the curve.
-fn record_eval(
-    run: &mut RunDir,
-    tb: &mut EventWriter,
-    curve: &mut LearningCurve,
-    (env_steps, updates): (Option<u64>, u64),
-    r: &EvalResult,
-    last: bool,
-    wall_s: f64,
-) -> Result<(), LearnerError> {
-    run.log(&serde_json::json!({
-        "kind": "eval", "step": env_steps, "updates": updates,
-        "eval_return_mean": r.mean, "eval_return_std": r.std, "final": last, "wall_s": wall_s,
-        "unix_s": std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0.0, |d| d.as_secs_f64()),
-    }))?;
-    let step = env_steps.unwrap_or(updates);
-    tb.scalar("eval/mean_reward", step as i64, r.mean as f32)?;
-    tb.scalar("eval/std_reward", step as i64, r.std as f32)?;
-    tb.scalar("eval/mean_ep_length", step as i64, r.mean_length as f32)?;
-    tb.flush()?;
-    curve.push_eval(step, r.mean, r.std);
-    Ok(())
+/// Publishes the policy as version = its update count (a no-op without outlets); returns the
+/// version.
+fn publish(outlets: &mut Outlets, sac: &Sac, m: &LearnerMetrics) -> Result<u64, LearnerError> {
+    if !outlets.is_empty() {
+        outlets.publish(sac.updates(), sac.policy_bytes()?)?;
+        m.version.set(sac.updates() as f64);
+    }
+    Ok(sac.updates())
+}
+
+/// Where an evaluation goes: metrics.jsonl, TensorBoard, the curve (and its PNG); `replay`
+/// gives the env step it is recorded at.
+struct EvalOutputs<'a> {
+    run: &'a mut RunDir,
+    tb: &'a mut EventWriter,
+    curve: &'a mut LearningCurve,
+    replay: &'a mut ReplayClient,
+}
+
+impl EvalOutputs<'_> {
+    /// Records `r`, at replay's env step count when it answers (else the last one seen, else
+    /// the update count), and rewrites `learning_curve.png`.
+    fn record(
+        &mut self,
+        cfg: &LearnerConfig,
+        env_steps: &mut Option<u64>,
+        updates: u64,
+        r: &EvalResult,
+        last: bool,
+        t0: Instant,
+    ) -> Result<(), LearnerError> {
+        *env_steps = table_info(self.replay, &cfg.table)
+            .map(|t| t.inserted)
+            .or(*env_steps);
+        self.run.log(&serde_json::json!({
+            "kind": "eval", "step": *env_steps, "updates": updates,
+            "eval_return_mean": r.mean, "eval_return_std": r.std, "final": last,
+            "wall_s": t0.elapsed().as_secs_f64(),
+            "unix_s": std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+        }))?;
+        let step = env_steps.unwrap_or(updates);
+        self.tb
+            .scalar("eval/mean_reward", step as i64, r.mean as f32)?;
+        self.tb
+            .scalar("eval/std_reward", step as i64, r.std as f32)?;
+        self.tb
+            .scalar("eval/mean_ep_length", step as i64, r.mean_length as f32)?;
+        self.tb.flush()?;
+        self.curve.push_eval(step, r.mean, r.std);
+        curve_png(self.curve, self.run, &cfg.env);
+        Ok(())
+    }
 }
 
 /// Rewrites `learning_curve.png`; a plotting failure is logged, not fatal.

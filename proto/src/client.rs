@@ -76,11 +76,7 @@ fn decode_sample(r: SampleResponse) -> Result<SampledBatch, ClientError> {
         .batch
         .ok_or_else(|| ClientError::BadResponse("sample response without batch".into()))?;
     let mut batch = from_wire(&w).map_err(|e| ClientError::BadResponse(e.to_string()))?;
-    batch.weights = r
-        .weights
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    batch.weights = crate::convert::f32_from_bytes(&r.weights);
     Ok(SampledBatch {
         batch,
         keys: r.keys,

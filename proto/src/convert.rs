@@ -50,10 +50,7 @@ fn f32s(field: &'static str, b: &[u8], n: usize, dim: usize) -> Result<Vec<f32>,
             n,
         });
     }
-    let v: Vec<f32> = b
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let v = f32_from_bytes(b);
     if v.iter().any(|x| !x.is_finite()) {
         return Err(BatchError::NotFinite(field));
     }
@@ -148,6 +145,14 @@ pub fn from_wire(w: &TransitionBatch) -> Result<Batch, BatchError> {
 /// Little-endian f32 bytes of `xs` (importance weights and the like).
 pub fn f32_to_bytes(xs: &[f32]) -> Vec<u8> {
     f32_bytes(xs)
+}
+
+/// The f32s of little-endian bytes (a trailing partial value is dropped; callers check the
+/// count they expect).
+pub fn f32_from_bytes(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
 }
 
 #[cfg(test)]

@@ -10,6 +10,7 @@
 //! copy's next observation, reward, `terminated`, `truncated` and, for copies whose episode
 //! ended, the final observation of that episode (the copy is already reset: same-step autoreset).
 
+use crate::convert::{f32_from_bytes as f32s, f32_to_bytes as f32_bytes};
 use crate::v1::env_service_client::EnvServiceClient;
 use crate::v1::{
     CloseSessionRequest, CreateSessionRequest, EnvResetRequest, EnvSessionSpec, EnvStepRequest,
@@ -142,17 +143,6 @@ impl std::fmt::Debug for EnvSession {
             .field("spec", &self.spec)
             .finish_non_exhaustive()
     }
-}
-
-fn f32s(bytes: &[u8]) -> Vec<f32> {
-    bytes
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect()
-}
-
-fn f32_bytes(xs: &[f32]) -> Vec<u8> {
-    xs.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
 impl EnvSession {

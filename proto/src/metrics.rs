@@ -189,7 +189,12 @@ fn answer(mut stream: TcpStream, metrics: &Metrics) -> io::Result<()> {
         }
         head.extend_from_slice(&buf[..n]);
         if head.len() > MAX_HEAD {
-            return respond(&mut stream, "431 Request Header Fields Too Large", "");
+            return respond(
+                &mut stream,
+                "431 Request Header Fields Too Large",
+                "text/plain",
+                "",
+            );
         }
     }
     let mut words = head.split(|&b| b == b' ');
@@ -198,23 +203,21 @@ fn answer(mut stream: TcpStream, metrics: &Metrics) -> io::Result<()> {
     let path = path.split(|&b| b == b'?').next().unwrap_or_default();
     match (method, path) {
         (b"GET", b"/metrics" | b"/") => {
-            let body = metrics.render();
-            let head = format!(
-                "HTTP/1.1 200 OK\r\nContent-Type: {CONTENT_TYPE}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-                body.len()
-            );
-            stream.write_all(head.as_bytes())?;
-            stream.write_all(body.as_bytes())?;
-            stream.flush()
+            respond(&mut stream, "200 OK", CONTENT_TYPE, &metrics.render())
         }
-        (b"GET", _) => respond(&mut stream, "404 Not Found", "GET /metrics\n"),
-        _ => respond(&mut stream, "405 Method Not Allowed", "GET only\n"),
+        (b"GET", _) => respond(&mut stream, "404 Not Found", "text/plain", "GET /metrics\n"),
+        _ => respond(
+            &mut stream,
+            "405 Method Not Allowed",
+            "text/plain",
+            "GET only\n",
+        ),
     }
 }
 
-fn respond(stream: &mut TcpStream, status: &str, body: &str) -> io::Result<()> {
+fn respond(stream: &mut TcpStream, status: &str, content_type: &str, body: &str) -> io::Result<()> {
     let head = format!(
-        "HTTP/1.1 {status}\r\nContent-Type: text/plain\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        "HTTP/1.1 {status}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
         body.len()
     );
     stream.write_all(head.as_bytes())?;
