@@ -37,9 +37,15 @@ pub struct ActorConfig {
     /// Replay table to insert into.
     #[arg(long, default_value = "replay")]
     pub table: String,
-    /// Gymnasium id of the environment.
+    /// The environment: a built-in id (Pendulum-v1, MountainCarContinuous-v0, CartPole-v1),
+    /// gym:ID for any Gymnasium id (a Python env host this actor starts and supervises; see
+    /// --python), or grpc://HOST:PORT/ID for an env host that runs elsewhere.
     #[arg(long, default_value = "Pendulum-v1")]
     pub env: String,
+    /// Seconds to keep reconnecting to a remote env that went away (its episodes in flight are
+    /// dropped, new ones start) before the actor fails.
+    #[arg(long, default_value_t = 60.0)]
+    pub env_reconnect_s: f64,
     /// Environments stepped together.
     #[arg(long, default_value_t = 1)]
     pub envs: usize,
@@ -143,6 +149,10 @@ pub struct ActorSummary {
     pub acked: u64,
     pub insert_failures: u64,
     pub policy_version: Option<u64>,
+    /// Times a remote env was brought back after its host went away.
+    pub env_reconnects: u64,
+    /// Episodes dropped because their env went away.
+    pub episodes_abandoned: u64,
     pub exploration: serde_json::Value,
     pub wall_s: f64,
 }
@@ -197,7 +207,9 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
         cfg.envs,
         &mut rng.clone(),
     )?;
-    let mut collector = Collector::new(&cfg.env, cfg.envs, actor_id, &mut rng)?;
+    let env = maxent_proto::envs::open_default(&cfg.env, cfg.envs)?;
+    let mut collector = Collector::new(env, actor_id, &mut rng)?
+        .reconnect_for(Duration::from_secs_f64(cfg.env_reconnect_s.max(0.0)));
     let mut shipper = Shipper::new(&cfg.replay, &cfg.table, cfg.buffer)?;
     let mut batch = Batch::with_capacity(collector.spec(), cfg.ship_every + cfg.envs);
     let mut finished: Vec<EpisodeStat> = Vec::new();
@@ -277,7 +289,7 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
                 }
             }
         }
-        collector.step::<ActorError>(
+        let stored = collector.step::<ActorError>(
             |obs| match &policy {
                 Some(p) => Ok(exploration.actions(obs, p, &space, &mut rng)?),
                 None => Ok(exploration.warmup_actions(&space, &mut rng)),
@@ -287,15 +299,15 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
             &mut finished,
         )?;
         if cfg.hide_reward {
-            // This step's transitions are the batch's last `envs`.
+            // This step's transitions are the batch's last `stored`.
             let n = batch.reward.len();
-            batch.reward[n - cfg.envs..].fill(0.0);
+            batch.reward[n - stored..].fill(0.0);
         }
         if !finished.is_empty() {
             // This step's transitions are the batch's last `envs`, in env order.
             exploration.episodes_finished(&batch.episode_id[batch.len() - cfg.envs..], &finished);
         }
-        m_steps.inc_by(cfg.envs as u64);
+        m_steps.inc_by(stored as u64);
         for e in finished.drain(..) {
             episodes += 1;
             m_episodes.inc();
@@ -352,6 +364,8 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
         acked: shipper.stats.acked,
         insert_failures: shipper.stats.failures,
         policy_version: version,
+        env_reconnects: collector.reconnects,
+        episodes_abandoned: collector.abandoned,
         exploration: exploration.describe(),
         wall_s: t0.elapsed().as_secs_f64(),
     })

@@ -79,7 +79,8 @@ mod tests {
     /// A Pendulum policy shaped by its preset, as the actor builds it.
     fn pendulum_policy() -> (Sac, Space) {
         let mut rng = Rng::seed(0);
-        let c = Collector::new("Pendulum-v1", 1, 0, &mut rng).unwrap();
+        let env = Box::new(maxent_core::env::Local::new("Pendulum-v1", 1).unwrap());
+        let c = Collector::new(env, 0, &mut rng).unwrap();
         let sac = Sac::new(
             maxent_learner::preset::sac_for("Pendulum-v1").unwrap(),
             &c.observation_space(),

@@ -159,7 +159,7 @@ pub fn run(a: ClusterBenchArgs) -> Result<()> {
     let dir = std::env::temp_dir().join(format!("maxent-bench-cluster-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let _cleanup = RemoveOnDrop(dir.clone());
-    let env = maxent_core::env::make(&a.env)?;
+    let env = maxent_proto::envs::open_default(&a.env, 1)?;
     let cfg = maxent_learner::preset::sac_for(&a.env).map_err(anyhow::Error::msg)?;
     let sac = Sac::new(
         cfg,

@@ -91,7 +91,7 @@ fn record(a: RecordArgs) -> Result<()> {
             a.checkpoint.display()
         ),
     };
-    let mut env = maxent_core::env::make(&env_id)?;
+    let mut env = maxent_proto::envs::open_default(&env_id, 1)?;
     let source = DemoSource {
         checkpoint: crate::serve_cmd::checkpoint_file(&a.checkpoint)
             .display()

@@ -18,9 +18,10 @@ pub enum EnvCmd {
 
 #[derive(clap::Args, Debug)]
 pub struct StepArgs {
-    /// A built-in Gymnasium id (Pendulum-v1, MountainCarContinuous-v0, CartPole-v1), or an env
-    /// on an environment host: grpc://HOST:PORT/ENV_ID (e.g. one `python -m
-    /// maxent_client.env_host` serves), reset with --seed as `gymnasium.make(ID).reset(seed=N)`.
+    /// A built-in Gymnasium id (Pendulum-v1, MountainCarContinuous-v0, CartPole-v1), gym:ID for
+    /// any Gymnasium id (a Python env host started here, see --python), or an env on a host
+    /// that runs: grpc://HOST:PORT/ENV_ID. A remote env resets with --seed as
+    /// `gymnasium.make(ID).reset(seed=N)` does.
     #[arg(long)]
     env: String,
     /// Seed for the reset distribution.
@@ -104,22 +105,39 @@ fn drive(first: Vec<f32>, mut step: impl FnMut(&[f32]) -> Result<Stepped>) -> Re
 }
 
 fn step(a: StepArgs) -> Result<()> {
-    if let Some(url) = maxent_proto::env_client::EnvUrl::parse(&a.env) {
-        return step_remote(&url, &a);
+    if let Some(state) = &a.state {
+        return step_from_state(&a.env, state);
     }
-    let mut e = env::make(&a.env)?;
-    let mut rng = Rng::seed(a.seed.unwrap_or(0));
-    let obs = match &a.state {
-        Some(s) => {
-            let state = s
-                .split(',')
-                .map(|x| x.trim().parse::<f64>())
-                .collect::<Result<Vec<_>, _>>()
-                .with_context(|| format!("--state {s:?} must be comma-separated numbers"))?;
-            e.reset_to(&state)?
-        }
-        None => e.reset(&mut rng),
+    // Built in or remote alike: one copy, reset from --seed; after an episode ends, the step line
+    // shows its final observation and the next line the new start.
+    let seed = a.seed.unwrap_or(0);
+    let mut e = maxent_proto::envs::open_default(&a.env, 1)?;
+    let obs = e.reset(&[seed])?;
+    drive(obs, |action| {
+        let s = e.step(action)?;
+        Ok(Stepped {
+            reward: s.rewards[0],
+            terminated: s.terminated[0],
+            truncated: s.truncated[0],
+            reset: s.done(0).then(|| s.obs.clone()),
+            obs: s.next_obs,
+        })
+    })
+}
+
+/// A built-in env started from a physical state; later episodes reset from seed 0's stream.
+fn step_from_state(id: &str, state: &str) -> Result<()> {
+    let mut e = match env::make(id) {
+        Ok(e) => e,
+        Err(_) => bail!("--state is for the built-in environments; {id} is not one"),
     };
+    let mut rng = Rng::seed(0);
+    let values = state
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<Vec<_>, _>>()
+        .with_context(|| format!("--state {state:?} must be comma-separated numbers"))?;
+    let obs = e.reset_to(&values)?;
     drive(obs, |action| {
         let s = e.step(action)?;
         let done = s.terminated || s.truncated;
@@ -129,31 +147,6 @@ fn step(a: StepArgs) -> Result<()> {
             terminated: s.terminated,
             truncated: s.truncated,
             reset: done.then(|| e.reset(&mut rng)),
-        })
-    })
-}
-
-/// `env step` through the environment protocol: one copy, reset from `--seed`; after an
-/// episode ends, the step line shows its final observation and the next line the new start.
-fn step_remote(url: &maxent_proto::env_client::EnvUrl, a: &StepArgs) -> Result<()> {
-    use maxent_proto::env_client::{EnvSession, DEFAULT_TIMEOUT};
-    if a.state.is_some() {
-        bail!(
-            "--state is for the built-in environments; {} is remote",
-            a.env
-        );
-    }
-    let mut e = EnvSession::create(url, "", 1, a.seed.unwrap_or(0), DEFAULT_TIMEOUT)?;
-    let obs = e.reset(&[a.seed.unwrap_or(0)])?;
-    drive(obs, |action| {
-        let s = e.step(action)?;
-        let done = s.terminated[0] || s.truncated[0];
-        Ok(Stepped {
-            obs: s.next_obs,
-            reward: s.rewards[0],
-            terminated: s.terminated[0],
-            truncated: s.truncated[0],
-            reset: done.then_some(s.obs),
         })
     })
 }

@@ -42,6 +42,18 @@ struct Cli {
     /// iceoryx2 config file for every shm:// endpoint (default: the settings maxent sets).
     #[arg(long, global = true, env = "MAXENT_IOX2_CONFIG")]
     iox2_config: Option<std::path::PathBuf>,
+    /// Python interpreter of the env hosts that `--env gym:ID` starts (it needs maxent_client
+    /// and gymnasium: clients/python/setup-venv.sh makes such a venv, found by default when
+    /// maxent runs from the checkout; else python3).
+    #[arg(long, global = true, env = maxent_proto::envs::PYTHON_VAR)]
+    python: Option<std::path::PathBuf>,
+    /// Seconds each call to an env host may take before it counts as gone [default: 30].
+    #[arg(long, global = true, env = maxent_proto::envs::TIMEOUT_VAR)]
+    env_timeout: Option<f64>,
+    /// Keyword arguments for remote envs' constructors, a JSON object (as gymnasium.make's
+    /// kwargs, e.g. '{"ctrl_cost_weight": 0.05}').
+    #[arg(long, global = true, env = maxent_proto::envs::KWARGS_VAR)]
+    env_kwargs: Option<String>,
 }
 
 /// The global flags as the environment variables the transport layer reads (set before any
@@ -63,6 +75,19 @@ fn export_globals(cli: &Cli) {
     set(
         "MAXENT_IOX2_CONFIG",
         cli.iox2_config.as_deref().map(|p| p.as_os_str()),
+    );
+    set(
+        maxent_proto::envs::PYTHON_VAR,
+        cli.python.as_deref().map(|p| p.as_os_str()),
+    );
+    let timeout = cli.env_timeout.map(|t| t.to_string());
+    set(
+        maxent_proto::envs::TIMEOUT_VAR,
+        timeout.as_deref().map(std::ffi::OsStr::new),
+    );
+    set(
+        maxent_proto::envs::KWARGS_VAR,
+        cli.env_kwargs.as_deref().map(std::ffi::OsStr::new),
     );
 }
 

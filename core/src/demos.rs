@@ -31,7 +31,7 @@
 //! [`Demos::load`] checks all of this and names what is wrong; [`Demos::save`] writes
 //! atomically (a reader sees the old file or the new one).
 
-use crate::env::{Env, EnvError};
+use crate::env::{EnvError, VecEnv};
 use crate::rng::Rng;
 use crate::sac::{Sac, SacError};
 use safetensors::tensor::TensorView;
@@ -582,15 +582,16 @@ impl Demos {
     }
 }
 
-/// Runs `episodes` episodes of `env` with `sac`'s policy and records every transition.
+/// Runs `episodes` episodes of `env` (its first copy; a one-copy env is what this wants) with
+/// `sac`'s policy and records every transition.
 ///
-/// Resets draw from `rng.fork(0)` and stochastic actions from `rng.fork(1)`, so the same seed
-/// starts the same episodes whether the actions are deterministic or not. `on_episode` sees
-/// each finished episode (for progress). The actions are what `sac` returns, in the env's
-/// action space.
+/// The copy is reset from the seed of `rng.fork(0)` and later episodes continue its stream
+/// (autoreset); stochastic actions draw from `rng.fork(1)`, so the same seed starts the same
+/// episodes whether the actions are deterministic or not. `on_episode` sees each finished
+/// episode (for progress). The actions are what `sac` returns, in the env's action space.
 pub fn record(
     sac: &Sac,
-    env: &mut dyn Env,
+    env: &mut dyn VecEnv,
     episodes: usize,
     deterministic: bool,
     rng: &mut Rng,
@@ -599,6 +600,13 @@ pub fn record(
 ) -> Result<Demos> {
     let obs_dim = env.observation_space().flat_dim();
     let act_dim = env.action_space().flat_dim();
+    if env.num_envs() != 1 {
+        return invalid(format!(
+            "recording wants one copy of {}, not {}",
+            env.id(),
+            env.num_envs()
+        ));
+    }
     if sac.obs_dim() != obs_dim || sac.act_dim() != act_dim {
         return invalid(format!(
             "the policy takes {} observation values and gives {} action values, but {} has {} \
@@ -610,24 +618,36 @@ pub fn record(
             act_dim
         ));
     }
-    let mut reset_rng = rng.fork(0);
+    let mut reset_seed = rng.fork_seed(0);
     let mut act_rng = rng.fork(1);
     let mut demos = Demos::new(env.id(), obs_dim, act_dim, source);
-    let limit = env.max_episode_steps();
+    // An env that never ends would never finish: cut it at its own limit, or at a million.
+    let limit = env.max_episode_steps().unwrap_or(1_000_000).max(1);
+    let mut obs = env.reset(&[reset_seed])?;
     for k in 0..episodes {
-        let mut obs = env.reset(&mut reset_rng);
         let mut steps = 0usize;
         loop {
             let a = sac.act(&obs, deterministic, &mut act_rng)?;
             let s = env.step(&a)?;
             steps += 1;
-            // An env that never ends would never finish: cut it at its own limit.
-            let truncated = s.truncated || (!s.terminated && steps >= limit.max(1));
-            demos.push(&obs, &a, &s.obs, s.reward, s.terminated, truncated)?;
-            if s.terminated || truncated {
+            let cut = !s.done(0) && steps >= limit;
+            let truncated = s.truncated[0] || cut;
+            demos.push(
+                &obs,
+                &a,
+                &s.next_obs,
+                s.rewards[0],
+                s.terminated[0],
+                truncated,
+            )?;
+            obs = s.obs;
+            if cut {
+                reset_seed = crate::rng::Rng::seed(reset_seed).next_u64();
+                obs = env.reset(&[reset_seed])?;
+            }
+            if s.terminated[0] || truncated {
                 break;
             }
-            obs = s.obs;
         }
         let start = demos.episode_starts[k] as usize;
         on_episode(&demos.episode_at(k, start..demos.len()));

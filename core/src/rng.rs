@@ -50,8 +50,15 @@ impl Rng {
 
     /// An independent child generator for stream `stream` (an actor id, an env index, ...).
     pub fn fork(&mut self, stream: u64) -> Self {
+        Self::seed(self.fork_seed(stream))
+    }
+
+    /// The seed of [`Rng::fork`]'s child for `stream` (`Rng::seed(r.fork_seed(i))` is
+    /// `r.fork(i)`): for handing a stream to something that takes seeds, such as an
+    /// environment's reset.
+    pub fn fork_seed(&mut self, stream: u64) -> u64 {
         let base = self.next_u64();
-        Self::seed(splitmix64(base ^ splitmix64(stream.wrapping_add(GOLDEN))))
+        splitmix64(base ^ splitmix64(stream.wrapping_add(GOLDEN)))
     }
 
     /// A raw 64-bit draw (xoshiro256++).

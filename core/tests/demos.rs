@@ -379,7 +379,7 @@ fn agent(env_id: &str) -> Sac {
 fn record_keeps_gymnasium_semantics() {
     // Pendulum never terminates: every episode is 200 steps, truncated at its last.
     let sac = agent("Pendulum-v1");
-    let mut e = env::make("Pendulum-v1").unwrap();
+    let mut e: Box<dyn env::VecEnv> = Box::new(env::Local::new("Pendulum-v1", 1).unwrap());
     let mut seen = Vec::new();
     let d = record(&sac, e.as_mut(), 3, true, &mut Rng::seed(5), None, |ep| {
         seen.push((ep.index, ep.len(), ep.ret()))
@@ -427,7 +427,7 @@ fn record_keeps_gymnasium_semantics() {
 
     // CartPole: an untrained policy falls, so episodes end terminated; actions are indices.
     let sac = agent("CartPole-v1");
-    let mut e = env::make("CartPole-v1").unwrap();
+    let mut e: Box<dyn env::VecEnv> = Box::new(env::Local::new("CartPole-v1", 1).unwrap());
     let d = record(&sac, e.as_mut(), 4, true, &mut Rng::seed(2), None, |_| {}).unwrap();
     assert_eq!(d.num_episodes(), 4);
     assert!(d
@@ -437,7 +437,7 @@ fn record_keeps_gymnasium_semantics() {
     assert_eq!(Demos::from_bytes(&d.to_bytes().unwrap()).unwrap(), d);
 
     // A policy for another env is refused.
-    let mut e = env::make("CartPole-v1").unwrap();
+    let mut e: Box<dyn env::VecEnv> = Box::new(env::Local::new("CartPole-v1", 1).unwrap());
     let err = record(
         &agent("Pendulum-v1"),
         e.as_mut(),

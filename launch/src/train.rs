@@ -11,7 +11,8 @@ use maxent_core::rng::Rng;
 use maxent_core::sac::{checkpoint, EntCoef, Sac, SacConfig};
 use maxent_learner::tensorboard::EventWriter;
 use maxent_learner::LearningCurve;
-use maxent_learner::{evaluate, preset, run_dir, RunDir};
+use maxent_learner::{preset, run_dir, Evaluator, RunDir};
+use maxent_proto::envs;
 use maxent_proto::stop::Stop;
 use maxent_replay::Table;
 use serde::{Deserialize, Serialize};
@@ -21,8 +22,10 @@ use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
 pub struct TrainArgs {
-    /// Gymnasium id of the environment (Pendulum-v1, CartPole-v1, MountainCarContinuous-v0);
-    /// default: the --preset file's env, else Pendulum-v1.
+    /// The environment: a built-in id (Pendulum-v1, CartPole-v1, MountainCarContinuous-v0),
+    /// gym:ID for any Gymnasium id (MuJoCo's HalfCheetah-v5, a user's my_pkg:Robot-v0: a Python
+    /// env host started and supervised here, see --python), or grpc://HOST:PORT/ID for a host
+    /// that runs elsewhere. Default: the --preset file's env, else Pendulum-v1.
     #[arg(long)]
     pub env: Option<String>,
     /// Env steps to train for (default: the preset's).
@@ -151,24 +154,29 @@ fn parse_ent_coef(s: &str) -> Result<EntCoef> {
 fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
     let p = match &a.preset {
         Some(path) => {
-            let p = preset::read(path)?;
-            if let Some(env) = a.env.as_ref().filter(|e| **e != p.env) {
-                return Err(TrainError::Invalid(format!(
-                    "--env {env} disagrees with the preset's env {}",
-                    p.env
-                )));
+            let mut p = preset::read(path)?;
+            match a.env.as_ref() {
+                Some(env) if envs::env_id(env) != envs::env_id(&p.env) => {
+                    return Err(TrainError::Invalid(format!(
+                        "--env {env} disagrees with the preset's env {}",
+                        p.env
+                    )));
+                }
+                // The preset's id, where it runs: built in, gym: or a host's URL.
+                Some(env) => p.env = env.clone(),
+                None => p.env = preset_env(&p.env),
             }
             p
         }
         None => {
             let env = a.env.clone().unwrap_or_else(|| "Pendulum-v1".into());
             match preset::embedded(&env) {
-                Some(p) => p?,
-                None => preset::Preset {
-                    env,
-                    steps: 100_000,
-                    sac: SacConfig::default(),
-                },
+                Some(p) => preset::Preset { env, ..p? },
+                None => {
+                    // The generic default is sized from the spaces: open the env once.
+                    let e = envs::open_default(&env, 1)?;
+                    preset::generic(&env, &e.action_space())
+                }
             }
         }
     };
@@ -204,6 +212,17 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
         sac,
         parallel_critics: a.parallel_critics,
     })
+}
+
+/// The env a preset file names, as an env name: a built-in id or a URL stays, any other
+/// Gymnasium id runs as `gym:ID`.
+fn preset_env(env: &str) -> String {
+    match envs::EnvName::parse(env) {
+        Ok(envs::EnvName::BuiltIn(id)) if maxent_core::env::make(&id).is_err() => {
+            format!("gym:{id}")
+        }
+        _ => env.to_string(),
+    }
 }
 
 /// Counters saved with the checkpoint so a resumed run continues where it stopped.
@@ -250,18 +269,24 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     let t0 = Instant::now();
     let device = Device::Cpu;
     let mut rng = Rng::seed(cfg.seed);
-    // The env id is checked before anything is written: a bad --env leaves no run directory.
-    let mut collector = Collector::new(&cfg.env, cfg.envs, 0, &mut rng.fork(1))?;
+    // The env is opened before anything is written: a bad --env leaves no run directory.
+    let env = envs::open_default(&cfg.env, cfg.envs)?;
+    let (obs_space, act_space) = (env.observation_space(), env.action_space());
+    let mut collector_rng = rng.fork(1);
     let mut run = RunDir::open(dir)?;
     let mut sac = Sac::new(
         cfg.sac.clone(),
-        &collector.observation_space(),
-        collector.action_space(),
+        &obs_space,
+        &act_space,
         &mut rng.fork(2),
         &device,
     )?;
     sac.set_parallel(cfg.parallel_critics);
-    let mut table = Table::new("replay", collector.spec(), cfg.sac.buffer_size);
+    let spec = maxent_core::batch::BatchSpec {
+        obs_dim: obs_space.flat_dim(),
+        act_dim: act_space.flat_dim(),
+    };
+    let mut table = Table::new("replay", spec, cfg.sac.buffer_size);
     let mut progress = Progress::default();
     if resume {
         let (tensors, meta) =
@@ -279,7 +304,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         })?;
         // A resumed run draws from a stream fixed by the seed and the step it resumed at.
         rng = Rng::seed(maxent_core::rng::resume_seed(cfg.seed, progress.env_steps));
-        collector = Collector::new(&cfg.env, cfg.envs, 0, &mut rng.fork(1))?;
+        collector_rng = rng.fork(1);
         tracing::info!(
             env_steps = progress.env_steps,
             updates = sac.updates(),
@@ -294,6 +319,8 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             steps: progress.env_steps,
         });
     }
+    let mut collector = Collector::new(env, 0, &mut collector_rng)?;
+    let mut evaluator = Evaluator::new(&cfg.env, cfg.eval_episodes);
     // Every process run writes its own event file; TensorBoard reads them all from `dir`.
     let mut tb = EventWriter::create(dir)?;
     let mut step_batch = Batch::with_capacity(collector.spec(), cfg.envs);
@@ -333,7 +360,9 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             &mut step_batch,
             &mut finished,
         )?;
-        table.insert(&step_batch)?;
+        if !step_batch.is_empty() {
+            table.insert(&step_batch)?;
+        }
         step_batch.clear();
         let before = progress.env_steps;
         progress.env_steps = collector.env_steps + start_steps;
@@ -358,12 +387,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         let done = progress.env_steps >= cfg.steps;
         if progress.env_steps >= next_eval && !done {
             next_eval += cfg.eval_every;
-            let r = evaluate(
-                &sac,
-                &cfg.env,
-                cfg.eval_episodes,
-                maxent_learner::eval::eval_seed(cfg.seed),
-            )?;
+            let r = evaluator.evaluate(&sac, maxent_learner::eval::eval_seed(cfg.seed))?;
             last_eval = Some(r.mean);
             curve.push_eval(progress.env_steps, r.mean, r.std);
             run.log(&serde_json::json!({
@@ -435,12 +459,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         }
     }
     save_all(&run, &sac, &table, &progress, cfg)?;
-    let r = evaluate(
-        &sac,
-        &cfg.env,
-        cfg.eval_episodes,
-        maxent_learner::eval::eval_seed(cfg.seed),
-    )?;
+    let r = evaluator.evaluate(&sac, maxent_learner::eval::eval_seed(cfg.seed))?;
     let wall = t0.elapsed().as_secs_f64();
     run.log(&serde_json::json!({
         "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),

@@ -19,7 +19,8 @@ use std::time::{Duration, Instant};
 /// Every knob of `maxent up`, with its default.
 #[derive(clap::Args, Clone, Debug)]
 pub struct UpConfig {
-    /// Gymnasium id of the environment.
+    /// The environment: a built-in id, gym:ID (any Gymnasium id; every actor and the learner
+    /// start and supervise their own Python env host, see --python), or grpc://HOST:PORT/ID.
     #[arg(long, default_value = "Pendulum-v1")]
     pub env: String,
     /// Actor processes.
@@ -92,6 +93,8 @@ struct Spec {
     exe: PathBuf,
     dir: PathBuf,
     env: String,
+    obs_dim: usize,
+    act_dim: usize,
     seed: u64,
     port: u16,
     replay_shm: String,
@@ -193,6 +196,8 @@ impl Spec {
         match kind {
             Kind::Replay => {
                 c.args(["replay", "--env", &self.env])
+                    .args(["--obs-dim", &self.obs_dim.to_string()])
+                    .args(["--act-dim", &self.act_dim.to_string()])
                     .args(["--listen", &format!("127.0.0.1:{}", self.port)])
                     .args(["--shm", &self.replay_shm])
                     .args(["--min-size", &self.min_size.to_string()])
@@ -394,10 +399,20 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let exe = exe.to_path_buf();
     let preset = maxent_learner::preset::embedded(&a.env).transpose()?;
-    maxent_core::env::make(&a.env)?;
+    // Opened once here: a bad id (or a host that cannot start) fails before anything starts,
+    // and its spaces size the replay table and, without a preset, the generic default.
+    let (obs_dim, act_dim, generic) = {
+        let env = maxent_proto::envs::open_default(&a.env, 1)?;
+        let act = env.action_space();
+        (
+            env.observation_space().flat_dim(),
+            act.flat_dim(),
+            maxent_learner::preset::generic(&a.env, &act),
+        )
+    };
     let (steps, sac) = match preset {
         Some(p) => (a.steps.unwrap_or(p.steps), p.sac),
-        None => (a.steps.unwrap_or(100_000), Default::default()),
+        None => (a.steps.unwrap_or(generic.steps), generic.sac),
     };
     if a.actors == 0 || steps == 0 {
         return Err(UpError::Invalid(
@@ -483,6 +498,8 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         exe,
         dir: dir.clone(),
         env: a.env.clone(),
+        obs_dim,
+        act_dim,
         seed: a.seed,
         port,
         replay_shm: format!("{tag}-replay"),

@@ -30,6 +30,6 @@ pub mod server;
 pub mod tensorboard;
 
 pub use curve::LearningCurve;
-pub use eval::{evaluate, evaluate_random, EvalResult};
+pub use eval::{evaluate, evaluate_random, EvalResult, Evaluator};
 pub use preset::Preset;
 pub use run_dir::RunDir;

@@ -29,7 +29,33 @@ const EMBEDDED: &[(&str, &str)] = &[
         "CartPole-v1",
         include_str!("../../deploy/presets/CartPole-v1.toml"),
     ),
+    (
+        "HalfCheetah-v5",
+        include_str!("../../deploy/presets/HalfCheetah-v5.toml"),
+    ),
+    (
+        "Hopper-v5",
+        include_str!("../../deploy/presets/Hopper-v5.toml"),
+    ),
+    (
+        "Walker2d-v5",
+        include_str!("../../deploy/presets/Walker2d-v5.toml"),
+    ),
+    ("Ant-v5", include_str!("../../deploy/presets/Ant-v5.toml")),
+    (
+        "Humanoid-v5",
+        include_str!("../../deploy/presets/Humanoid-v5.toml"),
+    ),
+    (
+        "Swimmer-v5",
+        include_str!("../../deploy/presets/Swimmer-v5.toml"),
+    ),
 ];
+
+/// The ids with an embedded preset.
+pub fn embedded_ids() -> impl Iterator<Item = &'static str> {
+    EMBEDDED.iter().map(|(id, _)| *id)
+}
 
 /// Why a preset could not be had.
 #[derive(Debug, thiserror::Error)]
@@ -54,11 +80,13 @@ pub enum PresetError {
     },
 }
 
-/// The embedded preset for `env_id`, if there is one.
+/// The embedded preset for `env_id`, if there is one. `env_id` may be an env name
+/// (`gym:HalfCheetah-v5`, `grpc://host:port/Hopper-v5`): the Gymnasium id inside it is looked up.
 pub fn embedded(env_id: &str) -> Option<Result<Preset, PresetError>> {
+    let bare = maxent_proto::envs::env_id(env_id);
     EMBEDDED
         .iter()
-        .find(|(id, _)| *id == env_id)
+        .find(|(id, _)| *id == bare)
         .map(|(id, text)| {
             parse(text).map_err(|e| PresetError::In {
                 name: format!("embedded preset {id}"),
@@ -73,6 +101,33 @@ pub fn sac_for(env_id: &str) -> Result<SacConfig, PresetError> {
         .transpose()?
         .map(|p| p.sac)
         .unwrap_or_default())
+}
+
+/// The SAC config for `env`: its embedded preset's, else [`generic`]'s for its action space.
+pub fn sac_for_spaces(
+    env: &str,
+    action_space: &maxent_core::space::Space,
+) -> Result<SacConfig, PresetError> {
+    Ok(match embedded(env).transpose()? {
+        Some(p) => p.sac,
+        None => generic(env, action_space).sac,
+    })
+}
+
+/// The generic default for an id without a preset, sized from its spaces: SB3's SAC defaults
+/// (the [`SacConfig`] defaults) for 1e6 steps, with rl-baselines3-zoo's `learning_starts` of
+/// 10000 where the action has more than one dimension (every multi-joint MuJoCo entry there
+/// has it) and SB3's 100 otherwise; the target entropy is −dim(A) either way.
+pub fn generic(env: &str, action_space: &maxent_core::space::Space) -> Preset {
+    let mut sac = SacConfig::default();
+    if action_space.flat_dim() > 1 {
+        sac.learning_starts = 10_000;
+    }
+    Preset {
+        env: env.to_string(),
+        steps: 1_000_000,
+        sac,
+    }
 }
 
 /// Parses a preset from TOML text.
@@ -103,8 +158,26 @@ mod tests {
         for (id, _) in EMBEDDED {
             let p = embedded(id).unwrap().unwrap();
             assert_eq!(p.env, *id);
-            assert!(maxent_core::env::make(id).is_ok());
+            // The built-in ones name an env this binary has; the MuJoCo ones are v5 ids.
+            assert!(
+                maxent_core::env::make(id).is_ok() || id.ends_with("-v5"),
+                "{id}"
+            );
         }
+        // Looked up by the id inside a remote name, with rl-zoo's values.
+        let p = embedded("gym:HalfCheetah-v5").unwrap().unwrap();
+        assert_eq!((p.sac.learning_starts, p.steps), (10_000, 1_000_000));
+        let p = embedded("grpc://127.0.0.1:1/Swimmer-v5").unwrap().unwrap();
+        assert_eq!(p.sac.gamma, 0.9999);
+        assert!(embedded("gym:MyRobot-v0").is_none());
+        let six = maxent_core::space::Space::Box {
+            low: vec![-1.0; 6],
+            high: vec![1.0; 6],
+        };
+        let g = generic("gym:MyRobot-v0", &six);
+        assert_eq!((g.sac.learning_starts, g.sac.batch_size), (10_000, 256));
+        let one = maxent_core::space::Space::Discrete { n: 3 };
+        assert_eq!(generic("x", &one).sac.learning_starts, 100);
         let p = embedded("Pendulum-v1").unwrap().unwrap();
         assert_eq!(p.sac.learning_rate, 1e-3);
         assert_eq!(p.sac.batch_size, 256);

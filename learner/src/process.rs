@@ -10,7 +10,7 @@
 //! [`run`] is the process.
 
 use crate::curve::LearningCurve;
-use crate::eval::{eval_seed, evaluate, EvalError, EvalResult};
+use crate::eval::{eval_seed, EvalError, EvalResult, Evaluator};
 use crate::prefetch::{Prefetch, PrefetchError};
 use crate::publish::{Outlets, PublishError};
 use crate::run_dir::{self, RunDir};
@@ -297,14 +297,16 @@ impl RewardFeed {
 /// until `stop` is requested (then checkpoints and returns [`LearnerError::Stopped`]).
 pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     let t0 = Instant::now();
-    let env = maxent_core::env::make(&cfg.env)?;
-    let sac_cfg = crate::preset::sac_for(&cfg.env)?;
+    // The env gives the spaces (a remote one is opened here, and kept for the evaluations).
+    let mut evaluator = Evaluator::new(&cfg.env, cfg.eval_episodes);
+    let (obs_space, act_space) = evaluator.spaces()?;
+    let sac_cfg = crate::preset::sac_for_spaces(&cfg.env, &act_space)?;
     let batch = sac_cfg.batch_size;
     let mut rng = Rng::seed(cfg.seed);
     let mut sac = Sac::new(
         sac_cfg,
-        &env.observation_space(),
-        &env.action_space(),
+        &obs_space,
+        &act_space,
         &mut rng.fork(2),
         &Device::Cpu,
     )?;
@@ -342,11 +344,7 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     let resumed_at = sac.updates();
     let server: Option<LearnerHandle> = match cfg.listen {
         Some(addr) => {
-            let spec = maxent_proto::weights_grpc::policy_spec(
-                &cfg.env,
-                &env.observation_space(),
-                &env.action_space(),
-            );
+            let spec = maxent_proto::weights_grpc::policy_spec(&cfg.env, &obs_space, &act_space);
             let h = LearnerServer::start_training(
                 addr,
                 spec,
@@ -467,7 +465,7 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
             if let Some(h) = &server {
                 h.set_state(state::EVALUATING);
             }
-            let r = evaluate(&sac, &cfg.env, cfg.eval_episodes, eval_seed)?;
+            let r = evaluator.evaluate(&sac, eval_seed)?;
             last_eval = Some(r.mean);
             m.eval.set(r.mean);
             let mut out = EvalOutputs {
@@ -555,7 +553,7 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     if let Some(h) = &server {
         h.set_state(state::EVALUATING);
     }
-    let r = evaluate(&sac, &cfg.env, cfg.eval_episodes, eval_seed)?;
+    let r = evaluator.evaluate(&sac, eval_seed)?;
     let mut out = EvalOutputs {
         run: &mut run,
         tb: &mut tb,

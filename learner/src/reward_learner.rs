@@ -186,7 +186,7 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
     if demos.is_empty() {
         return Err(RewardLearnerError::NoDemos(a.demos.clone()));
     }
-    let env = maxent_core::env::make(&demos.env_id)?;
+    let env = maxent_proto::envs::open_default(&demos.env_id, 1)?;
     let (obs_space, act_space) = (env.observation_space(), env.action_space());
     if act_space.is_discrete() {
         return Err(RewardLearnerError::DiscreteActions(demos.env_id.clone()));

@@ -110,18 +110,7 @@ pub struct EnvSpec {
     pub host: String,
 }
 
-/// One step of every copy.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct StepBatch {
-    /// K × obs_dim: next observations; for copies whose episode ended, the next episode's first.
-    pub obs: Vec<f32>,
-    pub rewards: Vec<f32>,
-    pub terminated: Vec<bool>,
-    pub truncated: Vec<bool>,
-    /// K × obs_dim: the true next observation of every copy (the final one of an episode that
-    /// ended, else the same row as `obs`).
-    pub next_obs: Vec<f32>,
-}
+pub use maxent_core::env::VecStep as StepBatch;
 
 /// K copies of one environment on a host, stepped together.
 pub struct EnvSession {
@@ -133,6 +122,8 @@ pub struct EnvSession {
     obs_dim: usize,
     act_dim: usize,
     timeout: Duration,
+    /// The host is gone: dropping sends no CloseSession.
+    gone: bool,
 }
 
 impl std::fmt::Debug for EnvSession {
@@ -209,6 +200,7 @@ impl EnvSession {
             obs_dim,
             act_dim,
             timeout,
+            gone: false,
         })
     }
 
@@ -297,6 +289,11 @@ impl EnvSession {
         })
     }
 
+    /// Drops the session without telling the host (which is gone, or will free it itself).
+    pub fn abandon(mut self) {
+        self.gone = true;
+    }
+
     /// The action dimension (a discrete action is one value).
     pub fn act_dim(&self) -> usize {
         self.act_dim
@@ -305,6 +302,9 @@ impl EnvSession {
 
 impl Drop for EnvSession {
     fn drop(&mut self) {
+        if self.gone {
+            return;
+        }
         // Best effort: a host that is gone frees the copies itself.
         let req = CloseSessionRequest {
             session_id: self.id.clone(),

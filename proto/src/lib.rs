@@ -9,6 +9,7 @@
 //! | [`weights`] | versioned weight broadcast over iceoryx2, and [`weights::WeightSource`] by URL |
 //! | [`weights_grpc`] | the gRPC weight stream subscriber, `LearnerClient`, `PolicyClient`, spaces on the wire |
 //! | [`env_client`] | `EnvService` sessions: K copies of an env on a host (`grpc://HOST:PORT/ENV_ID`), stepped together |
+//! | [`envs`] | environments by name as one `VecEnv`: built in, `gym:ID` (a Python host it supervises), `grpc://` |
 //! | [`serving`] | what every tonic server adds: health, reflection, bearer tokens, TLS |
 //! | [`metrics`] | the one Prometheus metrics layer (prometheus-client) and its HTTP endpoint |
 //! | [`stop`] | [`stop::Stop`]: SIGINT/SIGTERM or a test asking a process's loop to stop |
@@ -16,6 +17,7 @@
 pub mod client;
 pub mod convert;
 pub mod env_client;
+pub mod envs;
 pub mod metrics;
 pub mod serving;
 pub mod shm;

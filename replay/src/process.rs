@@ -33,9 +33,16 @@ pub struct ReplayProcessConfig {
     /// TOML file with the tables (see replay/src/config.rs); else one table from the flags below.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Size the default table for this environment's transitions.
+    /// Size the default table for this environment's transitions (a built-in id, gym:ID or
+    /// grpc://HOST:PORT/ID; a remote one is opened once to read its spaces).
     #[arg(long, default_value = "Pendulum-v1", conflicts_with = "config")]
     pub env: String,
+    /// The default table's observation dimension, instead of reading --env's spaces.
+    #[arg(long, requires = "act_dim", conflicts_with = "config")]
+    pub obs_dim: Option<usize>,
+    /// The default table's action dimension (a discrete action is 1), with --obs-dim.
+    #[arg(long, requires = "obs_dim", conflicts_with = "config")]
+    pub act_dim: Option<usize>,
     /// Name of the default table.
     #[arg(long, default_value = "replay", conflicts_with = "config")]
     pub table: String,
@@ -103,12 +110,17 @@ pub fn table_config(a: &ReplayProcessConfig) -> Result<ReplayConfig, ReplayProce
         return ReplayConfig::parse(&text)
             .map_err(|e| ReplayProcessError::Config(format!("{}: {e}", path.display())));
     }
-    let env = maxent_core::env::make(&a.env)?;
-    let mut t = TableConfig::new(
-        &a.table,
-        env.observation_space().flat_dim(),
-        env.action_space().flat_dim(),
-    );
+    let (obs_dim, act_dim) = match (a.obs_dim, a.act_dim) {
+        (Some(o), Some(d)) => (o, d),
+        _ => {
+            let env = maxent_proto::envs::open_default(&a.env, 1)?;
+            (
+                env.observation_space().flat_dim(),
+                env.action_space().flat_dim(),
+            )
+        }
+    };
+    let mut t = TableConfig::new(&a.table, obs_dim, act_dim);
     t.capacity = a.capacity;
     t.min_size_to_sample = a.min_size;
     t.samples_per_insert = a.samples_per_insert;

@@ -8,10 +8,12 @@
 mod cartpole;
 mod mountain_car;
 mod pendulum;
+mod vector;
 
 pub use cartpole::CartPole;
 pub use mountain_car::MountainCarContinuous;
 pub use pendulum::Pendulum;
+pub use vector::{Local, VecEnv, VecStep};
 
 use crate::rng::Rng;
 use crate::space::Space;
@@ -30,7 +32,11 @@ pub struct Step {
 /// Errors from building or driving an environment.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum EnvError {
-    #[error("unknown environment id {0:?} (known: {known})", known = KNOWN_ENVS.join(", "))]
+    #[error(
+        "unknown environment id {0:?} (built in: {known}; any Gymnasium id as gym:ID, or \
+         grpc://HOST:PORT/ID for an env host)",
+        known = KNOWN_ENVS.join(", ")
+    )]
     UnknownId(String),
     #[error("{id} state has {expected} values ({names}), got {got}")]
     StateLen {
@@ -47,6 +53,34 @@ pub enum EnvError {
     },
     #[error("step called before reset")]
     NotReset,
+    #[error("a vector environment needs at least one copy")]
+    NoCopies,
+    #[error("{got} {what} for the batch, expected {expected}")]
+    BatchLen {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    /// An environment served elsewhere failed: its host refused the call, or went away.
+    #[error("{message}")]
+    Remote {
+        message: String,
+        /// The host went away or did not answer: reconnecting (a `reset`) may help.
+        transient: bool,
+    },
+}
+
+impl EnvError {
+    /// Whether a `reset` may bring the environment back (see [`VecEnv`]).
+    pub fn is_transient(&self) -> bool {
+        matches!(
+            self,
+            Self::Remote {
+                transient: true,
+                ..
+            }
+        )
+    }
 }
 
 /// An environment: reset to a start state, then step with actions until terminated or truncated.
