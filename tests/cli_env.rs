@@ -170,3 +170,53 @@ fn irl_gridworld_recovers_the_reward() {
         common::stderr(&o)
     );
 }
+
+/// A host that accepts connections and never answers (a hung simulator): `env step` and an
+/// actor each fail with an error naming the host after their deadline (`--env-timeout 1`),
+/// instead of hanging.
+#[test]
+fn a_host_that_never_answers_fails_after_the_deadline() {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    // Holds every connection open, reads nothing, writes nothing; ends with the test process.
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for c in listener.incoming().flatten() {
+            held.push(c);
+        }
+    });
+    let url = format!("grpc://{addr}/Pendulum-v1");
+    let t0 = std::time::Instant::now();
+    let o = common::run(
+        &["env", "step", "--env", &url, "--env-timeout", "1"],
+        "[0.0]\n",
+    );
+    let took = t0.elapsed();
+    assert!(!o.status.success());
+    let e = common::stderr(&o);
+    assert!(e.contains(&addr.to_string()), "{e}");
+    assert!(e.contains("unavailable"), "{e}");
+    assert!(took < std::time::Duration::from_secs(20), "took {took:?}");
+    let t0 = std::time::Instant::now();
+    let o = common::run(
+        &[
+            "actor",
+            "--replay",
+            "http://127.0.0.1:9",
+            "--env",
+            &url,
+            "--env-timeout",
+            "1",
+            "--steps",
+            "10",
+        ],
+        "",
+    );
+    assert!(!o.status.success());
+    let e = common::stderr(&o);
+    assert!(
+        e.contains("unavailable") && e.contains(&addr.to_string()),
+        "{e}"
+    );
+    assert!(t0.elapsed() < std::time::Duration::from_secs(20));
+}

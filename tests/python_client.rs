@@ -472,3 +472,270 @@ for a in {actions:?}:
         "{e}"
     );
 }
+
+/// `maxent` with MAXENT_PYTHON set to `py`, as a user who named the interpreter would run it.
+fn maxent_with(py: &Path) -> Command {
+    let mut c = common::maxent();
+    c.env("MAXENT_PYTHON", py);
+    c
+}
+
+/// The pids of `pid`'s child processes.
+fn children(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return out;
+    };
+    for t in tasks.flatten() {
+        if let Ok(s) = std::fs::read_to_string(t.path().join("children")) {
+            out.extend(s.split_whitespace().filter_map(|p| p.parse::<u32>().ok()));
+        }
+    }
+    out
+}
+
+/// Pendulum-v1's dynamics (Gymnasium's constants): whether `next` follows from `obs` under
+/// action `u`, and the reward is the one Gymnasium gives. A `next_obs` from another episode, or
+/// a start state stored as a successor, fails it.
+fn pendulum_step_is_physical(obs: &[f32], u: f32, reward: f32, next: &[f32]) -> bool {
+    let (g, m, l, dt) = (10.0f64, 1.0f64, 1.0f64, 0.05f64);
+    let th = (obs[1] as f64).atan2(obs[0] as f64);
+    let thdot = obs[2] as f64;
+    let u = (u as f64).clamp(-2.0, 2.0);
+    let norm = |x: f64| {
+        (x + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
+    };
+    let cost = norm(th).powi(2) + 0.1 * thdot.powi(2) + 0.001 * u.powi(2);
+    let newthdot =
+        (thdot + (3.0 * g / (2.0 * l) * th.sin() + 3.0 / (m * l * l) * u) * dt).clamp(-8.0, 8.0);
+    let newth = th + newthdot * dt;
+    (next[2] as f64 - newthdot).abs() < 1e-3
+        && (next[0] as f64 - newth.cos()).abs() < 1e-3
+        && (next[1] as f64 - newth.sin()).abs() < 1e-3
+        && (reward as f64 + cost).abs() < 1e-3
+}
+
+/// `maxent train --env gym:Pendulum-v1`: the Python env host is started and supervised by the
+/// run itself (no host started by the test), and SAC learns through it as it does on the
+/// built-in Pendulum-v1: same preset, same seed, both well above random (≈ −1200) after 5000
+/// steps, and within noise of each other. `env step --env gym:…` gives the same numbers as the
+/// grpc:// URL of a host started by hand.
+#[test]
+fn train_learns_pendulum_through_a_python_host_it_starts() {
+    let Some(py) = python("train_learns_pendulum_through_a_python_host_it_starts") else {
+        return;
+    };
+    let dir = TempDir::new("train-gym-pendulum");
+    let mut evals = Vec::new();
+    for env in ["gym:Pendulum-v1", "Pendulum-v1"] {
+        let out = dir.path().join(env.replace(':', "_"));
+        let o = maxent_with(&py)
+            .args(["train", "--env", env, "--steps", "5000", "--seed", "0"])
+            .args(["--eval-episodes", "5", "--json", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{env}: {}", common::stderr(&o));
+        let s = common::stdout_lines(&o).pop().unwrap();
+        assert_eq!(s["env"], env);
+        assert_eq!(s["steps"], 5000);
+        evals.push(s["eval_return_mean"].as_f64().unwrap());
+    }
+    let (remote, local) = (evals[0], evals[1]);
+    assert!(remote > -600.0, "gym:Pendulum-v1 did not learn: {remote}");
+    assert!(local > -600.0, "Pendulum-v1 did not learn: {local}");
+    assert!(
+        (remote - local).abs() < 400.0,
+        "remote {remote} vs built-in {local}"
+    );
+    // No host outlives the run.
+    let stray = Command::new("pgrep")
+        .args(["-f", "maxent_client.env_host --listen 127.0.0.1:0"])
+        .output();
+    if let Ok(o) = stray {
+        let pids = String::from_utf8_lossy(&o.stdout);
+        for p in pids.split_whitespace() {
+            // Hosts of other tests running at once have a live parent; ours would be orphans.
+            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).unwrap_or_default();
+            let ppid = stat
+                .rsplit(')')
+                .next()
+                .and_then(|r| r.split_whitespace().nth(1));
+            assert_ne!(ppid, Some("1"), "an orphaned env host: {p}");
+        }
+    }
+
+    // env step: gym: and a hand-started host's grpc:// URL agree line for line.
+    let host = EnvHost::start(&py);
+    let stdin: String = (0..210)
+        .map(|i| format!("[{}]\n", (i % 5) as f64 - 2.0))
+        .collect();
+    let url = format!("grpc://{}/Pendulum-v1", host.addr);
+    let a = maxent_with(&py)
+        .args(["env", "step", "--env", "gym:Pendulum-v1", "--seed", "4"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .and_then(|mut c| {
+            c.stdin.take().unwrap().write_all(stdin.as_bytes())?;
+            c.wait_with_output()
+        })
+        .unwrap();
+    assert!(a.status.success(), "{}", common::stderr(&a));
+    let b = common::run(&["env", "step", "--env", &url, "--seed", "4"], &stdin);
+    assert!(b.status.success(), "{}", common::stderr(&b));
+    assert_eq!(common::stdout_lines(&a), common::stdout_lines(&b));
+    assert_eq!(common::stdout_lines(&a).len(), 1 + 210 + 1);
+}
+
+/// A MuJoCo env with 6 action dimensions, end to end: `train --env gym:HalfCheetah-v5` for a
+/// few thousand steps picks rl-zoo's preset by the id inside the name (learning_starts 10000,
+/// overridden here to fit CI), builds a 17 → 6 policy from the host's spaces, updates, checkpoints
+/// and evaluates through the host, and `demos record` replays the checkpoint on it.
+#[test]
+fn halfcheetah_smoke_through_the_python_host() {
+    let Some(py) = python("halfcheetah_smoke_through_the_python_host") else {
+        return;
+    };
+    let dir = TempDir::new("train-gym-halfcheetah");
+    let out = dir.path().join("run");
+    let o = maxent_with(&py)
+        .args(["train", "--env", "gym:HalfCheetah-v5", "--steps", "3000"])
+        .args([
+            "--learning-starts",
+            "1000",
+            "--eval-episodes",
+            "2",
+            "--json",
+        ])
+        .args(["--envs", "2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let s = common::stdout_lines(&o).pop().unwrap();
+    assert_eq!(s["env"], "gym:HalfCheetah-v5");
+    assert_eq!(s["steps"], 3000);
+    // One update per env step past learning_starts (train_freq 1, gradient_steps 1), K = 2.
+    let updates = s["updates"].as_u64().unwrap();
+    assert!((1990..=2000).contains(&updates), "updates {updates}");
+    let ret = s["eval_return_mean"].as_f64().unwrap();
+    assert!(ret.is_finite(), "{s}");
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["sac"]["learning_starts"], 1000);
+    assert_eq!(cfg["steps"], 3000);
+    // The checkpoint acts on the env it was trained on, through the host.
+    let demos = dir.path().join("demos.safetensors");
+    let o = maxent_with(&py)
+        .args(["demos", "record", "--checkpoint"])
+        .arg(&out)
+        .args(["--episodes", "1", "--out"])
+        .arg(&demos)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let r = common::stdout_lines(&o).pop().unwrap();
+    assert_eq!(r["env"], "gym:HalfCheetah-v5");
+    assert_eq!(r["transitions"], 1000, "HalfCheetah's time limit: {r}");
+}
+
+/// The Python host SIGKILLed mid-episode under a real actor (`maxent actor --env
+/// gym:Pendulum-v1` shipping to a real replay process): the actor starts another host, begins
+/// new episodes in every copy and finishes its steps; everything it stepped is acked, and every
+/// transition in replay is physical (its next_obs and reward follow from its obs and action under
+/// Pendulum's dynamics), so no transition straddles the break.
+#[test]
+fn actor_survives_its_env_host_being_killed() {
+    let Some(py) = python("actor_survives_its_env_host_being_killed") else {
+        return;
+    };
+    let dir = TempDir::new("actor-host-killed");
+    let port = common::free_port();
+    let url = format!("http://127.0.0.1:{port}");
+    let mut replay = common::maxent()
+        .args([
+            "replay",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--data-dir",
+        ])
+        .arg(dir.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    common::wait_replay(&url);
+    let steps = 6000u64;
+    let actor = maxent_with(&py)
+        .args(["actor", "--replay", &url, "--env", "gym:Pendulum-v1"])
+        .args([
+            "--envs",
+            "2",
+            "--steps",
+            &steps.to_string(),
+            "--ship-every",
+            "20",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut c = maxent_proto::client::ReplayClient::connect(&url).unwrap();
+    let t0 = Instant::now();
+    let inserted = |c: &mut maxent_proto::client::ReplayClient| {
+        c.info(Duration::from_secs(1))
+            .map(|i| i.tables[0].inserted)
+            .unwrap_or(0)
+    };
+    while inserted(&mut c) < 1000 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(90),
+            "actor shipped nothing"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let hosts = children(actor.id());
+    assert_eq!(hosts.len(), 1, "one env host under the actor: {hosts:?}");
+    // SAFETY: signalling a process this test's child started.
+    unsafe {
+        libc::kill(hosts[0] as libc::pid_t, libc::SIGKILL);
+    }
+    let out = actor.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "actor failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    assert_eq!(summary["env_steps"], steps);
+    assert_eq!(summary["acked"], steps);
+    assert_eq!(summary["env_reconnects"], 1, "{summary}");
+    assert_eq!(summary["episodes_abandoned"], 2, "{summary}");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(log.contains("environment lost"), "{log}");
+    assert_eq!(inserted(&mut c), steps);
+    // Sample the table many times over: every transition is a real Pendulum step.
+    let mut checked = 0;
+    for _ in 0..40 {
+        let s = c
+            .sample("replay", 512, Duration::from_secs(2))
+            .unwrap()
+            .batch;
+        for i in 0..s.len() {
+            let (o, n) = (&s.obs[i * 3..i * 3 + 3], &s.next_obs[i * 3..i * 3 + 3]);
+            assert!(
+                pendulum_step_is_physical(o, s.action[i], s.reward[i], n),
+                "transition {o:?} --{}--> {n:?} (reward {}) is not a Pendulum step",
+                s.action[i],
+                s.reward[i]
+            );
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 40 * 512);
+    let _ = replay.kill();
+    let _ = replay.wait();
+}
