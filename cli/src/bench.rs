@@ -25,6 +25,9 @@ pub enum BenchCmd {
     Cluster(crate::bench_cluster::ClusterBenchArgs),
     /// PolicyService Act throughput and latency with 1, 16 and 64 concurrent clients.
     Act(crate::bench_act::ActBenchArgs),
+    /// Env steps/s through the environment protocol (1, 2, 4 actor processes; K = 1, 8, 32
+    /// copies per session) next to the raw gymnasium.vector rate.
+    Env(crate::bench_env::EnvBenchArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -55,6 +58,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
         BenchCmd::Replay(a) => crate::bench_replay::run(a),
         BenchCmd::Cluster(a) => crate::bench_cluster::run(a),
         BenchCmd::Act(a) => crate::bench_act::run(a),
+        BenchCmd::Env(a) => crate::bench_env::run(a),
     }
 }
 

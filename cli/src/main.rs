@@ -7,9 +7,11 @@ mod bandit;
 mod bench;
 mod bench_act;
 mod bench_cluster;
+mod bench_env;
 mod bench_replay;
 mod demos_cmd;
 mod env_cmd;
+mod eval_cmd;
 mod health_cmd;
 mod irl_cmd;
 mod learner_cmd;
@@ -107,12 +109,16 @@ enum Cmd {
     /// Serve a trained policy from a checkpoint: PolicyService (batched Act, GetSpec,
     /// StreamWeights) and LearnerService Info, until SIGINT/SIGTERM.
     Serve(serve_cmd::ServeArgs),
+    /// Evaluate a checkpoint's deterministic policy on any env (built in, gym:ID, grpc://):
+    /// returns and lengths of N episodes.
+    Eval(eval_cmd::EvalArgs),
     /// Ask a policy server for actions (one Act call) and print them.
     Act(serve_cmd::ActArgs),
     /// What the replay service and the learner are doing (their Info RPCs); non-zero exit when
     /// one does not answer.
     Status(status_cmd::StatusArgs),
-    /// Drive a built-in environment from stdin, to check it against a reference.
+    /// Drive an environment (built in, gym:ID or grpc://) from stdin, to check it against a
+    /// reference; list the built-in ones.
     Env {
         #[command(subcommand)]
         cmd: env_cmd::EnvCmd,
@@ -175,6 +181,7 @@ fn main() {
         Cmd::Bench { cmd } => bench::run(cmd),
         Cmd::Serve(args) => serve_cmd::run(args),
         Cmd::Act(args) => serve_cmd::run_act(args),
+        Cmd::Eval(args) => eval_cmd::run(args),
         Cmd::Bandit { cmd } => bandit::run(cmd),
         Cmd::Irl { cmd } => irl_cmd::run(cmd),
         Cmd::Demos { cmd } => demos_cmd::run(cmd),

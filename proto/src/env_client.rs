@@ -56,14 +56,13 @@ impl EnvClientError {
     fn from_grpc(url: &str, e: GrpcError) -> Self {
         match e {
             // The call's deadline passed (tonic reports its own timeout as Cancelled).
-            GrpcError::Status { code, message }
-                if matches!(code, tonic::Code::DeadlineExceeded | tonic::Code::Cancelled) =>
-            {
-                Self::Unavailable {
-                    url: url.to_string(),
-                    reason: format!("no answer before the deadline ({message})"),
-                }
-            }
+            GrpcError::Status {
+                code: tonic::Code::DeadlineExceeded | tonic::Code::Cancelled,
+                message,
+            } => Self::Unavailable {
+                url: url.to_string(),
+                reason: format!("no answer before the deadline ({message})"),
+            },
             GrpcError::Status { code, message } => Self::Status {
                 url: url.to_string(),
                 code,
