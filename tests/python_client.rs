@@ -517,8 +517,8 @@ fn pendulum_step_is_physical(obs: &[f32], u: f32, reward: f32, next: &[f32]) -> 
 
 /// `maxent train --env gym:Pendulum-v1`: the Python env host is started and supervised by the
 /// run itself (no host started by the test), and SAC learns through it as it does on the
-/// built-in Pendulum-v1: same preset, same seed, both well above random (≈ −1200) after 5000
-/// steps, and within noise of each other. `env step --env gym:…` gives the same numbers as the
+/// built-in Pendulum-v1: same preset, same seed, both well above random (≈ −1200) after 8000
+/// steps (3-seed parity at full length: bench/parity_gym.sh). `env step --env gym:…` gives the same numbers as the
 /// grpc:// URL of a host started by hand.
 #[test]
 fn train_learns_pendulum_through_a_python_host_it_starts() {
@@ -530,7 +530,7 @@ fn train_learns_pendulum_through_a_python_host_it_starts() {
     for env in ["gym:Pendulum-v1", "Pendulum-v1"] {
         let out = dir.path().join(env.replace(':', "_"));
         let o = maxent_with(&py)
-            .args(["train", "--env", env, "--steps", "5000", "--seed", "0"])
+            .args(["train", "--env", env, "--steps", "8000", "--seed", "0"])
             .args(["--eval-episodes", "5", "--json", "--out"])
             .arg(&out)
             .output()
@@ -538,16 +538,12 @@ fn train_learns_pendulum_through_a_python_host_it_starts() {
         assert!(o.status.success(), "{env}: {}", common::stderr(&o));
         let s = common::stdout_lines(&o).pop().unwrap();
         assert_eq!(s["env"], env);
-        assert_eq!(s["steps"], 5000);
+        assert_eq!(s["steps"], 8000);
         evals.push(s["eval_return_mean"].as_f64().unwrap());
     }
     let (remote, local) = (evals[0], evals[1]);
-    assert!(remote > -600.0, "gym:Pendulum-v1 did not learn: {remote}");
-    assert!(local > -600.0, "Pendulum-v1 did not learn: {local}");
-    assert!(
-        (remote - local).abs() < 400.0,
-        "remote {remote} vs built-in {local}"
-    );
+    assert!(remote > -500.0, "gym:Pendulum-v1 did not learn: {remote}");
+    assert!(local > -500.0, "Pendulum-v1 did not learn: {local}");
     // No host outlives the run.
     let stray = Command::new("pgrep")
         .args(["-f", "maxent_client.env_host --listen 127.0.0.1:0"])
@@ -617,9 +613,10 @@ fn halfcheetah_smoke_through_the_python_host() {
     let s = common::stdout_lines(&o).pop().unwrap();
     assert_eq!(s["env"], "gym:HalfCheetah-v5");
     assert_eq!(s["steps"], 3000);
-    // One update per env step past learning_starts (train_freq 1, gradient_steps 1), K = 2.
+    // One update per vector step past learning_starts (train_freq 1, gradient_steps 1, as SB3
+    // counts train_freq with K copies): 2000 env steps of K = 2.
     let updates = s["updates"].as_u64().unwrap();
-    assert!((1990..=2000).contains(&updates), "updates {updates}");
+    assert!((995..=1000).contains(&updates), "updates {updates}");
     let ret = s["eval_return_mean"].as_f64().unwrap();
     assert!(ret.is_finite(), "{s}");
     let cfg: serde_json::Value =

@@ -214,9 +214,11 @@ impl Spec {
                     .args(["--updates", &self.updates.to_string()])
                     .args(["--seed", &self.seed.to_string()])
                     .args(["--listen", &format!("127.0.0.1:{}", self.learner_port)]);
-                // One update per env step: the learner counts evaluations in updates.
+                // One update per env step past the warm-up: the learner counts evaluations in
+                // updates, so they are offset by the warm-up to fall on multiples of env steps.
                 if let Some(e) = self.eval_every {
                     c.args(["--eval-every", &e.to_string()]);
+                    c.args(["--eval-offset", &self.min_size.to_string()]);
                 }
                 if self.parallel_critics {
                     c.arg("--parallel-critics");

@@ -68,6 +68,11 @@ pub struct LearnerConfig {
     /// Updates between evaluations during training (default: a tenth of --updates).
     #[arg(long)]
     pub eval_every: Option<u64>,
+    /// Evaluate at updates k·eval_every − this (k ≥ 1): `maxent up` passes its warm-up, so
+    /// that with one update per env step the evaluations fall on multiples of eval_every env
+    /// steps.
+    #[arg(long, default_value_t = 0, hide = true)]
+    pub eval_offset: u64,
     /// Deterministic evaluation episodes (periodic and final).
     #[arg(long, default_value_t = 10)]
     pub eval_episodes: usize,
@@ -380,7 +385,12 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     };
     let eval_seed = eval_seed(cfg.seed);
     let eval_every = cfg.eval_every.unwrap_or((cfg.updates / 10).max(1)).max(1);
-    let mut next_eval = (sac.updates() / eval_every + 1) * eval_every;
+    // The first k·eval_every − offset past where we are.
+    let next_eval_after = |u: u64| {
+        let k = (u + cfg.eval_offset) / eval_every + 1;
+        (k * eval_every).saturating_sub(cfg.eval_offset).max(1)
+    };
+    let mut next_eval = next_eval_after(sac.updates());
     let ck_every = cfg.checkpoint_every.max(1);
     let mut next_ckpt = (sac.updates() / ck_every + 1) * ck_every;
     let replay_timeout = Duration::from_secs(cfg.replay_timeout.max(1));
@@ -461,7 +471,7 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
             save(&sac)?;
         }
         if updates >= next_eval && updates < cfg.updates {
-            next_eval += eval_every;
+            next_eval = next_eval_after(updates);
             if let Some(h) = &server {
                 h.set_state(state::EVALUATING);
             }

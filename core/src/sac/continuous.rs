@@ -327,7 +327,46 @@ impl ContinuousSac {
         let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
 
         // 4. Policy: the critic term's gradient reaches a through whichever Q is smaller.
-        let x_pi = self.critic_input(&obs, &pi.action, n)?;
+        let (grads, actor_loss) = self.policy_grads(&obs, &actor_cache, &pi, alpha)?;
+        self.actor_opt.step(self.actor.params_mut(), &grads)?;
+
+        // 5. Targets.
+        self.updates += 1;
+        if self
+            .updates
+            .is_multiple_of(self.cfg.target_update_interval as u64)
+        {
+            for k in 0..2 {
+                let (t, s) = (&mut self.q_target[k], &self.q[k]);
+                polyak_update(t.params_mut(), s.params(), self.cfg.tau as f32)?;
+            }
+        }
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            alpha,
+            alpha_loss,
+            entropy,
+            q_mean: q_sum / (2 * n) as f64,
+        })
+    }
+
+    /// The gradient of the policy loss `mean_i(α·log π(a_i|s_i) − min_k Q_k(s_i, a_i))` with
+    /// respect to the actor's parameters (in the order of its params), and the loss, for the
+    /// reparameterised sample `pi` of the actor's output on `obs` (`actor_cache`): the critics'
+    /// input gradients in the action slice, routed through whichever Q is smaller, then the
+    /// squashed-Gaussian head and the actor's backward.
+    fn policy_grads(
+        &self,
+        obs: &Tensor,
+        actor_cache: &crate::nn::MlpCache,
+        pi: &squash::SquashedSample,
+        alpha: f64,
+    ) -> Result<(Vec<Tensor>, f64)> {
+        let n = pi.log_prob.len();
+        let (od, ad) = (self.obs_dim, self.act_dim);
+        let dev = &self.device;
+        let x_pi = self.critic_input(obs, &pi.action, n)?;
         let [q0, q1] = &self.q;
         let fwd = |q: &Mlp| -> Result<(Vec<f32>, crate::nn::MlpCache)> {
             let (v, c) = q.forward_cached(&x_pi)?;
@@ -367,31 +406,10 @@ impl ContinuousSac {
                 dl_da[i * ad + j] = g0[k] + g1[k];
             }
         }
-        let dhead = squash::policy_loss_head_grad(&pi, &dl_da, alpha, ad);
+        let dhead = squash::policy_loss_head_grad(pi, &dl_da, alpha, ad);
         let dhead = Tensor::from_vec(dhead, (n, 2 * ad), dev)?;
-        let (grads, _) = self.actor.backward(&actor_cache, &dhead, true, false)?;
-        self.actor_opt
-            .step(self.actor.params_mut(), &flatten_grads(grads))?;
-
-        // 5. Targets.
-        self.updates += 1;
-        if self
-            .updates
-            .is_multiple_of(self.cfg.target_update_interval as u64)
-        {
-            for k in 0..2 {
-                let (t, s) = (&mut self.q_target[k], &self.q[k]);
-                polyak_update(t.params_mut(), s.params(), self.cfg.tau as f32)?;
-            }
-        }
-        Ok(UpdateStats {
-            critic_loss,
-            actor_loss,
-            alpha,
-            alpha_loss,
-            entropy,
-            q_mean: q_sum / (2 * n) as f64,
-        })
+        let (grads, _) = self.actor.backward(actor_cache, &dhead, true, false)?;
+        Ok((flatten_grads(grads), actor_loss))
     }
 
     /// Checkpoint tensors: `actor.*`, `q0.*`, `q1.*`, `q0_target.*`, `q1_target.*`, and Adam
@@ -513,6 +531,140 @@ mod tests {
         let q1 = host(&s.q_target[1].forward(&x).unwrap()).unwrap()[0];
         let not_done = if b.terminated[0] { 0.0 } else { 1.0 };
         b.reward[0] + 0.99 * not_done * (q0.min(q1) - s.temperature.alpha() as f32 * pi.log_prob[0])
+    }
+
+    /// The whole continuous actor step with 6 action dimensions (HalfCheetah's) against candle
+    /// autograd: the critics' action-input gradient slice, the min routing between the twin
+    /// critics, the squashed-Gaussian head and the actor's backward give the gradient that
+    /// autograd computes for mean(α·log π(a|s) − min(Q0, Q1)(s, a)) with ε held fixed.
+    #[test]
+    fn six_dimensional_actor_step_matches_autograd() {
+        use candle_core::Var;
+        let (od, ad, n) = (5usize, 6usize, 16usize);
+        let cfg = SacConfig {
+            hidden: vec![32, 32],
+            ..Default::default()
+        };
+        let mut rng = Rng::seed(3);
+        let mut s = ContinuousSac::new(
+            cfg,
+            od,
+            vec![-1.0; ad],
+            vec![1.0; ad],
+            &mut rng,
+            &Device::Cpu,
+        )
+        .unwrap();
+        // Train the critics a little so the two differ and the min routes both ways.
+        let mut b = Batch::with_capacity(
+            BatchSpec {
+                obs_dim: od,
+                act_dim: ad,
+            },
+            n,
+        );
+        for i in 0..n {
+            b.push(&Transition {
+                obs: rng.normal_vec_f32(od),
+                action: (0..ad).map(|_| rng.uniform_in(-1.0, 1.0) as f32).collect(),
+                reward: i as f32 / 4.0 - 2.0,
+                next_obs: rng.normal_vec_f32(od),
+                terminated: false,
+                truncated: false,
+                actor_id: 0,
+                episode_id: 0,
+                policy_version: 0,
+            });
+        }
+        for _ in 0..20 {
+            s.update(&b, &mut rng).unwrap();
+        }
+        let alpha = 0.37f64;
+        let obs_v = rng.normal_vec_f32(n * od);
+        let obs = Tensor::from_slice(&obs_v, (n, od), &Device::Cpu).unwrap();
+        let (head, cache) = s.actor.forward_cached(&obs).unwrap();
+        let eps = rng.normal_vec_f32(n * ad);
+        let pi = squash::sample(
+            &host(&head).unwrap(),
+            ad,
+            (s.cfg.log_std_min, s.cfg.log_std_max),
+            eps.clone(),
+        );
+        assert!(
+            pi.log_std_free.iter().all(|&f| f),
+            "log σ inside its clamp range"
+        );
+        let (ours, loss) = s.policy_grads(&obs, &cache, &pi, alpha).unwrap();
+
+        // The same loss as one candle graph over the actor's parameters as variables.
+        let vars: Vec<Var> = s
+            .actor
+            .params()
+            .iter()
+            .map(|p| Var::from_tensor(p).unwrap())
+            .collect();
+        let mut h = obs.clone();
+        let layers = vars.len() / 2;
+        for l in 0..layers {
+            h = h
+                .matmul(vars[2 * l].as_tensor())
+                .unwrap()
+                .broadcast_add(vars[2 * l + 1].as_tensor())
+                .unwrap();
+            if l + 1 < layers {
+                h = h.relu().unwrap();
+            }
+        }
+        let mu = h.narrow(1, 0, ad).unwrap();
+        let log_std = h.narrow(1, ad, ad).unwrap();
+        let eps_t = Tensor::from_vec(eps, (n, ad), &Device::Cpu).unwrap();
+        let u = (&mu + (log_std.exp().unwrap() * &eps_t).unwrap()).unwrap();
+        let a = u.tanh().unwrap();
+        // log π = Σ_j −ε²/2 − log σ − ½ log 2π − log(1 − tanh² u)
+        let one_minus = (a.sqr().unwrap().neg().unwrap() + 1.0).unwrap();
+        let per_dim =
+            ((eps_t.sqr().unwrap() * -0.5).unwrap() - &log_std - one_minus.log().unwrap()).unwrap();
+        let log_pi = (per_dim.sum(1).unwrap() - 0.918_938_533_204_672_7 * ad as f64).unwrap();
+        let x = Tensor::cat(&[&obs, &a], 1).unwrap();
+        let q = |m: &Mlp| {
+            let mut h = x.clone();
+            for (i, l) in m.layers.iter().enumerate() {
+                h = h.matmul(&l.w).unwrap().broadcast_add(&l.b).unwrap();
+                if i + 1 < m.layers.len() {
+                    h = h.relu().unwrap();
+                }
+            }
+            h.squeeze(1).unwrap()
+        };
+        let (q0, q1) = (q(&s.q[0]), q(&s.q[1]));
+        let (h0, h1) = (host(&q0).unwrap(), host(&q1).unwrap());
+        let picks0 = h0.iter().zip(&h1).filter(|(a, b)| a <= b).count();
+        assert!(
+            0 < picks0 && picks0 < n,
+            "both critics are the min somewhere: {picks0}/{n}"
+        );
+        let q_min = q0.minimum(&q1).unwrap();
+        let l = ((log_pi * alpha).unwrap() - q_min)
+            .unwrap()
+            .mean_all()
+            .unwrap();
+        let theirs_loss = l.to_scalar::<f32>().unwrap() as f64;
+        assert!(
+            (loss - theirs_loss).abs() < 1e-4 * (1.0 + loss.abs()),
+            "loss {loss} vs {theirs_loss}"
+        );
+        let grads = l.backward().unwrap();
+        let mut worst = 0.0f64;
+        for (k, (v, g)) in vars.iter().zip(&ours).enumerate() {
+            let want = host(&grads.get(v).unwrap().flatten_all().unwrap()).unwrap();
+            let got = host(&g.flatten_all().unwrap()).unwrap();
+            assert_eq!(want.len(), got.len(), "param {k}");
+            let scale = want.iter().map(|x| x.abs()).fold(0f32, f32::max).max(1e-6);
+            for (w, o) in want.iter().zip(&got) {
+                worst = worst.max(((w - o).abs() / scale) as f64);
+            }
+        }
+        assert!(worst < 1e-4, "largest relative gradient difference {worst}");
     }
 
     /// The target masks only `terminated`: a truncated transition bootstraps like a normal one,
