@@ -736,3 +736,107 @@ fn actor_survives_its_env_host_being_killed() {
     let _ = replay.kill();
     let _ = replay.wait();
 }
+
+/// A user's own environment, unknown to maxent: `clients/python/examples/user_env/point_mass.py`
+/// registers `PointMass-v0` when imported, and its preset file names it in Gymnasium's
+/// `module:EnvId` form. `train --preset FILE` runs it through a host it starts (the module found
+/// on PYTHONPATH), `eval` evaluates the checkpoint on it and writes the first episode as an
+/// animated GIF from the env's `rgb_array` frames; a built-in env, which does not render, is
+/// refused with a message.
+#[test]
+fn a_users_env_trains_evaluates_and_renders_to_a_gif() {
+    let Some(py) = python("a_users_env_trains_evaluates_and_renders_to_a_gif") else {
+        return;
+    };
+    let dir = TempDir::new("user-env");
+    let run = dir.path().join("run");
+    let user = client_dir().join("examples/user_env");
+    let o = maxent_with(&py)
+        .env("PYTHONPATH", &user)
+        .args(["train", "--preset"])
+        .arg(user.join("point_mass.toml"))
+        .args([
+            "--steps",
+            "400",
+            "--learning-starts",
+            "200",
+            "--eval-episodes",
+            "2",
+        ])
+        .args(["--json", "--out"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let s = common::stdout_lines(&o).pop().unwrap();
+    assert_eq!(s["env"], "gym:point_mass:PointMass-v0");
+    let gif = dir.path().join("episode.gif");
+    let o = maxent_with(&py)
+        .env("PYTHONPATH", &user)
+        .args(["eval", "--checkpoint"])
+        .arg(&run)
+        .args(["--episodes", "3", "--json", "--video"])
+        .arg(&gif)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let e = common::stdout_lines(&o).pop().unwrap();
+    assert_eq!(e["env"], "gym:point_mass:PointMass-v0");
+    assert_eq!(e["returns"].as_array().unwrap().len(), 3);
+    let bytes = std::fs::read(&gif).unwrap();
+    assert_eq!(&bytes[..6], b"GIF89a");
+    assert_eq!(
+        u16::from_le_bytes([bytes[6], bytes[7]]),
+        64,
+        "the env's 64-pixel frames"
+    );
+    assert_eq!(*bytes.last().unwrap(), 0x3B, "the trailer");
+    assert!(
+        common::stderr(&o).contains("frames of 64×64"),
+        "{}",
+        common::stderr(&o)
+    );
+    // The built-in envs draw nothing: a clear refusal, not an empty file.
+    let o = common::run(
+        &[
+            "eval",
+            "--checkpoint",
+            run.to_str().unwrap(),
+            "--env",
+            "Pendulum-v1",
+        ],
+        "",
+    );
+    assert!(!o.status.success(), "a 6-dim obs policy on Pendulum");
+    let no = dir.path().join("none.gif");
+    let pend = dir.path().join("pend");
+    let o = common::run(
+        &[
+            "train",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "200",
+            "--out",
+            pend.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let o = common::run(
+        &[
+            "eval",
+            "--checkpoint",
+            pend.to_str().unwrap(),
+            "--video",
+            no.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert!(!o.status.success());
+    assert!(
+        common::stderr(&o).contains("does not render"),
+        "{}",
+        common::stderr(&o)
+    );
+}

@@ -22,6 +22,16 @@ pub struct EvalArgs {
     /// Print one JSON line (the summary) instead of text.
     #[arg(long)]
     json: bool,
+    /// Write the first episode as an animated GIF (remote envs that render `rgb_array`; the
+    /// built-in ones do not render).
+    #[arg(long)]
+    video: Option<PathBuf>,
+    /// Keep every Nth frame of the video.
+    #[arg(long, default_value_t = 2)]
+    video_every: usize,
+    /// Frames per second the GIF plays at (before --video-every thins them).
+    #[arg(long, default_value_t = 30)]
+    fps: u32,
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
@@ -36,6 +46,16 @@ pub fn run(a: EvalArgs) -> Result<()> {
             a.checkpoint.display()
         ),
     };
+    if let Some(path) = &a.video {
+        record_video(
+            &loaded.sac,
+            &env,
+            a.seed,
+            path,
+            a.video_every.max(1),
+            a.fps.max(1),
+        )?;
+    }
     let mut evaluator = maxent_learner::Evaluator::new(&env, a.episodes);
     let (obs, act) = evaluator.spaces()?;
     if obs.flat_dim() != loaded.sac.obs_dim() || act.flat_dim() != loaded.sac.act_dim() {
@@ -76,4 +96,91 @@ pub fn run(a: EvalArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Runs one deterministic episode (reset from `seed`, the evaluation's first) on a rendering
+/// copy of `env` and writes its frames to `path` as an animated GIF.
+fn record_video(
+    sac: &maxent_core::sac::Sac,
+    env: &str,
+    seed: u64,
+    path: &std::path::Path,
+    every: usize,
+    fps: u32,
+) -> Result<()> {
+    let mut opts = maxent_proto::envs::EnvOptions::from_env()?;
+    opts.render = true;
+    let mut e = maxent_proto::envs::open(env, 1, &opts)?;
+    let mut obs = e.reset(&[seed])?;
+    let mut frames = Vec::new();
+    let mut rng = maxent_core::rng::Rng::seed(seed);
+    let mut ret = 0.0f64;
+    for t in 0.. {
+        if t % every == 0 {
+            match e.render(0)? {
+                Some(f) => frames.push(f),
+                None => bail!(
+                    "{env} does not render frames (the built-in envs do not; a gym: or grpc:// \
+                     env with render_mode rgb_array does)"
+                ),
+            }
+        }
+        let s = e.step(&sac.act(&obs, true, &mut rng)?)?;
+        ret += s.rewards[0] as f64;
+        if s.done(0) {
+            break;
+        }
+        obs = s.obs;
+    }
+    let first = &frames[0];
+    let (w, h) = (first.width, first.height);
+    // Wide frames are halved (a box filter) to keep the file small.
+    let half = w > 320;
+    let (ow, oh) = if half { (w / 2, h / 2) } else { (w, h) };
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let delay = ((100 * every as u32) / fps).max(2) as u16;
+    let mut gif = maxent_learner::gif::GifWriter::new(
+        std::io::BufWriter::new(file),
+        ow as u16,
+        oh as u16,
+        delay,
+    )?;
+    for f in &frames {
+        if (f.width, f.height) != (w, h) {
+            bail!("frame sizes changed mid-episode");
+        }
+        let rgb = if half {
+            halve(&f.rgb, w, h)
+        } else {
+            f.rgb.clone()
+        };
+        gif.frame(&rgb)?;
+    }
+    gif.finish()?;
+    eprintln!(
+        "wrote {} ({} frames of {ow}×{oh}, one episode, return {ret:.1})",
+        path.display(),
+        frames.len()
+    );
+    Ok(())
+}
+
+/// `w × h` RGB halved in each direction by averaging 2 × 2 blocks.
+fn halve(rgb: &[u8], w: usize, h: usize) -> Vec<u8> {
+    let (ow, oh) = (w / 2, h / 2);
+    let mut out = Vec::with_capacity(ow * oh * 3);
+    for y in 0..oh {
+        for x in 0..ow {
+            for c in 0..3 {
+                let at = |yy: usize, xx: usize| rgb[(yy * w + xx) * 3 + c] as u32;
+                let s = at(2 * y, 2 * x)
+                    + at(2 * y, 2 * x + 1)
+                    + at(2 * y + 1, 2 * x)
+                    + at(2 * y + 1, 2 * x + 1);
+                out.push(((s + 2) / 4) as u8);
+            }
+        }
+    }
+    out
 }

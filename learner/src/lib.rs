@@ -15,9 +15,11 @@
 //! | [`tensorboard`] | TensorBoard event files, written without dependencies |
 //! | [`plot`] | PNG line plots and heatmaps on plotters (text from an embedded font) |
 //! | [`curve`] | the learning curve: training-episode returns and evaluations with their spread |
+//! | [`gif`] | an animated-GIF writer for `maxent eval --video` |
 
 pub mod curve;
 pub mod eval;
+pub mod gif;
 pub mod inference;
 pub mod plot;
 pub mod prefetch;

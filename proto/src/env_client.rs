@@ -13,8 +13,8 @@
 use crate::convert::{f32_from_bytes as f32s, f32_to_bytes as f32_bytes};
 use crate::v1::env_service_client::EnvServiceClient;
 use crate::v1::{
-    CloseSessionRequest, CreateSessionRequest, EnvResetRequest, EnvSessionSpec, EnvStepRequest,
-    EnvStepResponse,
+    CloseSessionRequest, CreateSessionRequest, EnvRenderRequest, EnvResetRequest, EnvSessionSpec,
+    EnvStepRequest, EnvStepResponse,
 };
 use crate::weights_grpc::{self, GrpcError};
 use maxent_core::space::Space;
@@ -118,6 +118,7 @@ pub struct EnvSpec {
     pub host: String,
 }
 
+pub use maxent_core::env::Frame;
 pub use maxent_core::env::VecStep as StepBatch;
 
 /// K copies of one environment on a host, stepped together.
@@ -154,6 +155,19 @@ impl EnvSession {
         seed: u64,
         timeout: Duration,
     ) -> Result<Self, EnvClientError> {
+        Self::create_with(url, kwargs_json, num_envs, seed, timeout, false)
+    }
+
+    /// [`EnvSession::create`], with `render`: the copies render `rgb_array` frames
+    /// ([`EnvSession::render`]).
+    pub fn create_with(
+        url: &EnvUrl,
+        kwargs_json: &str,
+        num_envs: usize,
+        seed: u64,
+        timeout: Duration,
+        render: bool,
+    ) -> Result<Self, EnvClientError> {
         let endpoint = url.endpoint.clone();
         let (rt, channel) = weights_grpc::lazy_channel(&endpoint)
             .map_err(|e| EnvClientError::from_grpc(&endpoint, e))?;
@@ -165,7 +179,7 @@ impl EnvSession {
             kwargs_json: kwargs_json.to_string(),
             num_envs: num_envs as u32,
             seed,
-            render: false,
+            render,
         };
         let spec: EnvSessionSpec = rt
             .block_on(weights_grpc::unary(
@@ -294,6 +308,35 @@ impl EnvSession {
             terminated,
             truncated,
             next_obs,
+        })
+    }
+
+    /// An RGB frame of copy `index` (a session made with `render`).
+    pub fn render(&mut self, index: usize) -> Result<Frame, EnvClientError> {
+        let req = EnvRenderRequest {
+            session_id: self.id.clone(),
+            index: index as u32,
+        };
+        let (url, t) = (&self.url, self.timeout);
+        let f = self
+            .rt
+            .block_on(weights_grpc::unary(
+                url,
+                t,
+                self.client.render(weights_grpc::request(req, t)),
+            ))
+            .map_err(|e| EnvClientError::from_grpc(url, e))?;
+        let (w, h) = (f.width as usize, f.height as usize);
+        if f.rgb.len() != w * h * 3 {
+            return Err(EnvClientError::BadResponse {
+                url: self.url.clone(),
+                why: format!("a {w}×{h} frame of {} bytes", f.rgb.len()),
+            });
+        }
+        Ok(Frame {
+            width: w,
+            height: h,
+            rgb: f.rgb,
         })
     }
 

@@ -13,7 +13,7 @@
 //! transient [`EnvError::Remote`]; its next `reset` reconnects (see [`VecEnv`]).
 
 use crate::env_client::{EnvClientError, EnvSession, EnvSpec, EnvUrl, DEFAULT_TIMEOUT};
-use maxent_core::env::{EnvError, Local, VecEnv, VecStep};
+use maxent_core::env::{EnvError, Frame, Local, VecEnv, VecStep};
 use maxent_core::space::Space;
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader};
@@ -40,6 +40,8 @@ pub struct EnvOptions {
     pub timeout: Duration,
     /// Constructor keyword arguments, a JSON object ("" for none).
     pub kwargs_json: String,
+    /// Make the copies render `rgb_array` frames ([`VecEnv::render`]).
+    pub render: bool,
 }
 
 impl EnvOptions {
@@ -65,6 +67,7 @@ impl EnvOptions {
             python: python(),
             timeout,
             kwargs_json: std::env::var(KWARGS_VAR).unwrap_or_default(),
+            render: false,
         })
     }
 }
@@ -208,7 +211,8 @@ fn connect(
             }
         }
     };
-    EnvSession::create(&url, &opts.kwargs_json, k, seed, opts.timeout).map_err(remote_err)
+    EnvSession::create_with(&url, &opts.kwargs_json, k, seed, opts.timeout, opts.render)
+        .map_err(remote_err)
 }
 
 impl VecEnv for Remote {
@@ -268,6 +272,15 @@ impl VecEnv for Remote {
         let session = self.session.as_mut().ok_or(EnvError::NotReset)?;
         let r = session.step(actions);
         self.settle(r)
+    }
+
+    fn render(&mut self, index: usize) -> Result<Option<Frame>, EnvError> {
+        if !self.opts.render {
+            return Ok(None);
+        }
+        let session = self.session.as_mut().ok_or(EnvError::NotReset)?;
+        let r = session.render(index);
+        self.settle(r).map(Some)
     }
 }
 

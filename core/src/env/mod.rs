@@ -13,7 +13,7 @@ mod vector;
 pub use cartpole::CartPole;
 pub use mountain_car::MountainCarContinuous;
 pub use pendulum::Pendulum;
-pub use vector::{Local, VecEnv, VecStep};
+pub use vector::{Frame, Local, VecEnv, VecStep};
 
 use crate::rng::Rng;
 use crate::space::Space;

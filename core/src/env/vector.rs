@@ -34,6 +34,14 @@ impl VecStep {
     }
 }
 
+/// An RGB image of a copy: `height × width × 3` bytes, row-major.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Frame {
+    pub width: usize,
+    pub height: usize,
+    pub rgb: Vec<u8>,
+}
+
 /// K copies of one environment, stepped together, with same-step autoreset.
 pub trait VecEnv: Send {
     /// The environment's id as the user named it (`Pendulum-v1`, `gym:HalfCheetah-v5`,
@@ -51,6 +59,11 @@ pub trait VecEnv: Send {
     /// Steps copy i with row i of `actions` (K × act_dim; a discrete action is one f32 holding
     /// its index). Copies whose episode ends are reset in the same step.
     fn step(&mut self, actions: &[f32]) -> Result<VecStep, EnvError>;
+    /// A frame of copy `index` as it is now, where the env renders (`None`: it does not).
+    fn render(&mut self, index: usize) -> Result<Option<Frame>, EnvError> {
+        let _ = index;
+        Ok(None)
+    }
 }
 
 /// K built-in environments (see [`make`]), each with its own RNG stream.
