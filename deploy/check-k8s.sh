@@ -10,3 +10,10 @@ if [ ! -x "$venv/bin/kubernetes-validate" ]; then
   "$venv/bin/pip" install -q "kubernetes-validate==1.37.0"
 fi
 "$venv/bin/kubernetes-validate" --strict deploy/k8s/replay.yaml deploy/k8s/learner.yaml deploy/k8s/actor.yaml
+# The Gymnasium overlay (env-host sidecars), rendered by kustomize where kubectl has it.
+if command -v kubectl >/dev/null 2>&1; then
+  rendered="$(mktemp --suffix=.yaml)"
+  trap 'rm -f "$rendered"' EXIT
+  kubectl kustomize deploy/k8s-gym > "$rendered"
+  "$venv/bin/kubernetes-validate" --strict "$rendered"
+fi

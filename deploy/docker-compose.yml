@@ -18,6 +18,17 @@
 # other services over:
 #
 #   docker compose -f deploy/docker-compose.yml --env-file deploy/irl.env --profile irl up -d
+#
+# Environments from Gymnasium (profile `gym`): an env host container (deploy/Dockerfile.envhost,
+# Python with gymnasium and mujoco) serves the envs over maxent.v1.EnvService, and replay, the
+# learner (its evaluations) and every actor reach it by URL:
+#
+#   docker build -f deploy/Dockerfile.envhost -t maxent-envhost:latest .
+#   MAXENT_ENV=grpc://envhost:50061/HalfCheetah-v5 MAXENT_UPDATES=990000 \
+#     docker compose -f deploy/docker-compose.yml --profile gym up -d --scale actor=2
+#
+# (The learner picks the preset by the id inside the URL.) Services that start before the host
+# serves exit and are restarted (restart: unless-stopped).
 
 x-maxent: &maxent
   image: ${MAXENT_IMAGE:-maxent:latest}
@@ -120,6 +131,18 @@ services:
       test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "http://127.0.0.1:7072"]
       interval: 2s
       timeout: 2s
+      retries: 30
+
+  envhost:
+    profiles: ["gym"]
+    image: ${MAXENT_ENVHOST_IMAGE:-maxent-envhost:latest}
+    restart: unless-stopped
+    init: true
+    command: ["--listen", "0.0.0.0:50061"]
+    healthcheck:
+      test: ["CMD", "python", "-c", "import grpc, sys; from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g; s = g.HealthStub(grpc.insecure_channel('127.0.0.1:50061')).Check(h.HealthCheckRequest(), timeout=2); sys.exit(0 if s.status == h.HealthCheckResponse.SERVING else 1)"]
+      interval: 2s
+      timeout: 3s
       retries: 30
 
 volumes:
