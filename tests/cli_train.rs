@@ -172,3 +172,41 @@ fn bad_arguments_get_clear_errors() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("config.json"), "{}", stderr(&o));
 }
+
+/// `maxent up --preset FILE`: the file's budget and hyperparameters reach the cluster (the
+/// learner reads the same file: its warm-up sets how many updates the run makes), and a file for
+/// another env is refused before anything starts.
+#[test]
+fn up_takes_a_preset_file() {
+    let dir = TempDir::new("up-preset");
+    let preset = dir.path().join("cartpole.toml");
+    std::fs::write(
+        &preset,
+        "env = \"CartPole-v1\"\nsteps = 600\n\n[sac]\nlearning_starts = 250\nbatch_size = 64\n",
+    )
+    .unwrap();
+    let p = preset.to_str().unwrap();
+    let o = run(&["up", "--env", "Pendulum-v1", "--preset", p], "");
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("disagrees"), "{}", stderr(&o));
+    let out = dir.path().join("run");
+    let o = run(
+        &[
+            "up",
+            "--env",
+            "CartPole-v1",
+            "--preset",
+            p,
+            "--actors",
+            "1",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = summary(&o);
+    assert_eq!(s["updates"], 600 - 250, "{s}");
+    assert!(s["steps"].as_u64().unwrap() >= 600, "{s}");
+}

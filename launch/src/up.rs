@@ -44,6 +44,11 @@ pub struct UpConfig {
     /// Environments each actor steps together.
     #[arg(long, default_value_t = 1)]
     pub envs: usize,
+    /// A TOML preset file (see deploy/presets/): the step budget and SAC hyperparameters,
+    /// instead of the embedded preset for --env (or the generic default). Its env must be
+    /// --env's (the id inside it).
+    #[arg(long)]
+    pub preset: Option<PathBuf>,
     /// Env steps between the learner's evaluations (default: a tenth of the run).
     #[arg(long)]
     pub eval_every: Option<u64>,
@@ -105,6 +110,8 @@ struct Spec {
     learner_port: u16,
     eval_every: Option<u64>,
     parallel_critics: bool,
+    /// The preset file the learner reads (absolute).
+    preset: Option<PathBuf>,
     actors: usize,
     envs: usize,
     explore: String,
@@ -219,6 +226,9 @@ impl Spec {
                 if let Some(e) = self.eval_every {
                     c.args(["--eval-every", &e.to_string()]);
                     c.args(["--eval-offset", &self.min_size.to_string()]);
+                }
+                if let Some(p) = &self.preset {
+                    c.arg("--preset").arg(p);
                 }
                 if self.parallel_critics {
                     c.arg("--parallel-critics");
@@ -400,7 +410,23 @@ fn wait_replay(info: &mut ReplayClient, t0: Instant, dir: &Path) -> Result<()> {
 pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
     let t0 = Instant::now();
     let exe = exe.to_path_buf();
-    let preset = maxent_learner::preset::embedded(&a.env).transpose()?;
+    let preset = match &a.preset {
+        Some(path) => {
+            let p = maxent_learner::preset::read(path)?;
+            let (ours, theirs) = (
+                maxent_proto::envs::env_id(&a.env),
+                maxent_proto::envs::env_id(&p.env),
+            );
+            if ours != theirs {
+                return Err(UpError::Invalid(format!(
+                    "--env {} disagrees with the preset's env {}",
+                    a.env, p.env
+                )));
+            }
+            Some(p)
+        }
+        None => maxent_learner::preset::embedded(&a.env).transpose()?,
+    };
     // Opened once here: a bad id (or a host that cannot start) fails before anything starts,
     // and its spaces size the replay table and, without a preset, the generic default.
     let (obs_dim, act_dim, generic) = {
@@ -518,6 +544,10 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         learner_port,
         eval_every: a.eval_every,
         parallel_critics: a.parallel_critics,
+        preset: match &a.preset {
+            Some(p) => Some(std::fs::canonicalize(p)?),
+            None => None,
+        },
         actors: a.actors,
         envs: a.envs,
         explore: a.explore.to_string(),

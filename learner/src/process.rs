@@ -68,6 +68,10 @@ pub struct LearnerConfig {
     /// Updates between evaluations during training (default: a tenth of --updates).
     #[arg(long)]
     pub eval_every: Option<u64>,
+    /// A TOML preset file (see deploy/presets/) for the SAC hyperparameters, instead of the
+    /// embedded one for --env (or the generic default).
+    #[arg(long)]
+    pub preset: Option<PathBuf>,
     /// Evaluate at updates k·eval_every − this (k ≥ 1): `maxent up` passes its warm-up, so
     /// that with one update per env step the evaluations fall on multiples of eval_every env
     /// steps.
@@ -305,7 +309,10 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     // The env gives the spaces (a remote one is opened here, and kept for the evaluations).
     let mut evaluator = Evaluator::new(&cfg.env, cfg.eval_episodes);
     let (obs_space, act_space) = evaluator.spaces()?;
-    let sac_cfg = crate::preset::sac_for_spaces(&cfg.env, &act_space)?;
+    let sac_cfg = match &cfg.preset {
+        Some(path) => crate::preset::read(path)?.sac,
+        None => crate::preset::sac_for_spaces(&cfg.env, &act_space)?,
+    };
     let batch = sac_cfg.batch_size;
     let mut rng = Rng::seed(cfg.seed);
     let mut sac = Sac::new(
