@@ -42,7 +42,8 @@ pub struct LearnerConfig {
     /// flag as the reward learner's. `--weights` is its old name.
     #[arg(long, visible_alias = "weights")]
     pub publish: Option<String>,
-    /// Gymnasium id (sizes the networks; evaluation runs on it).
+    /// The environment (sizes the networks; evaluation runs on it): a built-in id, gym:ID (a
+    /// Python env host this learner starts, see --python) or grpc://HOST:PORT/ID.
     #[arg(long, default_value = "Pendulum-v1")]
     pub env: String,
     /// Stop after this many updates in total (a resumed learner counts those before the

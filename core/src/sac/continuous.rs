@@ -14,9 +14,9 @@
 
 use super::checkpoint::{adam_tensors, load_adam, load_mlp, mlp_tensors, parse_meta, MetaReader};
 use super::squash::{self, SquashedSample};
-use super::{host, join, Result, SacConfig, SacError, Temperature, UpdateStats};
+use super::{host, join, update_targets, Result, SacConfig, SacError, Temperature, UpdateStats};
 use crate::batch::Batch;
-use crate::nn::{flatten_grads, polyak_update, Adam, Mlp};
+use crate::nn::{flatten_grads, Adam, Mlp};
 use crate::rng::Rng;
 use candle_core::{Device, Tensor};
 use std::collections::HashMap;
@@ -332,15 +332,7 @@ impl ContinuousSac {
 
         // 5. Targets.
         self.updates += 1;
-        if self
-            .updates
-            .is_multiple_of(self.cfg.target_update_interval as u64)
-        {
-            for k in 0..2 {
-                let (t, s) = (&mut self.q_target[k], &self.q[k]);
-                polyak_update(t.params_mut(), s.params(), self.cfg.tau as f32)?;
-            }
-        }
+        update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
         Ok(UpdateStats {
             critic_loss,
             actor_loss,

@@ -390,6 +390,22 @@ pub(crate) fn join<A: Send, B: Send>(
 }
 
 /// Host copy of a tensor as a flat `Vec<f32>`.
+/// Step 5 of both updates: after update number `updates`, every `target_update_interval`
+/// updates, Polyak-average each twin critic into its target network with `tau`.
+pub(crate) fn update_targets(
+    targets: &mut [crate::nn::Mlp; 2],
+    q: &[crate::nn::Mlp; 2],
+    updates: u64,
+    cfg: &SacConfig,
+) -> Result<()> {
+    if updates.is_multiple_of(cfg.target_update_interval as u64) {
+        for (t, s) in targets.iter_mut().zip(q) {
+            crate::nn::polyak_update(t.params_mut(), s.params(), cfg.tau as f32)?;
+        }
+    }
+    Ok(())
+}
+
 pub(crate) fn host(t: &Tensor) -> Result<Vec<f32>> {
     Ok(t.flatten_all()?.to_vec1::<f32>()?)
 }
