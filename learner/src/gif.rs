@@ -249,7 +249,7 @@ mod tests {
         assert_eq!(&bytes[..6], b"GIF89a");
         assert_eq!(u16::from_le_bytes([bytes[6], bytes[7]]), 4);
         assert_eq!(*bytes.last().unwrap(), 0x3B);
-        assert_eq!(bytes.iter().filter(|&&b| b == 0x2C).count() >= 2, true);
+        assert!(bytes.iter().filter(|&&b| b == 0x2C).count() >= 2);
         // Pure red maps to the cube's red corner.
         let p = palette();
         let i = index(255, 0, 0) as usize;
