@@ -131,6 +131,23 @@ impl VecEnv for Local {
             return Err(EnvError::NotReset);
         }
         let k = self.envs.len();
+        if k == 1 {
+            // One copy: the env checks the action itself, with its own message.
+            let s = self.envs[0].step(actions)?;
+            let done = s.terminated || s.truncated;
+            let obs = if done {
+                self.envs[0].reset(&mut self.rngs[0])
+            } else {
+                s.obs.clone()
+            };
+            return Ok(VecStep {
+                obs,
+                rewards: vec![s.reward],
+                terminated: vec![s.terminated],
+                truncated: vec![s.truncated],
+                next_obs: s.obs,
+            });
+        }
         check_len("action values", actions.len(), k * self.act_dim)?;
         let mut out = VecStep {
             obs: Vec::with_capacity(k * self.obs_dim),
