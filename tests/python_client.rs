@@ -628,7 +628,7 @@ fn halfcheetah_smoke_through_the_python_host() {
     let o = maxent_with(&py)
         .args(["demos", "record", "--checkpoint"])
         .arg(&out)
-        .args(["--episodes", "1", "--out"])
+        .args(["--episodes", "1", "--json", "--out"])
         .arg(&demos)
         .output()
         .unwrap();
