@@ -642,7 +642,7 @@ pub fn record(
             )?;
             obs = s.obs;
             if cut {
-                reset_seed = crate::rng::Rng::seed(reset_seed).next_u64();
+                reset_seed = Rng::seed(reset_seed).next_u64();
                 obs = env.reset(&[reset_seed])?;
             }
             if s.terminated[0] || truncated {

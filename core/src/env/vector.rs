@@ -131,24 +131,13 @@ impl VecEnv for Local {
             return Err(EnvError::NotReset);
         }
         let k = self.envs.len();
-        if k == 1 {
-            // One copy: the env checks the action itself, with its own message.
-            let s = self.envs[0].step(actions)?;
-            let done = s.terminated || s.truncated;
-            let obs = if done {
-                self.envs[0].reset(&mut self.rngs[0])
-            } else {
-                s.obs.clone()
-            };
-            return Ok(VecStep {
-                obs,
-                rewards: vec![s.reward],
-                terminated: vec![s.terminated],
-                truncated: vec![s.truncated],
-                next_obs: s.obs,
-            });
-        }
-        check_len("action values", actions.len(), k * self.act_dim)?;
+        // One copy takes the whole action, so the env checks it itself, with its own message.
+        let per = if k == 1 {
+            actions.len()
+        } else {
+            check_len("action values", actions.len(), k * self.act_dim)?;
+            self.act_dim
+        };
         let mut out = VecStep {
             obs: Vec::with_capacity(k * self.obs_dim),
             rewards: Vec::with_capacity(k),
@@ -157,7 +146,7 @@ impl VecEnv for Local {
             next_obs: Vec::with_capacity(k * self.obs_dim),
         };
         for (i, (env, rng)) in self.envs.iter_mut().zip(&mut self.rngs).enumerate() {
-            let s = env.step(&actions[i * self.act_dim..(i + 1) * self.act_dim])?;
+            let s = env.step(&actions[i * per..(i + 1) * per])?;
             out.next_obs.extend_from_slice(&s.obs);
             if s.terminated || s.truncated {
                 out.obs.extend(env.reset(rng));
