@@ -7,7 +7,9 @@
 //! temperature for discrete actions; 1 is SAC's own sampling, 0 the deterministic action).
 //!
 //! An [`ExplorationSpec`] (the `--explore` flag of `maxent actor`: `policy`, `eps:…`, `apex:…`
-//! or `bandit:…`) chooses how the arm is set. The spec, its grammar and [`Arm`] are plain
+//! or `bandit:…`) chooses how the arm is set; `pink` and `colored:…` instead replace the
+//! policy's white Gaussian draws by temporally correlated ones (`maxent_core::explore::colored`),
+//! one sequence per env and action dimension, restarted at each of the env's episodes. The spec, its grammar and [`Arm`] are plain
 //! values with no I/O, so they live in `maxent_core::explore` (`exploration_spec`, where the
 //! grammar is documented, and `arm`) and are re-exported here; this module runs them.
 //!
@@ -19,7 +21,7 @@
 use std::collections::VecDeque;
 
 use maxent_core::explore::arm::check_scale;
-use maxent_core::explore::{apex_epsilon, EpsilonSchedule, Strategy};
+use maxent_core::explore::{apex_epsilon, ColoredNoise, EpsilonSchedule, Strategy};
 use maxent_core::rng::Rng;
 use maxent_core::sac::{Sac, SacError};
 use maxent_core::space::Space;
@@ -50,11 +52,38 @@ pub enum ExplorationError {
 pub trait ScaledPolicy {
     /// See the trait documentation.
     fn act_scaled(&self, obs: &[f32], scale: f64, rng: &mut Rng) -> Result<Vec<f32>, SacError>;
+
+    /// Actions from given standard-normal draws `eps` (`n × act_dim`) in place of the
+    /// policy's own white noise ([`Sac::act_with_noise`]), for colored exploration. A policy
+    /// without a Gaussian to put them in refuses.
+    fn act_with_noise(&self, obs: &[f32], eps: &[f32]) -> Result<Vec<f32>, SacError> {
+        let _ = (obs, eps);
+        Err(SacError::Config(
+            "this policy cannot act with given noise".into(),
+        ))
+    }
 }
 
 impl ScaledPolicy for Sac {
     fn act_scaled(&self, obs: &[f32], scale: f64, rng: &mut Rng) -> Result<Vec<f32>, SacError> {
         Sac::act_scaled(self, obs, scale, rng)
+    }
+
+    fn act_with_noise(&self, obs: &[f32], eps: &[f32]) -> Result<Vec<f32>, SacError> {
+        Sac::act_with_noise(self, obs, eps)
+    }
+}
+
+/// Checks that `spec` can act in `space` before anything runs: colored noise needs a box.
+pub fn check_space(spec: &ExplorationSpec, space: &Space) -> Result<(), ExplorationError> {
+    match (spec, space) {
+        (ExplorationSpec::Colored { .. }, Space::Discrete { n }) => {
+            Err(ExplorationError::Config(format!(
+                "{spec} needs a box action space; this env has {n} discrete actions (use \
+                 policy, eps, apex or bandit)"
+            )))
+        }
+        _ => Ok(()),
     }
 }
 
@@ -194,6 +223,15 @@ enum Mode {
         scale: f64,
     },
     Bandit(Box<Meta>),
+    /// Colored noise in the policy's sample; the generator is made at the first policy action,
+    /// when the action dimension is known.
+    Colored {
+        beta: f64,
+        scale: f64,
+        len: usize,
+        rng: Rng,
+        noise: Option<ColoredNoise>,
+    },
 }
 
 /// One actor's exploration state for its `num_envs` envs stepped together; see the module
@@ -210,7 +248,7 @@ pub struct Exploration {
 impl Exploration {
     /// Exploration for actor `actor_id` of `num_actors` (used by Ape-X only) stepping
     /// `num_envs` envs. The bandit forks its own stream off `rng` here (the other modes leave
-    /// `rng` untouched) and picks each env's first arm.
+    /// `rng` untouched) and picks each env's first arm; colored noise forks its stream too.
     pub fn new(
         spec: &ExplorationSpec,
         actor_id: usize,
@@ -263,6 +301,18 @@ impl Exploration {
                 }
             }
             ExplorationSpec::Bandit(b) => Mode::Bandit(Box::new(Meta::new(b, num_envs, rng)?)),
+            ExplorationSpec::Colored { beta, scale, len } => {
+                maxent_core::explore::colored::check(*beta, *len)
+                    .map_err(|e| ExplorationError::Config(e.0))?;
+                check_scale(*scale).map_err(ExplorationError::Config)?;
+                Mode::Colored {
+                    beta: *beta,
+                    scale: *scale,
+                    len: *len,
+                    rng: rng.fork(0x636f_6c6f),
+                    noise: None,
+                }
+            }
         };
         Ok(Self {
             spec: spec.clone(),
@@ -294,6 +344,10 @@ impl Exploration {
         assert!(env < self.num_envs, "env {env} of {}", self.num_envs);
         match &self.mode {
             Mode::Policy => Arm::POLICY,
+            Mode::Colored { scale, .. } => Arm {
+                epsilon: 0.0,
+                scale: *scale,
+            },
             Mode::Fixed { schedule, scale } => Arm {
                 epsilon: schedule.value(self.env_steps),
                 scale: *scale,
@@ -347,6 +401,37 @@ impl Exploration {
         }
         let obs_dim = obs.len() / k;
         let act_dim = space.flat_dim();
+        if let Mode::Colored {
+            beta,
+            scale,
+            len,
+            rng: noise_rng,
+            noise,
+        } = &mut self.mode
+        {
+            check_space(&self.spec, space)?;
+            if noise.is_none() {
+                *noise = Some(
+                    ColoredNoise::new(*beta, *len, k, act_dim, noise_rng.clone())
+                        .map_err(|e| ExplorationError::Config(e.0))?,
+                );
+            }
+            let n = noise.as_mut().expect("made above");
+            let eps: Vec<f32> = n
+                .sample()
+                .into_iter()
+                .map(|e| (e as f64 * *scale) as f32)
+                .collect();
+            self.env_steps += k as u64;
+            let acts = policy.act_with_noise(obs, &eps)?;
+            if acts.len() != k * act_dim {
+                return Err(ExplorationError::Config(format!(
+                    "the policy returned {} action values for {k} envs of action dim {act_dim}",
+                    acts.len()
+                )));
+            }
+            return Ok(acts);
+        }
         let arms: Vec<Arm> = (0..k).map(|i| self.arm(i)).collect();
         self.env_steps += k as u64;
         let mut out = vec![0.0f32; k * act_dim];
@@ -409,8 +494,10 @@ impl Exploration {
             "env {env_index} of {}",
             self.num_envs
         );
-        if let Mode::Bandit(m) = &mut self.mode {
-            m.episode_end(env_index, episode_return);
+        match &mut self.mode {
+            Mode::Bandit(m) => m.episode_end(env_index, episode_return),
+            Mode::Colored { noise: Some(n), .. } => n.reset(env_index),
+            _ => {}
         }
     }
 
@@ -436,6 +523,12 @@ impl Exploration {
         let spec = self.spec.to_string();
         match &self.mode {
             Mode::Policy => json!({"mode": "policy", "spec": spec}),
+            Mode::Colored {
+                beta, scale, len, ..
+            } => json!({
+                "mode": "colored", "spec": spec, "beta": beta, "scale": scale, "len": len,
+                "env_steps": self.env_steps,
+            }),
             Mode::Fixed { scale, .. } => {
                 let mut v = json!({
                     "mode": self.spec.kind(), "spec": spec,
@@ -482,6 +575,7 @@ impl Exploration {
     pub fn summary(&self) -> String {
         match &self.mode {
             Mode::Policy => "policy".to_string(),
+            Mode::Colored { .. } => self.spec.to_string(),
             Mode::Fixed { scale, .. } => {
                 let mut s = format!("{} ε={:.4}", self.spec.kind(), self.arm(0).epsilon);
                 if *scale != 1.0 {

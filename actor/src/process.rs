@@ -77,7 +77,9 @@ pub struct ActorConfig {
     #[arg(long, hide = true)]
     pub weights_log: Option<PathBuf>,
     /// Exploration once weights arrived: policy | eps:0.1 | eps:start=1,end=0.05,steps=20000 |
-    /// apex[:eps=0.4,alpha=7] | bandit:sw-ucb | bandit:thompson[,arms=eps0|eps0.1|scale2].
+    /// apex[:eps=0.4,alpha=7] | bandit:sw-ucb | bandit:thompson[,arms=eps0|eps0.1|scale2] |
+    /// pink[:scale=1,len=1024] | colored:beta=2 (temporally correlated noise in the policy's
+    /// Gaussian sample, 1/f^β; box actions only).
     #[arg(long, default_value = "policy")]
     pub explore: ExplorationSpec,
     /// Number of actors in the fleet (Ape-X's N; --actor-id must be below it for apex).
@@ -214,6 +216,7 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
     let mut batch = Batch::with_capacity(collector.spec(), cfg.ship_every + cfg.envs);
     let mut finished: Vec<EpisodeStat> = Vec::new();
     let space = collector.action_space().clone();
+    crate::exploration::check_space(&cfg.explore, &space)?;
     let mut weights = match &cfg.weights {
         Some(url) => Some(WeightSource::connect(url)?),
         None => None,

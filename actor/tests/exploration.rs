@@ -201,6 +201,10 @@ fn display_parses_back() {
         "bandit:epsilon-greedy,epsilon=0.2",
         "bandit:greedy",
         "bandit:ucb1",
+        "pink",
+        "pink:scale=0.5,len=256",
+        "colored:beta=2",
+        "colored:0.5,len=64",
     ] {
         let s = spec(text);
         let shown = s.to_string();
@@ -212,6 +216,19 @@ fn display_parses_back() {
         "eps:start=1,end=0.05,steps=20000"
     );
     assert_eq!(spec("apex").to_string(), "apex:eps=0.4,alpha=7");
+    assert_eq!(spec("colored:beta=1").to_string(), "pink");
+    assert_eq!(
+        spec("colored:2,scale=0.5").to_string(),
+        "colored:beta=2,scale=0.5"
+    );
+    assert_eq!(
+        spec("pink"),
+        ExplorationSpec::Colored {
+            beta: 1.0,
+            scale: 1.0,
+            len: 1024
+        }
+    );
 }
 
 #[test]
@@ -258,6 +275,14 @@ fn bad_specs_say_what_is_wrong() {
         ("bandit:arms=epsx", "\"x\" is not a number"),
         ("bandit:arms=eps0.1+eps0.2", "sets \"eps0.2\" twice"),
         ("bandit:reward=sum", "neither rank nor raw"),
+        ("pink:2", "pink takes scale= and len="),
+        ("pink:beta=2", "pink has no parameter \"beta\""),
+        ("colored", "needs its exponent"),
+        ("colored:1,beta=2", "beta is given twice"),
+        ("colored:beta=5", "beta = 5 must be in [0, 4]"),
+        ("pink:len=1000", "len = 1000 must be a power of two"),
+        ("pink:len=2.5", "not a whole number"),
+        ("pink:scale=-1", "scale = -1 must be finite and >= 0"),
         (
             "bandit:reward=rank,rank_window=0",
             "rank_window must be >= 1",
@@ -572,4 +597,77 @@ fn episodes_finished_maps_episode_ids_to_envs() {
     assert_eq!(d["arms"][1]["episodes"], 1);
     assert_eq!(d["arms"][1]["mean_return"], -5.0);
     assert_eq!(ex.pulls().unwrap().iter().sum::<u64>(), 4);
+}
+
+/// A stand-in policy over a box [−2, 2] that acts with given noise: a = 2·tanh(obs₀ + ε).
+struct FakeNoise;
+
+impl ScaledPolicy for FakeNoise {
+    fn act_scaled(&self, _: &[f32], _: f64, _: &mut Rng) -> Result<Vec<f32>, SacError> {
+        panic!("colored exploration acts through act_with_noise")
+    }
+
+    fn act_with_noise(&self, obs: &[f32], eps: &[f32]) -> Result<Vec<f32>, SacError> {
+        Ok(obs
+            .chunks(OBS_DIM)
+            .zip(eps)
+            .map(|(row, e)| 2.0 * (row[0] + e).tanh())
+            .collect())
+    }
+}
+
+/// Pink exploration hands the policy correlated unit-variance draws, one sequence per env,
+/// scaled by `scale`; an episode's end restarts that env's sequence; discrete actions are
+/// refused before anything runs.
+#[test]
+fn colored_noise_drives_the_policy_sample_per_env() {
+    let k = 2;
+    let mut x =
+        Exploration::new(&spec("pink:scale=0.5,len=256"), 0, 1, k, &mut Rng::seed(1)).unwrap();
+    let zeros = vec![0.0f32; k * OBS_DIM];
+    let mut rng = Rng::seed(2);
+    let before = rng.clone();
+    // With obs₀ = 0 the action is 2·tanh(0.5·ε): invert it to read the draws back.
+    let mut eps: Vec<Vec<f64>> = vec![Vec::new(); k];
+    for _ in 0..256 * 20 {
+        let a = x
+            .actions(&zeros, &FakeNoise, &pendulum_box(), &mut rng)
+            .unwrap();
+        for (i, v) in a.iter().enumerate() {
+            eps[i].push(((*v as f64) / 2.0).atanh() / 0.5);
+        }
+    }
+    assert_eq!(rng, before, "colored noise draws from its own stream");
+    assert_eq!(x.env_steps(), (256 * 20 * k) as u64);
+    for e in &eps {
+        let var = e.iter().map(|v| v * v).sum::<f64>() / e.len() as f64;
+        let lag1 =
+            e.windows(2).map(|w| w[0] * w[1]).sum::<f64>() / e.iter().map(|v| v * v).sum::<f64>();
+        assert!((var - 1.0).abs() < 0.25, "variance {var}");
+        assert!(lag1 > 0.4, "pink noise is correlated in time: lag-1 {lag1}");
+    }
+    assert_ne!(eps[0][..10], eps[1][..10], "each env has its own sequence");
+    // An episode end restarts that env's sequence (ColoredNoise::reset, tested in core).
+    x.episode_end(0, 0.0);
+    let a = x
+        .actions(&zeros, &FakeNoise, &pendulum_box(), &mut rng)
+        .unwrap();
+    assert_eq!(a.len(), k);
+    assert!(x.summary().contains("pink"), "{}", x.summary());
+    assert_eq!(x.describe()["mode"], "colored");
+    // Discrete actions have no Gaussian to color.
+    let four = Space::Discrete { n: 4 };
+    let e = maxent_actor::check_exploration_space(&spec("pink"), &four)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("box action space") && e.contains("4 discrete"),
+        "{e}"
+    );
+    let e = x
+        .actions(&zeros, &FakeDiscrete, &four, &mut rng)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("box action space"), "{e}");
+    assert!(maxent_actor::check_exploration_space(&spec("eps:0.1"), &four).is_ok());
 }

@@ -11,6 +11,7 @@
 //! | `eps:start=1,end=0.05,decay=0.9999` | ε = end + (start − end)·decayᵗ |
 //! | `apex` / `apex:eps=0.4,alpha=7` | Ape-X: εᵢ = ε^(1+α·i/(N−1)) for actor i of N |
 //! | `bandit:sw-ucb` / `bandit:thompson` | a meta-controller picks an arm per episode |
+//! | `pink` / `colored:beta=2,scale=0.5,len=1024` | the policy's ε is 1/f^β noise (β = 1: pink) |
 //!
 //! The grammar is `KIND[:ITEM,ITEM,...]`, an item being `key=value` or a bare value (the text
 //! form [`StrategySpec`] is written in too):
@@ -30,6 +31,11 @@
 //!   160); every other key is a parameter of the strategy (`window=80`, `beta=0.5`, `c=2`, ...,
 //!   as [`StrategySpec`] parses them).
 //! * `eps` and `apex` also take `scale=` (default 1), the noise scale of the non-random actions.
+//! * `pink` — the policy's Gaussian sample u = μ + scale·σ·ε with ε temporally correlated,
+//!   spectrum 1/f (Eberhard et al. 2023; [`super::colored`]), one sequence per env and action
+//!   dimension, a fresh one each episode; `scale=` (default 1) and `len=` (the chunk length, a
+//!   power of two, default 1024). `colored` is the same with its exponent as `beta=` or a bare
+//!   number (0 white, 1 pink, 2 red). Box action spaces only.
 
 use std::fmt;
 use std::str::FromStr;
@@ -112,6 +118,15 @@ pub enum ExplorationSpec {
     },
     /// A bandit over arms, one arm per episode per env.
     Bandit(BanditSpec),
+    /// The policy's sample with colored noise ε (spectrum 1/f^β) in place of white noise.
+    Colored {
+        /// The spectrum's exponent: 0 white, 1 pink, 2 red.
+        beta: f64,
+        /// Noise scale: u = μ + scale·σ·ε.
+        scale: f64,
+        /// Steps per drawn chunk (a power of two).
+        len: usize,
+    },
 }
 
 /// The spec's `KIND[:ITEM,...]` items: bare values and `key=value` pairs, in order.
@@ -234,7 +249,41 @@ impl ExplorationSpec {
             Self::Epsilon { .. } => "eps",
             Self::Apex { .. } => "apex",
             Self::Bandit(_) => "bandit",
+            Self::Colored { .. } => "colored",
         }
+    }
+
+    fn parse_colored(items: &Items, pink: bool) -> Result<Self, ExplorationSpecError> {
+        let beta = if pink {
+            items.only(&["scale", "len"])?;
+            if let Some(b) = items.bare.first() {
+                return Err(items.err(format!(
+                    "{b:?} is not key=value (pink takes scale= and len=; colored:beta=B sets \
+                     the exponent)"
+                )));
+            }
+            1.0
+        } else {
+            items.only(&["beta", "scale", "len"])?;
+            match (items.at_most_one_bare("exponent")?, items.get("beta")) {
+                (Some(_), Some(_)) => return Err(items.err("beta is given twice")),
+                (Some(v), None) | (None, Some(v)) => items.num("beta", v)?,
+                (None, None) => {
+                    return Err(items.err("colored needs its exponent: colored:beta=B (1 is pink)"))
+                }
+            }
+        };
+        let len = match items.get("len") {
+            Some(t) => usize::try_from(items.count("len", t)?)
+                .map_err(|_| items.err("len is too large"))?,
+            None => super::colored::DEFAULT_LEN,
+        };
+        super::colored::check(beta, len).map_err(|e| items.err(e.0))?;
+        Ok(Self::Colored {
+            beta,
+            scale: items.scale()?,
+            len,
+        })
     }
 
     fn parse_eps(items: &Items) -> Result<Self, ExplorationSpecError> {
@@ -412,9 +461,11 @@ impl FromStr for ExplorationSpec {
             "eps" | "epsilon" => Self::parse_eps(&items),
             "apex" => Self::parse_apex(&items),
             "bandit" => Self::parse_bandit(&items),
-            "" => Err(items.err("empty (expected policy, eps, apex or bandit)")),
+            "pink" => Self::parse_colored(&items, true),
+            "colored" => Self::parse_colored(&items, false),
+            "" => Err(items.err("empty (expected policy, eps, apex, bandit, pink or colored)")),
             other => Err(items.err(format!(
-                "unknown kind {other:?} (expected policy, eps, apex or bandit)"
+                "unknown kind {other:?} (expected policy, eps, apex, bandit, pink or colored)"
             ))),
         }
     }
@@ -448,6 +499,22 @@ impl fmt::Display for ExplorationSpec {
                 write!(f, "apex:eps={epsilon},alpha={alpha}")?;
                 if *scale != 1.0 {
                     write!(f, ",scale={scale}")?;
+                }
+                Ok(())
+            }
+            Self::Colored { beta, scale, len } => {
+                if *beta == 1.0 {
+                    write!(f, "pink")?;
+                } else {
+                    write!(f, "colored:beta={beta}")?;
+                }
+                let mut sep = if *beta == 1.0 { ':' } else { ',' };
+                if *scale != 1.0 {
+                    write!(f, "{sep}scale={scale}")?;
+                    sep = ',';
+                }
+                if *len != super::colored::DEFAULT_LEN {
+                    write!(f, "{sep}len={len}")?;
                 }
                 Ok(())
             }

@@ -5,7 +5,8 @@
 //! * **Actors** pick actions with [`epsilon::epsilon_greedy`] under an
 //!   [`epsilon::EpsilonSchedule`], with the Ape-X per-actor ε of [`apex`]. How an actor
 //!   explores is an [`ExplorationSpec`] (the `--explore` flag: `policy`, `eps:…`, `apex:…`,
-//!   `bandit:…`), which sets each env's [`Arm`] (ε, noise scale); the actor crate runs it.
+//!   `bandit:…`, `pink`, `colored:…`), which sets each env's [`Arm`] (ε, noise scale) or
+//!   replaces the policy's white noise by [`colored`] noise; the actor crate runs it.
 //! * **Arm selection** (a bandit over exploration settings, e.g. Agent57's meta-controller
 //!   choosing an arm per episode from episode returns, or the textbook bandit experiments) goes
 //!   through the [`Strategy`] trait: ε-greedy ([`epsilon::EpsilonGreedy`]), UCB
@@ -24,6 +25,7 @@
 pub mod apex;
 pub mod arm;
 pub mod bandit;
+pub mod colored;
 pub mod epsilon;
 pub mod exploration_spec;
 mod grammar;
@@ -34,6 +36,7 @@ pub mod ucb;
 
 pub use apex::{apex_epsilon, apex_epsilons, APEX_ALPHA, APEX_EPSILON};
 pub use arm::Arm;
+pub use colored::ColoredNoise;
 pub use epsilon::{epsilon_greedy, EpsilonGreedy, EpsilonSchedule};
 pub use exploration_spec::{BanditReward, BanditSpec, ExplorationSpec, ExplorationSpecError};
 pub use spec::{SpecError, StrategySpec};
