@@ -108,6 +108,11 @@ pub struct LearnerConfig {
     pub reward: Option<String>,
 }
 
+/// Consecutive skipped updates after which the learner gives up: the weights (and so the
+/// critics' outputs) are finite, so a run of non-finite batches this long means the data or
+/// the values diverged, and the error says so rather than spinning.
+const MAX_SKIPPED_IN_A_ROW: u64 = 1000;
+
 /// What a finished learner reports (the last line of `maxent learner --json`).
 #[derive(Clone, Debug, Serialize)]
 pub struct LearnerSummary {
@@ -120,6 +125,8 @@ pub struct LearnerSummary {
     pub resumed_at: u64,
     pub env_steps: Option<u64>,
     pub reward_version: Option<u64>,
+    /// Updates skipped by the non-finite guard (see `UpdateStats::skipped`).
+    pub skipped_updates: u64,
     pub wall_s: f64,
     pub run_dir: String,
 }
@@ -163,6 +170,16 @@ pub enum LearnerError {
     Replay(#[from] ClientError),
     #[error(transparent)]
     Prefetch(#[from] PrefetchError),
+    #[error(
+        "{count} updates in a row were skipped for non-finite values (last: {stage}) at update \
+         {updates}: training diverged; the last checkpoint holds the last finite weights (try a \
+         lower learning rate)"
+    )]
+    Diverged {
+        count: u64,
+        stage: &'static str,
+        updates: u64,
+    },
     #[error("weights: {0}")]
     Weights(#[from] WeightSourceError),
     #[error("reward network version {version}: {source}")]
@@ -199,6 +216,7 @@ struct LearnerMetrics {
     eval: Gauge,
     env_steps: Gauge,
     insert_lag: Gauge,
+    skipped: Counter,
 }
 
 impl LearnerMetrics {
@@ -238,6 +256,11 @@ impl LearnerMetrics {
                 "maxent_learner_policy_lag_updates",
                 "How many updates old the acting policy was when transitions were inserted \
                  (replay's insert_policy_lag_mean, over its last 1000 inserts).",
+            ),
+            skipped: m.counter(
+                "maxent_learner_skipped_updates_total",
+                "Updates skipped because a loss or an input was NaN or infinite (nothing of \
+                 them reached the weights).",
             ),
         }
     }
@@ -406,6 +429,7 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     let mut last_report = Instant::now();
     let mut last_eval: Option<f64> = None;
     let mut published = 0u64;
+    let (mut skipped, mut skipped_in_a_row) = (0u64, 0u64);
     // Env steps per second from replay's inserted count, since this process first saw it.
     let mut first_seen: Option<(u64, Instant)> = None;
     let mut fps = 0.0;
@@ -458,6 +482,28 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
         m.wait.observe(tu.duration_since(tw).as_secs_f64());
         let stats = sac.update(&s.batch, &mut rng)?;
         update_time += tu.elapsed().as_secs_f64();
+        if let Some(stage) = stats.skipped {
+            skipped += 1;
+            skipped_in_a_row += 1;
+            m.skipped.inc();
+            if skipped.is_power_of_two() {
+                tracing::warn!(
+                    stage,
+                    skipped,
+                    updates = sac.updates(),
+                    "update skipped: a non-finite {stage} (the weights are unchanged)"
+                );
+            }
+            if skipped_in_a_row >= MAX_SKIPPED_IN_A_ROW {
+                return Err(LearnerError::Diverged {
+                    count: skipped_in_a_row,
+                    stage,
+                    updates: sac.updates(),
+                });
+            }
+            continue;
+        }
+        skipped_in_a_row = 0;
         let updates = sac.updates();
         m.updates.inc();
         for &v in &s.batch.policy_version {
@@ -596,6 +642,7 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
         resumed_at,
         env_steps,
         reward_version: reward.as_ref().and_then(|f| f.latest.as_ref()).map(|r| r.0),
+        skipped_updates: skipped,
         wall_s: t0.elapsed().as_secs_f64(),
         run_dir: dir.display().to_string(),
     };

@@ -138,6 +138,10 @@ pub fn save(
     mut meta: HashMap<String, String>,
 ) -> Result<()> {
     meta.insert("format".into(), FORMAT.into());
+    // Never a checkpoint that a resume would load NaNs from: the last good one stays.
+    if let Some(name) = super::first_non_finite(&tensors)? {
+        return Err(SacError::NonFinite(name));
+    }
     let tensors: Vec<(String, Tensor)> = tensors
         .into_iter()
         .map(|(k, t)| Ok((k, t.to_device(&Device::Cpu)?)))

@@ -248,6 +248,36 @@ impl ContinuousSac {
             .collect())
     }
 
+    /// Actions in env space for `obs` (`n × obs_dim`) from given standard-normal draws `eps`
+    /// (`n × act_dim`): u = μ + σ·ε, a = tanh(u). [`ContinuousSac::act`]'s sample is this
+    /// with white ε from the rng; colored exploration noise passes correlated ε
+    /// (`explore::colored`).
+    pub fn act_with_noise(&self, obs: &[f32], eps: &[f32]) -> Result<Vec<f32>> {
+        let n = obs.len() / self.obs_dim;
+        if obs.len() != n * self.obs_dim || eps.len() != n * self.act_dim {
+            return Err(SacError::Config(format!(
+                "act_with_noise: {} observation and {} noise values for dims {} and {}",
+                obs.len(),
+                eps.len(),
+                self.obs_dim,
+                self.act_dim
+            )));
+        }
+        let x = Tensor::from_slice(obs, (n, self.obs_dim), &self.device)?;
+        let head = host(&self.actor.forward(&x)?)?;
+        let a = squash::sample(
+            &head,
+            self.act_dim,
+            (self.cfg.log_std_min, self.cfg.log_std_max),
+            eps.to_vec(),
+        )
+        .action;
+        Ok(a.iter()
+            .enumerate()
+            .map(|(k, &v)| self.unscale(v, k % self.act_dim))
+            .collect())
+    }
+
     fn critic_input(&self, obs: &Tensor, act: &[f32], n: usize) -> Result<Tensor> {
         let a = Tensor::from_slice(act, (n, self.act_dim), &self.device)?;
         Ok(Tensor::cat(&[obs, &a], 1)?)
@@ -263,6 +293,10 @@ impl ContinuousSac {
                 batch.obs_dim, batch.act_dim
             )));
         }
+        // Non-finite guard: anything not finite skips the update before it changes a weight.
+        if batch.validate().is_err() {
+            return Ok(UpdateStats::skipped("batch", self.temperature.alpha()));
+        }
         let dev = &self.device;
         let obs = Tensor::from_slice(&batch.obs, (n, od), dev)?;
         let next_obs = Tensor::from_slice(&batch.next_obs, (n, od), dev)?;
@@ -277,6 +311,10 @@ impl ContinuousSac {
         let (head, actor_cache) = self.actor.forward_cached(&obs)?;
         let pi = self.sample_head(&host(&head)?, rng);
         let entropy = -mean(&pi.log_prob);
+        if !entropy.is_finite() {
+            return Ok(UpdateStats::skipped("entropy", self.temperature.alpha()));
+        }
+        let temperature = self.temperature.clone();
         let alpha_loss = self.temperature.loss(entropy);
         let alpha = self.temperature.step(&self.cfg.adam(), entropy);
 
@@ -298,10 +336,15 @@ impl ContinuousSac {
                 batch.reward[i] + gamma * not_done * soft_v
             })
             .collect();
+        if y.iter().any(|v| !v.is_finite()) {
+            self.temperature = temperature;
+            return Ok(UpdateStats::skipped("target", alpha));
+        }
 
-        // 3. Critics: ∂/∂Q_i of ½·mean (Q_i − y)² is (Q_i − y)/B.
+        // 3. Critics: ∂/∂Q_i of ½·mean (Q_i − y)² is (Q_i − y)/B. Both gradients are computed
+        // before either critic steps, so a non-finite loss leaves both as they were.
         let x = self.critic_input(&obs, &act, n)?;
-        let critic_step = |q: &mut Mlp, opt: &mut Adam| -> Result<(f64, f64)> {
+        let critic_grads = |q: &Mlp| -> Result<(f64, f64, Vec<Tensor>)> {
             let (qk, cache) = q.forward_cached(&x)?;
             let qk = host(&qk)?;
             let dq: Vec<f32> = qk.iter().zip(&y).map(|(q, y)| (q - y) / n as f32).collect();
@@ -314,20 +357,33 @@ impl ContinuousSac {
             let q_sum = qk.iter().map(|&q| q as f64).sum::<f64>();
             let dq = Tensor::from_vec(dq, (n, 1), &self.device)?;
             let (grads, _) = q.backward(&cache, &dq, true, false)?;
-            opt.step(q.params_mut(), &flatten_grads(grads))?;
-            Ok((loss, q_sum))
+            Ok((loss, q_sum, flatten_grads(grads)))
         };
+        let [q0, q1] = &self.q;
+        let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
+        let ((l0, s0, g0), (l1, s1, g1)) = (r0?, r1?);
+        let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
+        if !critic_loss.is_finite() {
+            self.temperature = temperature;
+            return Ok(UpdateStats::skipped("critic loss", alpha));
+        }
         let ([q0, q1], [o0, o1]) = (&mut self.q, &mut self.q_opt);
         let (r0, r1) = join(
             self.parallel,
-            || critic_step(q0, o0),
-            || critic_step(q1, o1),
+            || o0.step(q0.params_mut(), &g0),
+            || o1.step(q1.params_mut(), &g1),
         );
-        let ((l0, s0), (l1, s1)) = (r0?, r1?);
-        let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
+        r0?;
+        r1?;
 
-        // 4. Policy: the critic term's gradient reaches a through whichever Q is smaller.
+        // 4. Policy: the critic term's gradient reaches a through whichever Q is smaller. (Its
+        // inputs were checked above, so a non-finite loss here means the critics' outputs
+        // overflowed: the critics have stepped, the policy and the targets do not.)
         let (grads, actor_loss) = self.policy_grads(&obs, &actor_cache, &pi, alpha)?;
+        if !actor_loss.is_finite() {
+            self.temperature = temperature;
+            return Ok(UpdateStats::skipped("policy loss", alpha));
+        }
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
         // 5. Targets.
@@ -340,6 +396,7 @@ impl ContinuousSac {
             alpha_loss,
             entropy,
             q_mean: q_sum / (2 * n) as f64,
+            skipped: None,
         })
     }
 
@@ -515,16 +572,6 @@ mod tests {
     }
 
     /// Runs the target computation of `update` by hand and returns y for one transition.
-    fn soft_target(s: &ContinuousSac, b: &Batch, rng: &mut Rng) -> f32 {
-        let next = Tensor::from_slice(&b.next_obs, (1, 3), &s.device).unwrap();
-        let pi = s.sample_head(&host(&s.actor.forward(&next).unwrap()).unwrap(), rng);
-        let x = s.critic_input(&next, &pi.action, 1).unwrap();
-        let q0 = host(&s.q_target[0].forward(&x).unwrap()).unwrap()[0];
-        let q1 = host(&s.q_target[1].forward(&x).unwrap()).unwrap()[0];
-        let not_done = if b.terminated[0] { 0.0 } else { 1.0 };
-        b.reward[0] + 0.99 * not_done * (q0.min(q1) - s.temperature.alpha() as f32 * pi.log_prob[0])
-    }
-
     /// The whole continuous actor step with 6 action dimensions (HalfCheetah's) against candle
     /// autograd: the critics' action-input gradient slice, the min routing between the twin
     /// critics, the squashed-Gaussian head and the actor's backward give the gradient that
@@ -663,13 +710,37 @@ mod tests {
     /// and a terminated one's target is the reward alone.
     #[test]
     fn target_masks_only_terminated() {
-        let s = agent(SacConfig::default());
-        let y_plain = soft_target(&s, &batch(false, false), &mut Rng::seed(1));
-        let y_trunc = soft_target(&s, &batch(false, true), &mut Rng::seed(1));
-        let y_term = soft_target(&s, &batch(true, false), &mut Rng::seed(1));
-        assert_eq!(y_plain, y_trunc);
-        assert_eq!(y_term, 1.0);
-        assert_ne!(y_plain, 1.0);
+        // Through the update itself: with one transition its critic loss is
+        // ½[(Q0 − y)² + (Q1 − y)²] at the critics' values before the step, so the loss says
+        // which y the update used. Fresh agents from one seed and one rng stream each.
+        let run = |b: &Batch| -> (f64, f64) {
+            let mut s = agent(SacConfig::default());
+            let x = s
+                .critic_input(
+                    &Tensor::from_slice(&b.obs, (1, 3), &s.device).unwrap(),
+                    &[s.scale(b.action[0], 0)],
+                    1,
+                )
+                .unwrap();
+            let q: Vec<f64> = (0..2)
+                .map(|k| host(&s.q[k].forward(&x).unwrap()).unwrap()[0] as f64)
+                .collect();
+            let loss = s.update(b, &mut Rng::seed(1)).unwrap().critic_loss;
+            let at_reward = 0.5 * ((q[0] - 1.0).powi(2) + (q[1] - 1.0).powi(2));
+            (loss, at_reward)
+        };
+        let (plain, plain_at_r) = run(&batch(false, false));
+        let (trunc, _) = run(&batch(false, true));
+        let (term, term_at_r) = run(&batch(true, false));
+        // A time-limit end bootstraps exactly as a step inside the episode.
+        assert_eq!(plain, trunc);
+        // terminated: y = r (the reward is 1), to rounding.
+        assert!(
+            (term - term_at_r).abs() < 1e-5 * term_at_r.max(1.0),
+            "{term} vs {term_at_r}"
+        );
+        // not terminated: y = r + γ·(...) differs from r.
+        assert!((plain - plain_at_r).abs() > 1e-3, "{plain} vs {plain_at_r}");
     }
 
     /// A batch whose critic values are far below the target drives the critic toward it.
@@ -744,6 +815,25 @@ mod tests {
         assert!(wide.iter().all(|v| (-2.0..=2.0).contains(v)));
         assert!(s.act_scaled(&obs, -1.0, &mut r).is_err());
         assert!(s.act_scaled(&obs, f64::NAN, &mut r).is_err());
+    }
+
+    /// Given draws are the sample's ε: the rng's own draws reproduce `act`, zeros the mode, and a
+    /// wrong number of draws is refused.
+    #[test]
+    fn act_with_noise_puts_the_given_draws_in_the_sample() {
+        let s = agent(SacConfig::default());
+        let obs: Vec<f32> = Rng::seed(9).normal_vec_f32(3 * 20);
+        let eps = Rng::seed(4).normal_vec_f32(20 * s.act_dim);
+        assert_eq!(
+            s.act_with_noise(&obs, &eps).unwrap(),
+            s.act(&obs, false, &mut Rng::seed(4)).unwrap()
+        );
+        assert_eq!(
+            s.act_with_noise(&obs, &vec![0.0; 20 * s.act_dim]).unwrap(),
+            s.act(&obs, true, &mut Rng::seed(0)).unwrap()
+        );
+        let e = s.act_with_noise(&obs, &eps[1..]).unwrap_err();
+        assert!(e.to_string().contains("noise values"), "{e}");
     }
 
     /// The log-probs of `act_with_log_prob` are the update's formula on the same pre-tanh

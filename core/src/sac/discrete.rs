@@ -192,6 +192,10 @@ impl DiscreteSac {
                 }
             })
             .collect::<Result<_>>()?;
+        // Non-finite guard: anything not finite skips the update before it changes a weight.
+        if batch.validate().is_err() {
+            return Ok(UpdateStats::skipped("batch", self.temperature.alpha()));
+        }
         let dev = &self.device;
         let obs = Tensor::from_slice(&batch.obs, (b, od), dev)?;
         let next_obs = Tensor::from_slice(&batch.next_obs, (b, od), dev)?;
@@ -200,6 +204,10 @@ impl DiscreteSac {
         let (logits, actor_cache) = self.actor.forward_cached(&obs)?;
         let (p, lp) = log_softmax_rows(&host(&logits)?, na);
         let entropy = -p.iter().zip(&lp).map(|(p, l)| (p * l) as f64).sum::<f64>() / b as f64;
+        if !entropy.is_finite() {
+            return Ok(UpdateStats::skipped("entropy", self.temperature.alpha()));
+        }
+        let temperature = self.temperature.clone();
         let alpha_loss = self.temperature.loss(entropy);
         let alpha = self.temperature.step(&self.cfg.adam(), entropy);
 
@@ -220,9 +228,13 @@ impl DiscreteSac {
                 batch.reward[i] + gamma * not_done * v
             })
             .collect();
+        if y.iter().any(|v| !v.is_finite()) {
+            self.temperature = temperature;
+            return Ok(UpdateStats::skipped("target", alpha));
+        }
 
-        // Critics on the taken actions.
-        let critic_step = |q: &mut Mlp, opt: &mut Adam| -> Result<(f64, f64)> {
+        // Critics on the taken actions; both gradients before either steps.
+        let critic_grads = |q: &Mlp| -> Result<(f64, f64, Vec<Tensor>)> {
             let (qk, cache) = q.forward_cached(&obs)?;
             let qk = host(&qk)?;
             let mut dq = vec![0f32; b * na];
@@ -235,17 +247,24 @@ impl DiscreteSac {
             }
             let dq = Tensor::from_vec(dq, (b, na), &self.device)?;
             let (grads, _) = q.backward(&cache, &dq, true, false)?;
-            opt.step(q.params_mut(), &flatten_grads(grads))?;
-            Ok((loss, q_sum))
+            Ok((loss, q_sum, flatten_grads(grads)))
         };
+        let [q0, q1] = &self.q;
+        let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
+        let ((l0, s0, g0), (l1, s1, g1)) = (r0?, r1?);
+        let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
+        if !critic_loss.is_finite() {
+            self.temperature = temperature;
+            return Ok(UpdateStats::skipped("critic loss", alpha));
+        }
         let ([q0, q1], [o0, o1]) = (&mut self.q, &mut self.q_opt);
         let (r0, r1) = join(
             self.parallel,
-            || critic_step(q0, o0),
-            || critic_step(q1, o1),
+            || o0.step(q0.params_mut(), &g0),
+            || o1.step(q1.params_mut(), &g1),
         );
-        let ((l0, s0), (l1, s1)) = (r0?, r1?);
-        let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
+        r0?;
+        r1?;
 
         // Policy, with the updated critics' values as constants.
         let q0 = host(&self.q[0].forward(&obs)?)?;
@@ -264,6 +283,10 @@ impl DiscreteSac {
                 dz[k] = (p[k] as f64 * (f[j] - l_s) / b as f64) as f32;
             }
         }
+        if !actor_loss.is_finite() {
+            self.temperature = temperature;
+            return Ok(UpdateStats::skipped("policy loss", alpha));
+        }
         let dz = Tensor::from_vec(dz, (b, na), dev)?;
         let (grads, _) = self.actor.backward(&actor_cache, &dz, true, false)?;
         self.actor_opt
@@ -278,6 +301,7 @@ impl DiscreteSac {
             alpha_loss,
             entropy,
             q_mean: q_sum / (2 * b) as f64,
+            skipped: None,
         })
     }
 

@@ -27,6 +27,9 @@ use std::collections::HashMap;
 /// Errors from building, updating or loading a SAC agent.
 #[derive(Debug, thiserror::Error)]
 pub enum SacError {
+    /// A weight is NaN or infinite: such weights are never published or checkpointed.
+    #[error("tensor {0} holds NaN or infinite values; not written")]
+    NonFinite(String),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
     #[error("{0}")]
@@ -51,6 +54,36 @@ pub struct UpdateStats {
     /// −mean log π over the batch.
     pub entropy: f64,
     pub q_mean: f64,
+    /// Set when the update was skipped because something in it was not finite: what it was
+    /// (`"batch"`, `"entropy"`, `"target"`, `"critic loss"`, `"policy loss"`). A skipped update
+    /// changes no weight, no optimiser moment and not α, and does not count in
+    /// [`Sac::updates`]; the other fields are then 0 but `alpha` (the current α).
+    pub skipped: Option<&'static str>,
+}
+
+impl UpdateStats {
+    /// The stats of an update skipped at `stage`, α being `alpha`.
+    pub(crate) fn skipped(stage: &'static str, alpha: f64) -> Self {
+        Self {
+            alpha,
+            skipped: Some(stage),
+            ..Self::default()
+        }
+    }
+}
+
+/// The name of the first tensor of `tensors` that holds a NaN or an infinity, if any.
+pub fn first_non_finite(tensors: &[(String, Tensor)]) -> Result<Option<String>> {
+    for (name, t) in tensors {
+        let v = t
+            .flatten_all()?
+            .to_dtype(candle_core::DType::F64)?
+            .to_vec1::<f64>()?;
+        if v.iter().any(|x| !x.is_finite()) {
+            return Ok(Some(name.clone()));
+        }
+    }
+    Ok(None)
 }
 
 /// A SAC agent for a box or a discrete action space.
@@ -203,6 +236,20 @@ impl Sac {
         }
     }
 
+    /// Actions from given standard-normal draws `eps` (`n × act_dim`) in place of the policy's
+    /// white noise: a = tanh(μ + σ·ε) in env space ([`ContinuousSac::act_with_noise`]). Only a
+    /// box action space has a Gaussian to put them in; a discrete one is refused.
+    pub fn act_with_noise(&self, obs: &[f32], eps: &[f32]) -> Result<Vec<f32>> {
+        match self {
+            Sac::Continuous(s) => s.act_with_noise(obs, eps),
+            Sac::Discrete(_) => Err(SacError::Config(
+                "colored noise needs a box action space (a discrete policy has no Gaussian to \
+                 correlate); use policy, eps or a bandit"
+                    .into(),
+            )),
+        }
+    }
+
     /// One gradient step on `batch` (actions in the env's action space).
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateStats> {
         match self {
@@ -268,6 +315,10 @@ impl Sac {
             .filter(|(k, _)| k.starts_with("actor."))
             .map(|(k, t)| Ok((k, t.to_device(&Device::Cpu)?)))
             .collect::<Result<_>>()?;
+        // Never a policy that acts with NaNs.
+        if let Some(name) = first_non_finite(&tensors)? {
+            return Err(SacError::NonFinite(name));
+        }
         let mut meta = self.metadata();
         meta.insert("format".into(), checkpoint::FORMAT.into());
         meta.insert("contents".into(), "policy".into());
