@@ -67,6 +67,11 @@ pub struct TrainArgs {
     /// Override the temperature: "auto", "auto_INIT" (learned from INIT) or a fixed number.
     #[arg(long)]
     pub ent_coef: Option<String>,
+    /// How to explore (see `maxent actor --help`): `policy` (SAC's own sampling), `pink`
+    /// (temporally correlated noise in the policy's sample), `colored:beta=B`, `eps:…`,
+    /// `bandit:…`. Default: the preset's (`pink` for MountainCarContinuous-v0), else policy.
+    #[arg(long)]
+    pub explore: Option<maxent_actor::ExplorationSpec>,
     /// Run the twin critics' work on two threads (identical results; faster only with a
     /// second physical core free).
     #[arg(long)]
@@ -86,6 +91,13 @@ pub struct TrainConfig {
     pub sac: SacConfig,
     #[serde(default)]
     pub parallel_critics: bool,
+    /// The exploration spec's text (`policy` in runs from before it was recorded).
+    #[serde(default = "policy_text")]
+    pub explore: String,
+}
+
+fn policy_text() -> String {
+    "policy".into()
 }
 
 /// The last line of `--json`.
@@ -100,6 +112,8 @@ pub struct Summary {
     pub wall_s: f64,
     pub updates: u64,
     pub env_steps_per_s: f64,
+    /// Updates skipped by the non-finite guard (see `UpdateStats::skipped`).
+    pub skipped_updates: u64,
     pub run_dir: String,
 }
 
@@ -121,6 +135,8 @@ pub enum TrainError {
     Table(#[from] maxent_replay::TableError),
     #[error(transparent)]
     Eval(#[from] maxent_learner::eval::EvalError),
+    #[error(transparent)]
+    Explore(#[from] maxent_actor::ExplorationError),
     #[error(transparent)]
     Io(#[from] std::io::Error),
     #[error(transparent)]
@@ -180,6 +196,7 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
             }
         }
     };
+    let explore = a.explore.clone().unwrap_or_else(|| p.exploration());
     let mut sac = p.sac;
     if let Some(lr) = a.learning_rate {
         sac.learning_rate = lr;
@@ -211,6 +228,7 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
         envs: a.envs,
         sac,
         parallel_critics: a.parallel_critics,
+        explore: explore.to_string(),
     })
 }
 
@@ -231,6 +249,8 @@ struct Progress {
     env_steps: u64,
     episodes: u64,
     update_seconds: f64,
+    #[serde(default)]
+    skipped_updates: u64,
 }
 
 /// Trains as the flags say (a fresh run, or `--resume DIR`) and returns the run's config and
@@ -272,6 +292,12 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     // The env is opened before anything is written: a bad --env leaves no run directory.
     let env = envs::open_default(&cfg.env, cfg.envs)?;
     let (obs_space, act_space) = (env.observation_space(), env.action_space());
+    let explore: maxent_actor::ExplorationSpec = cfg
+        .explore
+        .parse()
+        .map_err(|e| TrainError::Invalid(format!("explore: {e}")))?;
+    maxent_actor::check_exploration_space(&explore, &act_space)
+        .map_err(|e| TrainError::Invalid(format!("--explore {explore}: {e}")))?;
     let mut collector_rng = rng.fork(1);
     let mut run = RunDir::open(dir)?;
     let mut sac = Sac::new(
@@ -320,6 +346,10 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         });
     }
     let mut collector = Collector::new(env, 0, &mut collector_rng)?;
+    // `policy` draws exactly what `sac.act(obs, false, rng)` does, and leaves `rng` untouched
+    // here; a bandit or colored noise forks its own stream off it.
+    let mut exploration = maxent_actor::Exploration::new(&explore, 0, 1, cfg.envs, &mut rng)
+        .map_err(|e| TrainError::Invalid(format!("--explore {explore}: {e}")))?;
     let mut evaluator = Evaluator::new(&cfg.env, cfg.eval_episodes);
     // Every process run writes its own event file; TensorBoard reads them all from `dir`.
     let mut tb = EventWriter::create(dir)?;
@@ -351,9 +381,9 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         collector.step(
             |obs| -> Result<Vec<f32>> {
                 if warmup {
-                    Ok(collector_random(obs.len(), &sac, &mut rng))
+                    Ok(exploration.warmup_actions(&act_space, &mut rng))
                 } else {
-                    Ok(sac.act(obs, false, &mut rng)?)
+                    Ok(exploration.actions(obs, &sac, &act_space, &mut rng)?)
                 }
             },
             version,
@@ -362,6 +392,8 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         )?;
         if !step_batch.is_empty() {
             table.insert(&step_batch)?;
+            let ids = &step_batch.episode_id[step_batch.len().saturating_sub(cfg.envs)..];
+            exploration.episodes_finished(ids, &finished);
         }
         step_batch.clear();
         let before = progress.env_steps;
@@ -380,7 +412,19 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             let tu = Instant::now();
             for _ in 0..cfg.sac.gradient_steps {
                 table.sample_uniform(cfg.sac.batch_size, &mut rng, &mut sample)?;
-                stats = sac.update(&sample, &mut rng)?;
+                let s = sac.update(&sample, &mut rng)?;
+                match s.skipped {
+                    None => stats = s,
+                    Some(stage) => {
+                        progress.skipped_updates += 1;
+                        if progress.skipped_updates.is_power_of_two() {
+                            tracing::warn!(
+                                skipped = progress.skipped_updates,
+                                "update skipped: a non-finite {stage} (the weights are unchanged)"
+                            );
+                        }
+                    }
+                }
             }
             progress.update_seconds += tu.elapsed().as_secs_f64();
         }
@@ -486,6 +530,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         updates: sac.updates(),
         env_steps_per_s: (progress.env_steps - start_steps) as f64
             / start_time.elapsed().as_secs_f64().max(1e-9),
+        skipped_updates: progress.skipped_updates,
         run_dir: dir.display().to_string(),
     })
 }
@@ -498,23 +543,6 @@ fn scalars(tb: &mut EventWriter, step: u64, tags: &[(&str, f64)]) -> Result<()> 
     }
     tb.flush()?;
     Ok(())
-}
-
-fn collector_random(obs_len: usize, sac: &Sac, rng: &mut Rng) -> Vec<f32> {
-    let space = match sac {
-        Sac::Continuous(s) => maxent_core::space::Space::Box {
-            low: s.low.clone(),
-            high: s.high.clone(),
-        },
-        Sac::Discrete(s) => maxent_core::space::Space::Discrete { n: s.n_actions },
-    };
-    let od = match sac {
-        Sac::Continuous(s) => s.obs_dim,
-        Sac::Discrete(s) => s.obs_dim,
-    };
-    (0..obs_len / od)
-        .flat_map(|_| maxent_actor::random_action(&space, rng))
-        .collect()
 }
 
 fn save_all(

@@ -38,9 +38,10 @@ pub struct UpConfig {
     #[arg(long, default_value_t = 20)]
     pub max_restarts: u32,
     /// Each actor's exploration (see `maxent actor --help`); `apex` gives actor i of N
-    /// ε_i = 0.4^(1 + 7 i / (N − 1)).
-    #[arg(long, default_value = "policy")]
-    pub explore: maxent_actor::ExplorationSpec,
+    /// ε_i = 0.4^(1 + 7 i / (N − 1)). Default: the preset's (`pink` for
+    /// MountainCarContinuous-v0), else `policy`.
+    #[arg(long)]
+    pub explore: Option<maxent_actor::ExplorationSpec>,
     /// Environments each actor steps together.
     #[arg(long, default_value_t = 1)]
     pub envs: usize,
@@ -429,9 +430,15 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
     };
     // Opened once here: a bad id (or a host that cannot start) fails before anything starts,
     // and its spaces size the replay table and, without a preset, the generic default.
+    let explore = a
+        .explore
+        .clone()
+        .unwrap_or_else(|| preset.as_ref().map(|p| p.exploration()).unwrap_or_default());
     let (obs_dim, act_dim, generic) = {
         let env = maxent_proto::envs::open_default(&a.env, 1)?;
         let act = env.action_space();
+        maxent_actor::check_exploration_space(&explore, &act)
+            .map_err(|e| UpError::Invalid(format!("--explore {explore}: {e}")))?;
         (
             env.observation_space().flat_dim(),
             act.flat_dim(),
@@ -476,7 +483,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
                     a.env
                 );
             }
-            if matches!(a.explore, maxent_actor::ExplorationSpec::Bandit(_)) {
+            if matches!(explore, maxent_actor::ExplorationSpec::Bandit(_)) {
                 invalid!(
                     "--explore bandit:… is paid by episode returns of the env's reward, which \
                      --irl hides; use policy, eps:… or apex"
@@ -494,13 +501,13 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
     // Fails here, before any process starts, if an actor id would not fit the spec.
     for i in 0..a.actors {
         maxent_actor::Exploration::new(
-            &a.explore,
+            &explore,
             i,
             a.actors,
             a.envs,
             &mut maxent_core::rng::Rng::seed(0),
         )
-        .map_err(|e| UpError::Invalid(format!("--explore {}: {e}", a.explore)))?;
+        .map_err(|e| UpError::Invalid(format!("--explore {explore}: {e}")))?;
     }
     // Ports for every server, held together so they differ, released just before the start.
     let mut held = Vec::new();
@@ -550,7 +557,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         },
         actors: a.actors,
         envs: a.envs,
-        explore: a.explore.to_string(),
+        explore: explore.to_string(),
         irl: irl.as_ref().map(|(p, _)| IrlSpec {
             demos: p.clone(),
             form: a.irl_form.clone(),

@@ -1,6 +1,7 @@
 //! Per-environment presets: TOML files in `deploy/presets/`, embedded in the binary, that set
 //! the step budget and override SAC defaults (as rl-baselines3-zoo keeps hyperparameters).
 
+use maxent_core::explore::ExplorationSpec;
 use maxent_core::sac::SacConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -12,8 +13,22 @@ pub struct Preset {
     pub env: String,
     /// Env steps to train for.
     pub steps: u64,
+    /// How the actors (and `train`) explore, in `--explore`'s text form (e.g. `"pink"`);
+    /// none: the policy's own sampling. `--explore` overrides it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub explore: Option<String>,
     #[serde(default)]
     pub sac: SacConfig,
+}
+
+impl Preset {
+    /// The preset's exploration (parsed when the preset was), `policy` without one.
+    pub fn exploration(&self) -> ExplorationSpec {
+        self.explore
+            .as_deref()
+            .map(|t| t.parse().expect("checked when the preset was parsed"))
+            .unwrap_or_default()
+    }
 }
 
 const EMBEDDED: &[(&str, &str)] = &[
@@ -126,6 +141,7 @@ pub fn generic(env: &str, action_space: &maxent_core::space::Space) -> Preset {
     Preset {
         env: env.to_string(),
         steps: 1_000_000,
+        explore: None,
         sac,
     }
 }
@@ -134,6 +150,10 @@ pub fn generic(env: &str, action_space: &maxent_core::space::Space) -> Preset {
 pub fn parse(text: &str) -> Result<Preset, PresetError> {
     let p: Preset = toml::from_str(text)?;
     p.sac.validate().map_err(|e| PresetError::Invalid(e.0))?;
+    if let Some(e) = &p.explore {
+        e.parse::<ExplorationSpec>()
+            .map_err(|e| PresetError::Invalid(format!("explore: {e}")))?;
+    }
     Ok(p)
 }
 
@@ -188,5 +208,15 @@ mod tests {
     fn unknown_keys_and_bad_values_are_rejected() {
         assert!(parse("env='Pendulum-v1'\nsteps=1\n[sac]\nlearning_rat=1.0").is_err());
         assert!(parse("env='Pendulum-v1'\nsteps=1\n[sac]\ngamma=2.0").is_err());
+        let e = parse("env='Pendulum-v1'\nsteps=1\nexplore='pinkish'")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("explore") && e.contains("pinkish"), "{e}");
+        let p = parse("env='Pendulum-v1'\nsteps=1\nexplore='colored:beta=2'").unwrap();
+        assert_eq!(p.exploration().to_string(), "colored:beta=2");
+        assert_eq!(
+            parse("env='Pendulum-v1'\nsteps=1").unwrap().exploration(),
+            ExplorationSpec::Policy
+        );
     }
 }
