@@ -210,3 +210,112 @@ fn up_takes_a_preset_file() {
     assert_eq!(s["updates"], 600 - 250, "{s}");
     assert!(s["steps"].as_u64().unwrap() >= 600, "{s}");
 }
+
+/// Reward transfer: `train --reward FILE` learns from the frozen network's reward, not the
+/// env's. A random network clipped to ±0.05 pays almost nothing, so the critics' values stay
+/// near the entropy bonus, while the same run on Pendulum's own reward (−16 … 0 per step)
+/// drives them far below (measured at 1500 steps: q_mean 2.2 against −38.4); the evaluation
+/// still reports the true return. A network for other
+/// dims, or a file that is no reward network, is refused before anything runs.
+#[test]
+fn train_on_a_frozen_reward_never_sees_the_envs_reward() {
+    use maxent_core::irl::adversarial::{DiscriminatorConfig, RewardNet};
+    let dir = TempDir::new("transfer");
+    let net = |obs_dim: usize, name: &str| {
+        let cfg = DiscriminatorConfig {
+            hidden: vec![8],
+            reward_clip: 0.05,
+            ..Default::default()
+        };
+        let n = obs_dim + 1;
+        let net = RewardNet::new(
+            obs_dim,
+            1,
+            vec![0.0; n],
+            vec![1.0; n],
+            &cfg,
+            &mut maxent_core::rng::Rng::seed(3),
+        )
+        .unwrap();
+        let path = dir.path().join(name);
+        std::fs::write(&path, net.to_bytes(&Default::default()).unwrap()).unwrap();
+        path
+    };
+    let frozen = net(3, "reward.safetensors");
+    let last_q = |out: &std::path::Path| -> f64 {
+        let text = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+        text.lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .rfind(|v| v["kind"] == "train" && v["updates"].as_u64().unwrap_or(0) > 0)
+            .expect("a train record")["q_mean"]
+            .as_f64()
+            .unwrap()
+    };
+    let train = |out: &std::path::Path, reward: Option<&std::path::Path>| {
+        let mut args = vec![
+            "train",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "1500",
+            "--learning-starts",
+            "300",
+            "--eval-episodes",
+            "2",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if let Some(r) = reward {
+            args.extend(["--reward", r.to_str().unwrap()]);
+        }
+        summary(&run(&args, ""))
+    };
+    let (a, b) = (dir.path().join("frozen"), dir.path().join("true"));
+    let s = train(&a, Some(&frozen));
+    assert!(
+        s["eval_return_mean"].as_f64().unwrap() < 0.0,
+        "the true return: {s}"
+    );
+    train(&b, None);
+    let (q_frozen, q_true) = (last_q(&a), last_q(&b));
+    eprintln!("q_mean: frozen reward {q_frozen}, true reward {q_true}");
+    assert!(q_frozen.abs() < 10.0, "frozen reward: q_mean {q_frozen}");
+    assert!(q_true < -20.0, "true reward: q_mean {q_true}");
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("config.json")).unwrap()).unwrap();
+    assert!(
+        cfg["reward"]
+            .as_str()
+            .unwrap()
+            .ends_with("reward.safetensors"),
+        "{cfg}"
+    );
+
+    let cartpole = net(4, "cartpole.safetensors");
+    let garbage = dir.path().join("garbage.safetensors");
+    std::fs::write(&garbage, b"not a network").unwrap();
+    for (file, want) in [
+        (&cartpole, "a reward for (4, 1) transitions"),
+        (&garbage, "--reward"),
+    ] {
+        let out = dir.path().join("refused");
+        let o = run(
+            &[
+                "train",
+                "--env",
+                "Pendulum-v1",
+                "--steps",
+                "100",
+                "--reward",
+                file.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            "",
+        );
+        assert!(!o.status.success());
+        assert!(stderr(&o).contains(want), "{}", stderr(&o));
+        assert!(!out.exists(), "nothing written for a refused reward");
+    }
+}

@@ -72,6 +72,12 @@ pub struct TrainArgs {
     /// `bandit:…`. Default: the preset's (`pink` for MountainCarContinuous-v0), else policy.
     #[arg(long)]
     pub explore: Option<maxent_actor::ExplorationSpec>,
+    /// Reward transfer: train on this frozen reward network (a `reward.safetensors` that
+    /// `maxent reward` or `up --irl` wrote) instead of the env's reward, which is hidden from
+    /// learning: every sampled batch is relabeled with it. Training episodes and evaluations
+    /// still report the env's true return.
+    #[arg(long, conflicts_with = "resume")]
+    pub reward: Option<PathBuf>,
     /// Run the twin critics' work on two threads (identical results; faster only with a
     /// second physical core free).
     #[arg(long)]
@@ -94,6 +100,9 @@ pub struct TrainConfig {
     /// The exploration spec's text (`policy` in runs from before it was recorded).
     #[serde(default = "policy_text")]
     pub explore: String,
+    /// The frozen reward network trained on (absolute path), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward: Option<PathBuf>,
 }
 
 fn policy_text() -> String {
@@ -229,6 +238,13 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
         sac,
         parallel_critics: a.parallel_critics,
         explore: explore.to_string(),
+        reward: match &a.reward {
+            Some(p) => Some(
+                std::fs::canonicalize(p)
+                    .map_err(|e| TrainError::Invalid(format!("--reward {}: {e}", p.display())))?,
+            ),
+            None => None,
+        },
     })
 }
 
@@ -298,6 +314,30 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         .map_err(|e| TrainError::Invalid(format!("explore: {e}")))?;
     maxent_actor::check_exploration_space(&explore, &act_space)
         .map_err(|e| TrainError::Invalid(format!("--explore {explore}: {e}")))?;
+    let reward = match &cfg.reward {
+        Some(path) => {
+            let bytes = std::fs::read(path)
+                .map_err(|e| TrainError::Invalid(format!("--reward {}: {e}", path.display())))?;
+            let (net, _) = maxent_core::irl::adversarial::RewardNet::from_bytes(&bytes)
+                .map_err(|e| TrainError::Invalid(format!("--reward {}: {e}", path.display())))?;
+            let (od, ad) = (obs_space.flat_dim(), act_space.flat_dim());
+            if (net.obs_dim(), net.act_dim()) != (od, ad) {
+                return Err(TrainError::Invalid(format!(
+                    "--reward {}: a reward for ({}, {}) transitions, {} has ({od}, {ad})",
+                    path.display(),
+                    net.obs_dim(),
+                    net.act_dim(),
+                    cfg.env
+                )));
+            }
+            tracing::info!(
+                "training on the frozen reward {} (the env's reward is hidden)",
+                path.display()
+            );
+            Some(net)
+        }
+        None => None,
+    };
     let mut collector_rng = rng.fork(1);
     let mut run = RunDir::open(dir)?;
     let mut sac = Sac::new(
@@ -412,6 +452,11 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             let tu = Instant::now();
             for _ in 0..cfg.sac.gradient_steps {
                 table.sample_uniform(cfg.sac.batch_size, &mut rng, &mut sample)?;
+                if let Some(net) = &reward {
+                    net.relabel(&mut sample).map_err(|e| {
+                        TrainError::Invalid(format!("relabeling with --reward: {e}"))
+                    })?;
+                }
                 let s = sac.update(&sample, &mut rng)?;
                 match s.skipped {
                     None => stats = s,

@@ -62,6 +62,11 @@ pub struct UpConfig {
     /// adds the return normalized as (eval − random) / (expert − random).
     #[arg(long, value_name = "DEMOS")]
     pub irl: Option<PathBuf>,
+    /// Reward transfer: the learner trains on this frozen reward network (a
+    /// `reward.safetensors` from `maxent reward` or an `up --irl` run) and actors insert
+    /// reward 0, so the env's reward reaches only the evaluations.
+    #[arg(long, value_name = "FILE", conflicts_with = "irl")]
+    pub reward: Option<PathBuf>,
     /// The reward learner's discriminator logit: `airl` (f − log π with the learner's
     /// policy) or `logit` (f alone).
     #[arg(long, default_value = "airl", value_parser = ["airl", "logit"])]
@@ -118,6 +123,8 @@ struct Spec {
     explore: String,
     /// Inverse RL: the reward learner's settings.
     irl: Option<IrlSpec>,
+    /// Reward transfer: the frozen reward network the learner reads (absolute).
+    reward_file: Option<PathBuf>,
     /// Prometheus port of each process, by name.
     metrics: std::collections::BTreeMap<String, u16>,
 }
@@ -237,6 +244,9 @@ impl Spec {
                 if self.irl.is_some() {
                     c.args(["--reward", &format!("shm://{}", self.reward_shm())]);
                 }
+                if let Some(f) = &self.reward_file {
+                    c.args(["--reward", &format!("file://{}", f.display())]);
+                }
                 c.arg("--out").arg(self.dir.join("learner"));
             }
             Kind::Actor(i) => {
@@ -246,7 +256,7 @@ impl Spec {
                     .args(["--envs", &self.envs.to_string()])
                     .args(["--explore", &self.explore])
                     .args(["--num-actors", &self.actors.to_string()]);
-                if self.irl.is_some() {
+                if self.irl.is_some() || self.reward_file.is_some() {
                     c.arg("--hide-reward");
                 }
             }
@@ -498,6 +508,32 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         }
         None => None,
     };
+    // Reward transfer: the file must hold a reward network for this env's transitions.
+    let reward_file = match &a.reward {
+        Some(path) => {
+            let bad = |why: String| UpError::Invalid(format!("--reward {}: {why}", path.display()));
+            let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
+            let (net, _) = maxent_core::irl::adversarial::RewardNet::from_bytes(&bytes)
+                .map_err(|e| bad(e.to_string()))?;
+            if (net.obs_dim(), net.act_dim()) != (obs_dim, act_dim) {
+                return Err(bad(format!(
+                    "a reward for ({}, {}) transitions, {} has ({obs_dim}, {act_dim})",
+                    net.obs_dim(),
+                    net.act_dim(),
+                    a.env
+                )));
+            }
+            if matches!(explore, maxent_actor::ExplorationSpec::Bandit(_)) {
+                return Err(bad(
+                    "--explore bandit:… is paid by episode returns of the env's reward, which \
+                     --reward hides; use policy, eps:…, apex or pink"
+                        .into(),
+                ));
+            }
+            Some(std::fs::canonicalize(path)?)
+        }
+        None => None,
+    };
     // Fails here, before any process starts, if an actor id would not fit the spec.
     for i in 0..a.actors {
         maxent_actor::Exploration::new(
@@ -564,6 +600,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             inputs: a.irl_inputs.clone(),
             steps_per_update: a.irl_steps_per_update,
         }),
+        reward_file,
         metrics,
     };
     let mut kinds = vec![Kind::Replay, Kind::Learner];

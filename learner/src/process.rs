@@ -101,7 +101,7 @@ pub struct LearnerConfig {
     #[arg(long)]
     pub parallel_critics: bool,
     /// Inverse RL: the reward learner's network (shm://NAME or http://HOST:PORT of `maxent
-    /// reward`). Every sampled batch is relabeled with its latest version before the update;
+    /// reward`, or file://PATH for a frozen one: reward transfer). Every sampled batch is relabeled with its latest version before the update;
     /// the rewards stored in replay are never used, and training waits for the first version.
     /// Empty: none.
     #[arg(long, env = "MAXENT_REWARD")]

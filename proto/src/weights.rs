@@ -720,14 +720,33 @@ mod tests {
         send::<WeightPublisher>();
         send::<WeightSubscriber>();
     }
+
+    #[test]
+    fn a_file_source_gives_its_bytes_once_as_version_1() {
+        let path = std::env::temp_dir().join(format!("maxent-ws-{}.bin", std::process::id()));
+        std::fs::write(&path, b"frozen").unwrap();
+        let mut s = WeightSource::connect(&format!("file://{}", path.display())).unwrap();
+        assert_eq!(s.latest().unwrap(), Some((1, b"frozen".to_vec())));
+        assert_eq!(s.latest().unwrap(), None);
+        std::fs::remove_file(&path).unwrap();
+        let e = WeightSource::connect(&format!("file://{}", path.display())).unwrap_err();
+        assert!(e.to_string().contains(&path.display().to_string()), "{e}");
+    }
 }
 
 /// Where new weights (a policy, or inverse RL's reward network) come from, chosen by URL:
 /// `shm://NAME` (or a bare `NAME`) subscribes to an iceoryx2 broadcast on this host,
-/// `http://HOST:PORT` or `https://HOST:PORT` to a learner's gRPC `StreamWeights`.
+/// `http://HOST:PORT` or `https://HOST:PORT` to a learner's gRPC `StreamWeights`, and
+/// `file://PATH` reads frozen weights from a file once (version 1; nothing newer ever comes),
+/// e.g. a learned reward network for reward transfer.
 pub enum WeightSource {
     Shm(Box<WeightSubscriber>),
     Grpc(crate::weights_grpc::GrpcWeightSubscriber),
+    File {
+        path: std::path::PathBuf,
+        /// The file's bytes until they are returned.
+        pending: Option<Vec<u8>>,
+    },
 }
 
 /// Why a [`WeightSource`] failed.
@@ -737,6 +756,11 @@ pub enum WeightSourceError {
     Shm(#[from] WeightsError),
     #[error(transparent)]
     Grpc(#[from] crate::weights_grpc::GrpcError),
+    #[error("reading {path}: {source}")]
+    File {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
 }
 
 impl fmt::Debug for WeightSource {
@@ -744,6 +768,7 @@ impl fmt::Debug for WeightSource {
         match self {
             Self::Shm(s) => write!(f, "WeightSource::Shm({})", s.name()),
             Self::Grpc(g) => write!(f, "WeightSource::Grpc({})", g.url()),
+            Self::File { path, .. } => write!(f, "WeightSource::File({})", path.display()),
         }
     }
 }
@@ -756,6 +781,17 @@ impl WeightSource {
                 crate::weights_grpc::GrpcWeightSubscriber::connect(url)?,
             ));
         }
+        if let Some(path) = url.strip_prefix("file://") {
+            let path = std::path::PathBuf::from(path);
+            let bytes = std::fs::read(&path).map_err(|source| WeightSourceError::File {
+                path: path.clone(),
+                source,
+            })?;
+            return Ok(Self::File {
+                path,
+                pending: Some(bytes),
+            });
+        }
         let name = url.strip_prefix("shm://").unwrap_or(url);
         Ok(Self::Shm(Box::new(WeightSubscriber::connect(name)?)))
     }
@@ -765,6 +801,7 @@ impl WeightSource {
         Ok(match self {
             Self::Shm(w) => w.latest()?,
             Self::Grpc(w) => w.latest()?,
+            Self::File { pending, .. } => pending.take().map(|b| (1, b)),
         })
     }
 }

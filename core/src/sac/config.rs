@@ -38,7 +38,12 @@ pub struct SacConfig {
     /// Target entropy; `None` means −dim(A) for boxes and `target_entropy_scale·ln n` for
     /// discrete actions.
     pub target_entropy: Option<f64>,
-    /// Fraction of the maximum entropy ln n that discrete SAC aims for.
+    /// Fraction of the maximum entropy ln n that discrete SAC aims for (when `target_entropy`
+    /// is `None`). Default 0.5; the CartPole-v1 preset uses 0.3. Christodoulou (2019) aimed at
+    /// 0.98·ln n and CleanRL's discrete SAC uses 0.89·ln n: a target that close to uniform keeps
+    /// α high on a 2-action task, where every extra nat of entropy is a coin flip between
+    /// pushing left and right, so maxent aims lower (what the two give on CartPole-v1 is in
+    /// `deploy/presets/CartPole-v1.toml`).
     pub target_entropy_scale: f64,
     /// Updates between Polyak updates of the target critics.
     pub target_update_interval: usize,

@@ -234,21 +234,7 @@ impl DiscreteSac {
         }
 
         // Critics on the taken actions; both gradients before either steps.
-        let critic_grads = |q: &Mlp| -> Result<(f64, f64, Vec<Tensor>)> {
-            let (qk, cache) = q.forward_cached(&obs)?;
-            let qk = host(&qk)?;
-            let mut dq = vec![0f32; b * na];
-            let (mut loss, mut q_sum) = (0.0, 0.0);
-            for i in 0..b {
-                let e = qk[i * na + actions[i]] - y[i];
-                dq[i * na + actions[i]] = e / b as f32;
-                loss += 0.5 * (e as f64).powi(2) / b as f64;
-                q_sum += qk[i * na + actions[i]] as f64;
-            }
-            let dq = Tensor::from_vec(dq, (b, na), &self.device)?;
-            let (grads, _) = q.backward(&cache, &dq, true, false)?;
-            Ok((loss, q_sum, flatten_grads(grads)))
-        };
+        let critic_grads = |q: &Mlp| self.critic_grads(q, &obs, &actions, &y);
         let [q0, q1] = &self.q;
         let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
         let ((l0, s0, g0), (l1, s1, g1)) = (r0?, r1?);
@@ -267,8 +253,68 @@ impl DiscreteSac {
         r1?;
 
         // Policy, with the updated critics' values as constants.
-        let q0 = host(&self.q[0].forward(&obs)?)?;
-        let q1 = host(&self.q[1].forward(&obs)?)?;
+        let (grads, actor_loss) = self.policy_grads(&obs, &actor_cache, &p, &lp, alpha)?;
+        if !actor_loss.is_finite() {
+            self.temperature = temperature;
+            return Ok(UpdateStats::skipped("policy loss", alpha));
+        }
+        self.actor_opt.step(self.actor.params_mut(), &grads)?;
+
+        self.updates += 1;
+        update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            alpha,
+            alpha_loss,
+            entropy,
+            q_mean: q_sum / (2 * b) as f64,
+            skipped: None,
+        })
+    }
+
+    /// Critic `q`'s loss ½·mean_i (Q(s_i)[a_i] − y_i)², the sum of its Q at the taken actions,
+    /// and the loss's gradient with respect to its parameters (in the order of its params):
+    /// ∂/∂Q(s_i)[a] is (Q − y_i)/B at a = a_i and 0 at the other actions.
+    fn critic_grads(
+        &self,
+        q: &Mlp,
+        obs: &Tensor,
+        actions: &[usize],
+        y: &[f32],
+    ) -> Result<(f64, f64, Vec<Tensor>)> {
+        let (b, na) = (actions.len(), self.n_actions);
+        let (qk, cache) = q.forward_cached(obs)?;
+        let qk = host(&qk)?;
+        let mut dq = vec![0f32; b * na];
+        let (mut loss, mut q_sum) = (0.0, 0.0);
+        for i in 0..b {
+            let e = qk[i * na + actions[i]] - y[i];
+            dq[i * na + actions[i]] = e / b as f32;
+            loss += 0.5 * (e as f64).powi(2) / b as f64;
+            q_sum += qk[i * na + actions[i]] as f64;
+        }
+        let dq = Tensor::from_vec(dq, (b, na), &self.device)?;
+        let (grads, _) = q.backward(&cache, &dq, true, false)?;
+        Ok((loss, q_sum, flatten_grads(grads)))
+    }
+
+    /// The policy loss mean_s Σ_a π(a|s)·(α·log π(a|s) − min_i Q_i(s, a)) with the critics'
+    /// current values as constants, and its gradient with respect to the actor's parameters,
+    /// for the actor's output on `obs` (`actor_cache`, whose softmax is `p`, `lp`): through the
+    /// logits, ∂L_s/∂z_k = π_k·(f_k − L_s).
+    fn policy_grads(
+        &self,
+        obs: &Tensor,
+        actor_cache: &crate::nn::MlpCache,
+        p: &[f32],
+        lp: &[f32],
+        alpha: f64,
+    ) -> Result<(Vec<Tensor>, f64)> {
+        let na = self.n_actions;
+        let b = p.len() / na;
+        let q0 = host(&self.q[0].forward(obs)?)?;
+        let q1 = host(&self.q[1].forward(obs)?)?;
         let mut dz = vec![0f32; b * na];
         let mut actor_loss = 0.0f64;
         for i in 0..b {
@@ -283,26 +329,9 @@ impl DiscreteSac {
                 dz[k] = (p[k] as f64 * (f[j] - l_s) / b as f64) as f32;
             }
         }
-        if !actor_loss.is_finite() {
-            self.temperature = temperature;
-            return Ok(UpdateStats::skipped("policy loss", alpha));
-        }
-        let dz = Tensor::from_vec(dz, (b, na), dev)?;
-        let (grads, _) = self.actor.backward(&actor_cache, &dz, true, false)?;
-        self.actor_opt
-            .step(self.actor.params_mut(), &flatten_grads(grads))?;
-
-        self.updates += 1;
-        update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
-        Ok(UpdateStats {
-            critic_loss,
-            actor_loss,
-            alpha,
-            alpha_loss,
-            entropy,
-            q_mean: q_sum / (2 * b) as f64,
-            skipped: None,
-        })
+        let dz = Tensor::from_vec(dz, (b, na), &self.device)?;
+        let (grads, _) = self.actor.backward(actor_cache, &dz, true, false)?;
+        Ok((flatten_grads(grads), actor_loss))
     }
 
     /// Checkpoint tensors, named as for the continuous agent (see `checkpoint`).
@@ -398,6 +427,138 @@ fn argmax(xs: &[f32]) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::batch::{BatchSpec, Transition};
+    use candle_core::Var;
+
+    /// `m`'s forward pass over `vars` (its parameters as variables, in params order).
+    fn forward_vars(x: &Tensor, vars: &[Var]) -> Tensor {
+        let mut h = x.clone();
+        let layers = vars.len() / 2;
+        for l in 0..layers {
+            h = h
+                .matmul(vars[2 * l].as_tensor())
+                .unwrap()
+                .broadcast_add(vars[2 * l + 1].as_tensor())
+                .unwrap();
+            if l + 1 < layers {
+                h = h.relu().unwrap();
+            }
+        }
+        h
+    }
+
+    /// The worst relative difference between our gradients and autograd's for `vars`.
+    fn worst(ours: &[Tensor], grads: &candle_core::backprop::GradStore, vars: &[Var]) -> f64 {
+        let mut worst = 0f64;
+        for (g, v) in ours.iter().zip(vars) {
+            let a = host(&grads.get(v.as_tensor()).unwrap().flatten_all().unwrap()).unwrap();
+            let o = host(&g.flatten_all().unwrap()).unwrap();
+            let scale = a.iter().fold(1e-6f32, |m, x| m.max(x.abs())) as f64;
+            for (x, y) in a.iter().zip(&o) {
+                worst = worst.max((*x as f64 - *y as f64).abs() / scale);
+            }
+        }
+        worst
+    }
+
+    /// Both halves of the discrete update against candle autograd, end to end from the
+    /// update's own functions: the critic's gradient of ½·mean (Q(s)[a] − y)² (only the taken
+    /// action's output gets a gradient), and the policy's gradient of
+    /// mean_s Σ_a π(a|s)·(α log π(a|s) − min_i Q_i(s, a)) through the softmax, with critics
+    /// trained until each is the min somewhere.
+    #[test]
+    fn discrete_update_gradients_match_autograd() {
+        let (od, na, b) = (4usize, 3usize, 24usize);
+        let cfg = SacConfig {
+            hidden: vec![32, 32],
+            ..Default::default()
+        };
+        let mut rng = Rng::seed(4);
+        let mut s = DiscreteSac::new(cfg, od, na, &mut rng, &Device::Cpu).unwrap();
+        let mut batch = Batch::with_capacity(
+            BatchSpec {
+                obs_dim: od,
+                act_dim: 1,
+            },
+            b,
+        );
+        for i in 0..b {
+            batch.push(&Transition {
+                obs: rng.normal_vec_f32(od),
+                action: vec![rng.below(na) as f32],
+                reward: i as f32 / 6.0 - 2.0,
+                next_obs: rng.normal_vec_f32(od),
+                terminated: i % 5 == 0,
+                truncated: false,
+                actor_id: 0,
+                episode_id: 0,
+                policy_version: 0,
+            });
+        }
+        for _ in 0..20 {
+            s.update(&batch, &mut rng).unwrap();
+        }
+        let obs_v = rng.normal_vec_f32(b * od);
+        let obs = Tensor::from_slice(&obs_v, (b, od), &Device::Cpu).unwrap();
+        let actions: Vec<usize> = (0..b).map(|_| rng.below(na)).collect();
+        let y: Vec<f32> = (0..b).map(|_| rng.normal() as f32).collect();
+        let mask: Vec<f32> = (0..b * na)
+            .map(|k| if actions[k / na] == k % na { 1.0 } else { 0.0 })
+            .collect();
+        let mask = Tensor::from_vec(mask, (b, na), &Device::Cpu).unwrap();
+        let y_t = Tensor::from_slice(&y, b, &Device::Cpu).unwrap();
+
+        // Critic 1.
+        let (loss, _, ours) = s.critic_grads(&s.q[1], &obs, &actions, &y).unwrap();
+        let vars: Vec<Var> = s.q[1]
+            .params()
+            .iter()
+            .map(|p| Var::from_tensor(p).unwrap())
+            .collect();
+        let taken = (forward_vars(&obs, &vars) * &mask).unwrap().sum(1).unwrap();
+        let l = ((taken - &y_t).unwrap().sqr().unwrap().mean_all().unwrap() * 0.5).unwrap();
+        let theirs = l.to_scalar::<f32>().unwrap() as f64;
+        assert!(
+            (loss - theirs).abs() < 1e-5 * theirs.abs().max(1.0),
+            "{loss} vs {theirs}"
+        );
+        let w = worst(&ours, &l.backward().unwrap(), &vars);
+        assert!(w < 1e-4, "critic gradient: worst relative difference {w}");
+
+        // Policy.
+        let alpha = 0.29f64;
+        let (logits, cache) = s.actor.forward_cached(&obs).unwrap();
+        let (p, lp) = log_softmax_rows(&host(&logits).unwrap(), na);
+        let (ours, loss) = s.policy_grads(&obs, &cache, &p, &lp, alpha).unwrap();
+        let q0 = host(&s.q[0].forward(&obs).unwrap()).unwrap();
+        let q1 = host(&s.q[1].forward(&obs).unwrap()).unwrap();
+        let picks0 = q0.iter().zip(&q1).filter(|(a, b)| a <= b).count();
+        assert!(
+            0 < picks0 && picks0 < b * na,
+            "both critics are the min: {picks0}"
+        );
+        let q_min: Vec<f32> = q0.iter().zip(&q1).map(|(a, b)| a.min(*b)).collect();
+        let q_min = Tensor::from_vec(q_min, (b, na), &Device::Cpu).unwrap();
+        let vars: Vec<Var> = s
+            .actor
+            .params()
+            .iter()
+            .map(|p| Var::from_tensor(p).unwrap())
+            .collect();
+        let z = forward_vars(&obs, &vars);
+        let lse = z.exp().unwrap().sum_keepdim(1).unwrap().log().unwrap();
+        let log_pi = z.broadcast_sub(&lse).unwrap();
+        let pi = log_pi.exp().unwrap();
+        let inner = ((log_pi * alpha).unwrap() - q_min).unwrap();
+        let l = (pi * inner).unwrap().sum(1).unwrap().mean_all().unwrap();
+        let theirs = l.to_scalar::<f32>().unwrap() as f64;
+        assert!(
+            (loss - theirs).abs() < 1e-4 * theirs.abs().max(1.0),
+            "{loss} vs {theirs}"
+        );
+        let w = worst(&ours, &l.backward().unwrap(), &vars);
+        assert!(w < 1e-4, "policy gradient: worst relative difference {w}");
+    }
 
     /// Temperature 1 is the policy's own draw, 0 the argmax, and a high temperature spreads the
     /// draws over all actions.
