@@ -319,3 +319,32 @@ fn train_on_a_frozen_reward_never_sees_the_envs_reward() {
         assert!(!out.exists(), "nothing written for a refused reward");
     }
 }
+
+/// Discrete SAC learns CartPole-v1 with its preset: mean eval return ≥ 150 (of 500) at 4000
+/// env steps for seed 0; a uniformly random policy scores about 22. Measured in a 20k-step
+/// run of the same seed: 147.5 at 2k steps, 365.4 at 4k, then 180–295 to 20k.
+#[test]
+fn discrete_sac_learns_cartpole_quickly() {
+    let dir = TempDir::new("cartpole");
+    let out = dir.path().join("run");
+    let o = run(
+        &[
+            "train",
+            "--env",
+            "CartPole-v1",
+            "--steps",
+            "4000",
+            "--seed",
+            "0",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "",
+    );
+    let s = summary(&o);
+    let r = s["eval_return_mean"].as_f64().unwrap();
+    eprintln!("CartPole-v1 eval return at 4000 steps: {r}");
+    assert!(r >= 150.0, "eval return {r} after 4000 steps");
+    assert_eq!(s["skipped_updates"], 0);
+}
