@@ -259,4 +259,30 @@ fn irl_input_errors_are_clear() {
         .unwrap();
     assert!(!o.status.success());
     assert!(stderr(&o).contains("no reward network"), "{}", stderr(&o));
+    // A temperature that is not one, and a transfer reward that is not a reward network.
+    let o = maxent()
+        .args(["up", "--steps", "5000", "--irl-ent-coef", "0", "--irl"])
+        .arg(demos())
+        .arg("--out")
+        .arg(tmp.path().join("e"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--irl-ent-coef"), "{}", stderr(&o));
+    let o = maxent()
+        .args(["up", "--steps", "5000", "--reward"])
+        .arg(demos())
+        .arg("--out")
+        .arg(tmp.path().join("f"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--reward"), "{}", stderr(&o));
+    let o = maxent()
+        .args(["up", "--steps", "5000", "--reward", "x", "--irl"])
+        .arg(demos())
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("cannot be used with"), "{}", stderr(&o));
 }

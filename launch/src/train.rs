@@ -161,19 +161,8 @@ pub enum TrainError {
 type Result<T> = std::result::Result<T, TrainError>;
 
 fn parse_ent_coef(s: &str) -> Result<EntCoef> {
-    Ok(match s {
-        "auto" => EntCoef::Auto { init: 1.0 },
-        s if s.starts_with("auto_") => EntCoef::Auto {
-            init: s[5..]
-                .parse()
-                .map_err(|e| TrainError::Invalid(format!("--ent-coef {s:?}: {e}")))?,
-        },
-        s => EntCoef::Fixed {
-            value: s.parse().map_err(|_| {
-                TrainError::Invalid(format!("--ent-coef {s:?}: auto, auto_X or a number"))
-            })?,
-        },
-    })
+    s.parse()
+        .map_err(|e| TrainError::Invalid(format!("--ent-coef {e}")))
 }
 
 fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {

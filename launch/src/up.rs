@@ -67,6 +67,12 @@ pub struct UpConfig {
     /// reward 0, so the env's reward reaches only the evaluations.
     #[arg(long, value_name = "FILE", conflicts_with = "irl")]
     pub reward: Option<PathBuf>,
+    /// The learner's temperature under `--irl`: 1 (default) makes SAC's objective
+    /// E[Σ γᵗ (f − α log π)] AIRL's E[Σ γᵗ (f − log π)] (see ARCHITECTURE.md); `preset` keeps
+    /// the preset's (Pendulum-v1: α tuned automatically, what runs before this flag did);
+    /// `auto`, `auto_INIT` or another number as `train --ent-coef`.
+    #[arg(long, default_value = "1")]
+    pub irl_ent_coef: String,
     /// The reward learner's discriminator logit: `airl` (f − log π with the learner's
     /// policy) or `logit` (f alone).
     #[arg(long, default_value = "airl", value_parser = ["airl", "logit"])]
@@ -135,6 +141,8 @@ struct IrlSpec {
     form: String,
     inputs: String,
     steps_per_update: u64,
+    /// The learner's `--ent-coef`, or `preset`.
+    ent_coef: String,
 }
 
 /// Why `maxent up` stopped.
@@ -241,8 +249,11 @@ impl Spec {
                 if self.parallel_critics {
                     c.arg("--parallel-critics");
                 }
-                if self.irl.is_some() {
+                if let Some(irl) = &self.irl {
                     c.args(["--reward", &format!("shm://{}", self.reward_shm())]);
+                    if irl.ent_coef != "preset" {
+                        c.args(["--ent-coef", &irl.ent_coef]);
+                    }
                 }
                 if let Some(f) = &self.reward_file {
                     c.args(["--reward", &format!("file://{}", f.display())]);
@@ -499,6 +510,11 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
                      --irl hides; use policy, eps:… or apex"
                 );
             }
+            if a.irl_ent_coef != "preset" {
+                a.irl_ent_coef
+                    .parse::<maxent_core::sac::EntCoef>()
+                    .map_err(|e| UpError::Invalid(format!("--irl-ent-coef {e}")))?;
+            }
             if a.irl_steps_per_update == 0 {
                 invalid!("--irl-steps-per-update must be at least 1");
             }
@@ -599,6 +615,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             form: a.irl_form.clone(),
             inputs: a.irl_inputs.clone(),
             steps_per_update: a.irl_steps_per_update,
+            ent_coef: a.irl_ent_coef.clone(),
         }),
         reward_file,
         metrics,

@@ -106,6 +106,10 @@ pub struct LearnerConfig {
     /// Empty: none.
     #[arg(long, env = "MAXENT_REWARD")]
     pub reward: Option<String>,
+    /// Override the preset's temperature: `auto`, `auto_INIT` or a fixed number (`up --irl`
+    /// passes 1, AIRL's objective; see ARCHITECTURE.md).
+    #[arg(long)]
+    pub ent_coef: Option<maxent_core::sac::EntCoef>,
 }
 
 /// Consecutive skipped updates after which the learner gives up: the weights (and so the
@@ -337,6 +341,10 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
         Some(path) => crate::preset::read(path)?.sac,
         None => crate::preset::sac_for_spaces(&cfg.env, &act_space)?,
     };
+    let mut sac_cfg = sac_cfg;
+    if let Some(e) = cfg.ent_coef {
+        sac_cfg.ent_coef = e;
+    }
     let batch = sac_cfg.batch_size;
     let mut rng = Rng::seed(cfg.seed);
     let mut sac = Sac::new(

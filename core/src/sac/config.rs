@@ -14,6 +14,37 @@ pub enum EntCoef {
     Fixed { value: f64 },
 }
 
+impl std::str::FromStr for EntCoef {
+    type Err = String;
+
+    /// `auto` (learned from 1), `auto_INIT` (learned from INIT) or a number (fixed).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("{s:?} is not auto, auto_INIT or a number");
+        let v = match s.strip_prefix("auto") {
+            Some("") => return Ok(EntCoef::Auto { init: 1.0 }),
+            Some(rest) => {
+                let init: f64 = rest
+                    .strip_prefix('_')
+                    .ok_or_else(bad)?
+                    .parse()
+                    .map_err(|_| bad())?;
+                EntCoef::Auto { init }
+            }
+            None => EntCoef::Fixed {
+                value: s.parse().map_err(|_| bad())?,
+            },
+        };
+        match v {
+            EntCoef::Auto { init: x } | EntCoef::Fixed { value: x } if x.is_finite() && x > 0.0 => {
+                Ok(v)
+            }
+            _ => Err(format!(
+                "{s:?}: the temperature must be positive and finite"
+            )),
+        }
+    }
+}
+
 /// SAC's hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -40,10 +71,8 @@ pub struct SacConfig {
     pub target_entropy: Option<f64>,
     /// Fraction of the maximum entropy ln n that discrete SAC aims for (when `target_entropy`
     /// is `None`). Default 0.5; the CartPole-v1 preset uses 0.3. Christodoulou (2019) aimed at
-    /// 0.98·ln n and CleanRL's discrete SAC uses 0.89·ln n: a target that close to uniform keeps
-    /// α high on a 2-action task, where every extra nat of entropy is a coin flip between
-    /// pushing left and right, so maxent aims lower (what the two give on CartPole-v1 is in
-    /// `deploy/presets/CartPole-v1.toml`).
+    /// 0.98·ln n and CleanRL's discrete SAC uses 0.89·ln n. What 0.3 and 0.89 gave on
+    /// CartPole-v1 (one seed) is in `deploy/presets/CartPole-v1.toml`.
     pub target_entropy_scale: f64,
     /// Updates between Polyak updates of the target critics.
     pub target_update_interval: usize,
@@ -127,6 +156,21 @@ impl SacConfig {
                 bad("ent_coef must be positive")
             }
             _ => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ent_coef_parses_auto_and_numbers() {
+        assert_eq!("auto".parse(), Ok(EntCoef::Auto { init: 1.0 }));
+        assert_eq!("auto_0.1".parse(), Ok(EntCoef::Auto { init: 0.1 }));
+        assert_eq!("0.2".parse(), Ok(EntCoef::Fixed { value: 0.2 }));
+        for bad in ["autox", "auto_", "-1", "0", "nan", "x"] {
+            assert!(bad.parse::<EntCoef>().is_err(), "{bad}");
         }
     }
 }
