@@ -155,6 +155,15 @@ impl Batch {
                 ));
             }
         }
+        if !(self.weights.is_empty() || self.weights.len() == n) {
+            return Err(format!(
+                "weights has {} values, expected 0 or {n} for {n} transitions",
+                self.weights.len()
+            ));
+        }
+        if self.weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
+            return Err("importance weights must be finite and >= 0".into());
+        }
         let finite = |xs: &[f32]| xs.iter().all(|x| x.is_finite());
         if !(finite(&self.obs)
             && finite(&self.action)

@@ -78,6 +78,12 @@ pub struct TrainArgs {
     /// still report the env's true return.
     #[arg(long, conflicts_with = "resume")]
     pub reward: Option<PathBuf>,
+    /// Prioritized replay (Schaul et al. 2016, proportional): transitions drawn with
+    /// probability ∝ (|δ| + 1e-6)^0.6, each critic loss weighted by its importance weight
+    /// (N·P(i))^(−β)/max, β annealed linearly from 0.4 to 1 over the run, and every update's
+    /// |TD errors| written back as the priorities. (A resumed run starts its priorities over.)
+    #[arg(long)]
+    pub prioritized: bool,
     /// Run the twin critics' work on two threads (identical results; faster only with a
     /// second physical core free).
     #[arg(long)]
@@ -100,6 +106,9 @@ pub struct TrainConfig {
     /// The exploration spec's text (`policy` in runs from before it was recorded).
     #[serde(default = "policy_text")]
     pub explore: String,
+    /// Prioritized replay (see `--prioritized`).
+    #[serde(default)]
+    pub prioritized: bool,
     /// The frozen reward network trained on (absolute path), if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reward: Option<PathBuf>,
@@ -227,6 +236,7 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
         sac,
         parallel_critics: a.parallel_critics,
         explore: explore.to_string(),
+        prioritized: a.prioritized,
         reward: match &a.reward {
             Some(p) => Some(
                 std::fs::canonicalize(p)
@@ -247,6 +257,9 @@ fn preset_env(env: &str) -> String {
         _ => env.to_string(),
     }
 }
+
+/// β of prioritized replay at the start of a run (annealed to 1 by its end).
+const PER_BETA0: f64 = 0.4;
 
 /// Counters saved with the checkpoint so a resumed run continues where it stopped.
 #[derive(Debug, Default, Serialize, Deserialize)]
@@ -341,7 +354,18 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         obs_dim: obs_space.flat_dim(),
         act_dim: act_space.flat_dim(),
     };
-    let mut table = Table::new("replay", spec, cfg.sac.buffer_size);
+    let mut table = if cfg.prioritized {
+        Table::with_sampler(
+            "replay",
+            spec,
+            cfg.sac.buffer_size,
+            maxent_replay::sampler::SamplerKind::prioritized_default(),
+            None,
+        )?
+    } else {
+        Table::new("replay", spec, cfg.sac.buffer_size)
+    };
+    let mut priorities: Vec<f64> = Vec::new();
     let mut progress = Progress::default();
     if resume {
         let (tensors, meta) =
@@ -440,7 +464,19 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         {
             let tu = Instant::now();
             for _ in 0..cfg.sac.gradient_steps {
-                table.sample_uniform(cfg.sac.batch_size, &mut rng, &mut sample)?;
+                let keys = if cfg.prioritized {
+                    // β from 0.4 to 1 over the run (the PER paper's linear annealing).
+                    let frac = progress.env_steps as f64 / cfg.steps as f64;
+                    table.set_beta(PER_BETA0 + (1.0 - PER_BETA0) * frac.min(1.0))?;
+                    Some(
+                        table
+                            .sample(cfg.sac.batch_size, &mut rng, &mut sample)?
+                            .keys,
+                    )
+                } else {
+                    table.sample_uniform(cfg.sac.batch_size, &mut rng, &mut sample)?;
+                    None
+                };
                 if let Some(net) = &reward {
                     net.relabel(&mut sample).map_err(|e| {
                         TrainError::Invalid(format!("relabeling with --reward: {e}"))
@@ -448,7 +484,14 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
                 }
                 let s = sac.update(&sample, &mut rng)?;
                 match s.skipped {
-                    None => stats = s,
+                    None => {
+                        stats = s;
+                        if let Some(keys) = keys {
+                            priorities.clear();
+                            priorities.extend(sac.td_errors().iter().map(|&d| d as f64));
+                            table.update_priorities(&keys, &priorities)?;
+                        }
+                    }
                     Some(stage) => {
                         progress.skipped_updates += 1;
                         if progress.skipped_updates.is_power_of_two() {

@@ -39,6 +39,9 @@ pub struct ContinuousSac {
     pub q_opt: [Adam; 2],
     pub temperature: Temperature,
     pub updates: u64,
+    /// Per transition of the last completed update: |δ| = ½(|Q0 − y| + |Q1 − y|) at the
+    /// critics before their step, the priority prioritized replay gives it back.
+    pub td_errors: Vec<f32>,
     /// Run the two critics' matmuls on two threads (off by default: on this project's 2-vCPU
     /// machine the gain was within noise, see `maxent bench sac`).
     pub parallel: bool,
@@ -101,6 +104,7 @@ impl ContinuousSac {
             actor_opt,
             q_opt,
             updates: 0,
+            td_errors: Vec::new(),
             parallel: false,
         })
     }
@@ -341,27 +345,32 @@ impl ContinuousSac {
             return Ok(UpdateStats::skipped("target", alpha));
         }
 
-        // 3. Critics: ∂/∂Q_i of ½·mean (Q_i − y)² is (Q_i − y)/B. Both gradients are computed
-        // before either critic steps, so a non-finite loss leaves both as they were.
+        // 3. Critics: ∂/∂Q_i of ½·mean (Q_i − y)² is (Q_i − y)/B; with importance weights w
+        // (prioritized replay) the loss is ½·mean w·(Q_i − y)² and the gradient w·(Q_i − y)/B.
+        // Both gradients are computed before either critic steps, so a non-finite loss leaves
+        // both as they were.
         let x = self.critic_input(&obs, &act, n)?;
-        let critic_grads = |q: &Mlp| -> Result<(f64, f64, Vec<Tensor>)> {
+        let w = &batch.weights;
+        let critic_grads = |q: &Mlp| -> Result<(f64, f64, Vec<Tensor>, Vec<f32>)> {
             let (qk, cache) = q.forward_cached(&x)?;
             let qk = host(&qk)?;
-            let dq: Vec<f32> = qk.iter().zip(&y).map(|(q, y)| (q - y) / n as f32).collect();
-            let loss = 0.5
-                * qk.iter()
-                    .zip(&y)
-                    .map(|(q, y)| ((q - y) as f64).powi(2))
-                    .sum::<f64>()
-                / n as f64;
+            let (dq, loss): (Vec<f32>, f64) = if w.is_empty() {
+                let dq = qk.iter().zip(&y).map(|(q, y)| (q - y) / n as f32).collect();
+                let sq = qk.iter().zip(&y).map(|(q, y)| ((q - y) as f64).powi(2));
+                (dq, 0.5 * sq.sum::<f64>() / n as f64)
+            } else {
+                let dq = (0..n).map(|i| w[i] * (qk[i] - y[i]) / n as f32).collect();
+                let sq = (0..n).map(|i| w[i] as f64 * ((qk[i] - y[i]) as f64).powi(2));
+                (dq, 0.5 * sq.sum::<f64>() / n as f64)
+            };
             let q_sum = qk.iter().map(|&q| q as f64).sum::<f64>();
             let dq = Tensor::from_vec(dq, (n, 1), &self.device)?;
             let (grads, _) = q.backward(&cache, &dq, true, false)?;
-            Ok((loss, q_sum, flatten_grads(grads)))
+            Ok((loss, q_sum, flatten_grads(grads), qk))
         };
         let [q0, q1] = &self.q;
         let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
-        let ((l0, s0, g0), (l1, s1, g1)) = (r0?, r1?);
+        let ((l0, s0, g0, qv0), (l1, s1, g1, qv1)) = (r0?, r1?);
         let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
         if !critic_loss.is_finite() {
             self.temperature = temperature;
@@ -387,6 +396,9 @@ impl ContinuousSac {
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
         // 5. Targets.
+        self.td_errors = (0..n)
+            .map(|i| 0.5 * ((qv0[i] - y[i]).abs() + (qv1[i] - y[i]).abs()))
+            .collect();
         self.updates += 1;
         update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
         Ok(UpdateStats {

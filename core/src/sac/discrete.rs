@@ -31,6 +31,9 @@ pub struct DiscreteSac {
     pub q_opt: [Adam; 2],
     pub temperature: Temperature,
     pub updates: u64,
+    /// Per transition of the last completed update: ½(|Q0 − y| + |Q1 − y|) at the taken
+    /// actions, before the critics' step (prioritized replay's priorities).
+    pub td_errors: Vec<f32>,
     /// Run the two critics' matmuls on two threads (off by default: on this project's 2-vCPU
     /// machine the gain was within noise, see `maxent bench sac`).
     pub parallel: bool,
@@ -94,6 +97,7 @@ impl DiscreteSac {
             q,
             q_target,
             updates: 0,
+            td_errors: Vec::new(),
             parallel: false,
         })
     }
@@ -234,10 +238,10 @@ impl DiscreteSac {
         }
 
         // Critics on the taken actions; both gradients before either steps.
-        let critic_grads = |q: &Mlp| self.critic_grads(q, &obs, &actions, &y);
+        let critic_grads = |q: &Mlp| self.critic_grads(q, &obs, &actions, &y, &batch.weights);
         let [q0, q1] = &self.q;
         let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
-        let ((l0, s0, g0), (l1, s1, g1)) = (r0?, r1?);
+        let ((l0, s0, g0, qa0), (l1, s1, g1, qa1)) = (r0?, r1?);
         let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
         if !critic_loss.is_finite() {
             self.temperature = temperature;
@@ -260,6 +264,9 @@ impl DiscreteSac {
         }
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
+        self.td_errors = (0..b)
+            .map(|i| 0.5 * ((qa0[i] - y[i]).abs() + (qa1[i] - y[i]).abs()))
+            .collect();
         self.updates += 1;
         update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
         Ok(UpdateStats {
@@ -273,30 +280,40 @@ impl DiscreteSac {
         })
     }
 
-    /// Critic `q`'s loss ½·mean_i (Q(s_i)[a_i] − y_i)², the sum of its Q at the taken actions,
-    /// and the loss's gradient with respect to its parameters (in the order of its params):
-    /// ∂/∂Q(s_i)[a] is (Q − y_i)/B at a = a_i and 0 at the other actions.
+    /// Critic `q`'s loss ½·mean_i w_i·(Q(s_i)[a_i] − y_i)² (w = 1 when `weights` is empty,
+    /// else prioritized replay's importance weights), the sum of its Q at the taken actions,
+    /// the loss's gradient with respect to its parameters (in the order of its params):
+    /// ∂/∂Q(s_i)[a] is w_i·(Q − y_i)/B at a = a_i and 0 at the other actions, and Q at the
+    /// taken actions.
     fn critic_grads(
         &self,
         q: &Mlp,
         obs: &Tensor,
         actions: &[usize],
         y: &[f32],
-    ) -> Result<(f64, f64, Vec<Tensor>)> {
+        weights: &[f32],
+    ) -> Result<(f64, f64, Vec<Tensor>, Vec<f32>)> {
         let (b, na) = (actions.len(), self.n_actions);
         let (qk, cache) = q.forward_cached(obs)?;
         let qk = host(&qk)?;
         let mut dq = vec![0f32; b * na];
         let (mut loss, mut q_sum) = (0.0, 0.0);
+        let mut taken = Vec::with_capacity(b);
         for i in 0..b {
             let e = qk[i * na + actions[i]] - y[i];
-            dq[i * na + actions[i]] = e / b as f32;
-            loss += 0.5 * (e as f64).powi(2) / b as f64;
+            if weights.is_empty() {
+                dq[i * na + actions[i]] = e / b as f32;
+                loss += 0.5 * (e as f64).powi(2) / b as f64;
+            } else {
+                dq[i * na + actions[i]] = weights[i] * e / b as f32;
+                loss += 0.5 * weights[i] as f64 * (e as f64).powi(2) / b as f64;
+            }
             q_sum += qk[i * na + actions[i]] as f64;
+            taken.push(qk[i * na + actions[i]]);
         }
         let dq = Tensor::from_vec(dq, (b, na), &self.device)?;
         let (grads, _) = q.backward(&cache, &dq, true, false)?;
-        Ok((loss, q_sum, flatten_grads(grads)))
+        Ok((loss, q_sum, flatten_grads(grads), taken))
     }
 
     /// The policy loss mean_s Σ_a π(a|s)·(α·log π(a|s) − min_i Q_i(s, a)) with the critics'
@@ -509,7 +526,7 @@ mod tests {
         let y_t = Tensor::from_slice(&y, b, &Device::Cpu).unwrap();
 
         // Critic 1.
-        let (loss, _, ours) = s.critic_grads(&s.q[1], &obs, &actions, &y).unwrap();
+        let (loss, _, ours, _) = s.critic_grads(&s.q[1], &obs, &actions, &y, &[]).unwrap();
         let vars: Vec<Var> = s.q[1]
             .params()
             .iter()

@@ -250,6 +250,16 @@ impl Sac {
         }
     }
 
+    /// |TD error| per transition of the last completed update (empty before one): what
+    /// prioritized replay takes back as priorities. Importance weights in `batch.weights`
+    /// (empty: uniform) weight each transition's critic loss.
+    pub fn td_errors(&self) -> &[f32] {
+        match self {
+            Sac::Continuous(s) => &s.td_errors,
+            Sac::Discrete(s) => &s.td_errors,
+        }
+    }
+
     /// One gradient step on `batch` (actions in the env's action space).
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateStats> {
         match self {
