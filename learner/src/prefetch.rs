@@ -1,5 +1,7 @@
 //! Batches sampled from the replay service on a background thread, a fixed number ahead of the
-//! update, so sampling (and the rate limiter's waits) overlap the SAC update.
+//! update, so sampling (and the rate limiter's waits) overlap the SAC update. The same thread
+//! sends prioritized replay's priority updates ([`Prefetch::update_priorities`]) before its
+//! next sample, so they cost the update loop nothing but a channel send.
 
 use maxent_proto::client::{ReplayClient, SampledBatch};
 use maxent_proto::stop::Stop;
@@ -26,6 +28,7 @@ pub enum PrefetchError {
 /// The prefetching thread's output.
 pub struct Prefetch {
     rx: mpsc::Receiver<SampledBatch>,
+    priorities: mpsc::Sender<(Vec<u64>, Vec<f64>)>,
     last_error: Arc<Mutex<Option<String>>>,
 }
 
@@ -33,6 +36,7 @@ impl Prefetch {
     /// Starts sampling `batch` transitions at a time from `table` of the replay at `url`.
     pub fn start(url: &str, table: &str, batch: usize) -> Result<Self, PrefetchError> {
         let (tx, rx) = mpsc::sync_channel(PREFETCH_DEPTH);
+        let (prio_tx, prio_rx) = mpsc::channel::<(Vec<u64>, Vec<f64>)>();
         let last_error = Arc::new(Mutex::new(None));
         let (url, table, err) = (url.to_string(), table.to_string(), last_error.clone());
         // The client lives on its thread (an shm client is not Send); a connect error shows
@@ -48,6 +52,16 @@ impl Prefetch {
                     }
                 };
                 loop {
+                    // Priorities of earlier batches first, so the next draw sees them. Keys
+                    // evicted meanwhile are skipped by replay; a failed call loses only a
+                    // priority refresh, and is logged.
+                    while let Ok((keys, prios)) = prio_rx.try_recv() {
+                        if let Err(e) =
+                            client.update_priorities(&table, &keys, &prios, Duration::from_secs(1))
+                        {
+                            tracing::debug!("update priorities: {e}");
+                        }
+                    }
                     match client.sample(&table, batch, Duration::from_secs(1)) {
                         Ok(s) => {
                             if tx.send(s).is_err() {
@@ -63,7 +77,18 @@ impl Prefetch {
                     }
                 }
             })?;
-        Ok(Self { rx, last_error })
+        Ok(Self {
+            rx,
+            priorities: prio_tx,
+            last_error,
+        })
+    }
+
+    /// Queues new priorities for sampled `keys` (prioritized tables); the prefetch thread sends
+    /// them before its next sample.
+    pub fn update_priorities(&self, keys: Vec<u64>, priorities: Vec<f64>) {
+        // Only fails when the thread has ended, which `next` reports.
+        let _ = self.priorities.send((keys, priorities));
     }
 
     /// The next batch; an error once nothing came for `timeout`, or when `stop` is requested.

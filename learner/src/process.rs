@@ -512,6 +512,11 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
             continue;
         }
         skipped_in_a_row = 0;
+        // Prioritized replay (the table sent importance weights): |TD| back as priorities.
+        if !s.batch.weights.is_empty() {
+            let prios = sac.td_errors().iter().map(|&d| d as f64).collect();
+            prefetch.update_priorities(std::mem::take(&mut s.keys), prios);
+        }
         let updates = sac.updates();
         m.updates.inc();
         for &v in &s.batch.policy_version {
