@@ -10,6 +10,14 @@ fn summary(o: &std::process::Output) -> serde_json::Value {
     stdout_lines(o).pop().expect("a summary line")
 }
 
+/// `maxent train ARGS --json --out OUT`'s summary (the run must succeed).
+fn train_summary(out: &std::path::Path, args: &[&str]) -> serde_json::Value {
+    let mut all = vec!["train"];
+    all.extend_from_slice(args);
+    all.extend(["--json", "--out", out.to_str().unwrap()]);
+    summary(&run(&all, ""))
+}
+
 /// Pendulum-v1 reaches −300 within 6k steps for seed 0 (the full bar, −200 at 20k steps for
 /// seeds 0–2, is checked by the full runs). Measured: −164 at 4k steps.
 #[test]
@@ -252,24 +260,12 @@ fn train_on_a_frozen_reward_never_sees_the_envs_reward() {
             .unwrap()
     };
     let train = |out: &std::path::Path, reward: Option<&std::path::Path>| {
-        let mut args = vec![
-            "train",
-            "--env",
-            "Pendulum-v1",
-            "--steps",
-            "1500",
-            "--learning-starts",
-            "300",
-            "--eval-episodes",
-            "2",
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ];
+        let mut args = vec!["--env", "Pendulum-v1", "--steps", "1500"];
+        args.extend(["--learning-starts", "300", "--eval-episodes", "2"]);
         if let Some(r) = reward {
             args.extend(["--reward", r.to_str().unwrap()]);
         }
-        summary(&run(&args, ""))
+        train_summary(out, &args)
     };
     let (a, b) = (dir.path().join("frozen"), dir.path().join("true"));
     let s = train(&a, Some(&frozen));
@@ -326,23 +322,8 @@ fn train_on_a_frozen_reward_never_sees_the_envs_reward() {
 #[test]
 fn discrete_sac_learns_cartpole_quickly() {
     let dir = TempDir::new("cartpole");
-    let out = dir.path().join("run");
-    let o = run(
-        &[
-            "train",
-            "--env",
-            "CartPole-v1",
-            "--steps",
-            "4000",
-            "--seed",
-            "0",
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        "",
-    );
-    let s = summary(&o);
+    let args = ["--env", "CartPole-v1", "--steps", "4000", "--seed", "0"];
+    let s = train_summary(&dir.path().join("run"), &args);
     let r = s["eval_return_mean"].as_f64().unwrap();
     eprintln!("CartPole-v1 eval return at 4000 steps: {r}");
     assert!(r >= 150.0, "eval return {r} after 4000 steps");
@@ -356,23 +337,16 @@ fn discrete_sac_learns_cartpole_quickly() {
 fn prioritized_replay_learns_pendulum() {
     let dir = TempDir::new("per");
     let out = dir.path().join("run");
-    let o = run(
-        &[
-            "train",
-            "--env",
-            "Pendulum-v1",
-            "--steps",
-            "6000",
-            "--seed",
-            "0",
-            "--prioritized",
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        "",
-    );
-    let s = summary(&o);
+    let args = [
+        "--env",
+        "Pendulum-v1",
+        "--steps",
+        "6000",
+        "--seed",
+        "0",
+        "--prioritized",
+    ];
+    let s = train_summary(&out, &args);
     let r = s["eval_return_mean"].as_f64().unwrap();
     assert!(
         r >= -300.0,

@@ -14,7 +14,10 @@
 
 use super::checkpoint::{adam_tensors, load_adam, load_mlp, mlp_tensors, parse_meta, MetaReader};
 use super::squash::{self, SquashedSample};
-use super::{host, join, update_targets, Result, SacConfig, SacError, Temperature, UpdateStats};
+use super::{
+    host, join, step_critics, td_errors, update_targets, Result, SacConfig, SacError, Temperature,
+    UpdateStats,
+};
 use crate::batch::Batch;
 use crate::nn::{flatten_grads, Adam, Mlp};
 use crate::rng::Rng;
@@ -376,14 +379,7 @@ impl ContinuousSac {
             self.temperature = temperature;
             return Ok(UpdateStats::skipped("critic loss", alpha));
         }
-        let ([q0, q1], [o0, o1]) = (&mut self.q, &mut self.q_opt);
-        let (r0, r1) = join(
-            self.parallel,
-            || o0.step(q0.params_mut(), &g0),
-            || o1.step(q1.params_mut(), &g1),
-        );
-        r0?;
-        r1?;
+        step_critics(&mut self.q, &mut self.q_opt, [&g0, &g1], self.parallel)?;
 
         // 4. Policy: the critic term's gradient reaches a through whichever Q is smaller. (Its
         // inputs were checked above, so a non-finite loss here means the critics' outputs
@@ -396,9 +392,7 @@ impl ContinuousSac {
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
         // 5. Targets.
-        self.td_errors = (0..n)
-            .map(|i| 0.5 * ((qv0[i] - y[i]).abs() + (qv1[i] - y[i]).abs()))
-            .collect();
+        self.td_errors = td_errors(&qv0, &qv1, &y);
         self.updates += 1;
         update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
         Ok(UpdateStats {

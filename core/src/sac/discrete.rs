@@ -8,7 +8,10 @@
 //! - α: ∂J/∂log α = H(π) − H̄ with H̄ = `target_entropy_scale`·ln n.
 
 use super::checkpoint::{adam_tensors, load_adam, load_mlp, mlp_tensors, parse_meta, MetaReader};
-use super::{host, join, update_targets, Result, SacConfig, SacError, Temperature, UpdateStats};
+use super::{
+    host, join, step_critics, td_errors, update_targets, Result, SacConfig, SacError, Temperature,
+    UpdateStats,
+};
 use crate::batch::Batch;
 use crate::nn::{flatten_grads, Adam, Mlp};
 use crate::rng::Rng;
@@ -247,14 +250,7 @@ impl DiscreteSac {
             self.temperature = temperature;
             return Ok(UpdateStats::skipped("critic loss", alpha));
         }
-        let ([q0, q1], [o0, o1]) = (&mut self.q, &mut self.q_opt);
-        let (r0, r1) = join(
-            self.parallel,
-            || o0.step(q0.params_mut(), &g0),
-            || o1.step(q1.params_mut(), &g1),
-        );
-        r0?;
-        r1?;
+        step_critics(&mut self.q, &mut self.q_opt, [&g0, &g1], self.parallel)?;
 
         // Policy, with the updated critics' values as constants.
         let (grads, actor_loss) = self.policy_grads(&obs, &actor_cache, &p, &lp, alpha)?;
@@ -264,9 +260,7 @@ impl DiscreteSac {
         }
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
-        self.td_errors = (0..b)
-            .map(|i| 0.5 * ((qa0[i] - y[i]).abs() + (qa1[i] - y[i]).abs()))
-            .collect();
+        self.td_errors = td_errors(&qa0, &qa1, &y);
         self.updates += 1;
         update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
         Ok(UpdateStats {

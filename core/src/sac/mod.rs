@@ -450,7 +450,33 @@ pub(crate) fn join<A: Send, B: Send>(
     }
 }
 
-/// Host copy of a tensor as a flat `Vec<f32>`.
+/// The end of both updates' critic step: each critic's Adam step with its own gradients, on
+/// two threads with `parallel`.
+pub(crate) fn step_critics(
+    q: &mut [crate::nn::Mlp; 2],
+    opt: &mut [crate::nn::Adam; 2],
+    grads: [&[Tensor]; 2],
+    parallel: bool,
+) -> Result<()> {
+    let ([q0, q1], [o0, o1]) = (q, opt);
+    let (r0, r1) = join(
+        parallel,
+        || o0.step(q0.params_mut(), grads[0]),
+        || o1.step(q1.params_mut(), grads[1]),
+    );
+    r0?;
+    r1?;
+    Ok(())
+}
+
+/// Per transition, ½(|Q0 − y| + |Q1 − y|): the |TD error| both updates leave for prioritized
+/// replay.
+pub(crate) fn td_errors(q0: &[f32], q1: &[f32], y: &[f32]) -> Vec<f32> {
+    (0..y.len())
+        .map(|i| 0.5 * ((q0[i] - y[i]).abs() + (q1[i] - y[i]).abs()))
+        .collect()
+}
+
 /// Step 5 of both updates: after update number `updates`, every `target_update_interval`
 /// updates, Polyak-average each twin critic into its target network with `tau`.
 pub(crate) fn update_targets(
@@ -467,6 +493,7 @@ pub(crate) fn update_targets(
     Ok(())
 }
 
+/// Host copy of a tensor as a flat `Vec<f32>`.
 pub(crate) fn host(t: &Tensor) -> Result<Vec<f32>> {
     Ok(t.flatten_all()?.to_vec1::<f32>()?)
 }
