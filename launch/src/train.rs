@@ -66,7 +66,7 @@ pub struct TrainArgs {
     pub learning_starts: Option<usize>,
     /// Override the temperature: "auto", "auto_INIT" (learned from INIT) or a fixed number.
     #[arg(long)]
-    pub ent_coef: Option<String>,
+    pub ent_coef: Option<EntCoef>,
     /// How to explore (see `maxent actor --help`): `policy` (SAC's own sampling), `pink`
     /// (temporally correlated noise in the policy's sample), `colored:beta=B`, `eps:…`,
     /// `bandit:…`. Default: the preset's (`pink` for MountainCarContinuous-v0), else policy.
@@ -169,11 +169,6 @@ pub enum TrainError {
 
 type Result<T> = std::result::Result<T, TrainError>;
 
-fn parse_ent_coef(s: &str) -> Result<EntCoef> {
-    s.parse()
-        .map_err(|e| TrainError::Invalid(format!("--ent-coef {e}")))
-}
-
 fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
     let p = match &a.preset {
         Some(path) => {
@@ -214,8 +209,8 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
     if let Some(l) = a.learning_starts {
         sac.learning_starts = l;
     }
-    if let Some(e) = &a.ent_coef {
-        sac.ent_coef = parse_ent_coef(e)?;
+    if let Some(e) = a.ent_coef {
+        sac.ent_coef = e;
     }
     sac.validate().map_err(|e| TrainError::Invalid(e.0))?;
     let steps = a.steps.unwrap_or(p.steps);
@@ -318,20 +313,8 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         .map_err(|e| TrainError::Invalid(format!("--explore {explore}: {e}")))?;
     let reward = match &cfg.reward {
         Some(path) => {
-            let bytes = std::fs::read(path)
-                .map_err(|e| TrainError::Invalid(format!("--reward {}: {e}", path.display())))?;
-            let (net, _) = maxent_core::irl::adversarial::RewardNet::from_bytes(&bytes)
-                .map_err(|e| TrainError::Invalid(format!("--reward {}: {e}", path.display())))?;
             let (od, ad) = (obs_space.flat_dim(), act_space.flat_dim());
-            if (net.obs_dim(), net.act_dim()) != (od, ad) {
-                return Err(TrainError::Invalid(format!(
-                    "--reward {}: a reward for ({}, {}) transitions, {} has ({od}, {ad})",
-                    path.display(),
-                    net.obs_dim(),
-                    net.act_dim(),
-                    cfg.env
-                )));
-            }
+            let net = crate::read_reward(path, &cfg.env, od, ad).map_err(TrainError::Invalid)?;
             tracing::info!(
                 "training on the frozen reward {} (the env's reward is hidden)",
                 path.display()

@@ -527,24 +527,13 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
     // Reward transfer: the file must hold a reward network for this env's transitions.
     let reward_file = match &a.reward {
         Some(path) => {
-            let bad = |why: String| UpError::Invalid(format!("--reward {}: {why}", path.display()));
-            let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
-            let (net, _) = maxent_core::irl::adversarial::RewardNet::from_bytes(&bytes)
-                .map_err(|e| bad(e.to_string()))?;
-            if (net.obs_dim(), net.act_dim()) != (obs_dim, act_dim) {
-                return Err(bad(format!(
-                    "a reward for ({}, {}) transitions, {} has ({obs_dim}, {act_dim})",
-                    net.obs_dim(),
-                    net.act_dim(),
-                    a.env
-                )));
-            }
+            crate::read_reward(path, &a.env, obs_dim, act_dim).map_err(UpError::Invalid)?;
             if matches!(explore, maxent_actor::ExplorationSpec::Bandit(_)) {
-                return Err(bad(
-                    "--explore bandit:… is paid by episode returns of the env's reward, which \
-                     --reward hides; use policy, eps:…, apex or pink"
-                        .into(),
-                ));
+                return Err(UpError::Invalid(format!(
+                    "--reward {}: --explore bandit:… is paid by episode returns of the env's \
+                     reward, which --reward hides; use policy, eps:…, apex or pink",
+                    path.display()
+                )));
             }
             Some(std::fs::canonicalize(path)?)
         }

@@ -392,7 +392,7 @@ impl ContinuousSac {
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
         // 5. Targets.
-        self.td_errors = td_errors(&qv0, &qv1, &y);
+        td_errors(&qv0, &qv1, &y, &mut self.td_errors);
         self.updates += 1;
         update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
         Ok(UpdateStats {

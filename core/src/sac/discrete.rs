@@ -260,7 +260,7 @@ impl DiscreteSac {
         }
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
-        self.td_errors = td_errors(&qa0, &qa1, &y);
+        td_errors(&qa0, &qa1, &y, &mut self.td_errors);
         self.updates += 1;
         update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
         Ok(UpdateStats {

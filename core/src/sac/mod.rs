@@ -469,12 +469,11 @@ pub(crate) fn step_critics(
     Ok(())
 }
 
-/// Per transition, ½(|Q0 − y| + |Q1 − y|): the |TD error| both updates leave for prioritized
-/// replay.
-pub(crate) fn td_errors(q0: &[f32], q1: &[f32], y: &[f32]) -> Vec<f32> {
-    (0..y.len())
-        .map(|i| 0.5 * ((q0[i] - y[i]).abs() + (q1[i] - y[i]).abs()))
-        .collect()
+/// Per transition, ½(|Q0 − y| + |Q1 − y|) into `out` (its buffer reused from update to
+/// update): the |TD error| both updates leave for prioritized replay.
+pub(crate) fn td_errors(q0: &[f32], q1: &[f32], y: &[f32], out: &mut Vec<f32>) {
+    out.clear();
+    out.extend((0..y.len()).map(|i| 0.5 * ((q0[i] - y[i]).abs() + (q1[i] - y[i]).abs())));
 }
 
 /// Step 5 of both updates: after update number `updates`, every `target_update_interval`
