@@ -84,6 +84,15 @@ pub struct UpConfig {
     /// Env steps per reward-learner step (`maxent reward --steps-per-update`).
     #[arg(long, default_value_t = 4)]
     pub irl_steps_per_update: u64,
+    /// AIRL's shaping term in the discriminator, f(s) + γh(s′) − h(s) with γ the learner's
+    /// (`maxent reward --shaping`): the reward given to the learner is still f. Needs
+    /// --irl-inputs state.
+    #[arg(long)]
+    pub irl_shaping: bool,
+    /// The reward learner draws the agent's transitions from the newest N in replay only
+    /// (`maxent reward --recent`; 0: the whole history).
+    #[arg(long, default_value_t = 0)]
+    pub irl_recent: u64,
 }
 
 #[derive(Clone, Copy, PartialEq, Debug)]
@@ -143,6 +152,10 @@ struct IrlSpec {
     steps_per_update: u64,
     /// The learner's `--ent-coef`, or `preset`.
     ent_coef: String,
+    /// AIRL's shaping term with this discount (the learner's γ).
+    shaping_gamma: Option<f64>,
+    /// The reward learner's recency window (0: all).
+    recent: u64,
 }
 
 /// Why `maxent up` stopped.
@@ -284,6 +297,12 @@ impl Spec {
                     .args(["--seed", &self.seed.to_string()]);
                 if irl.form == "airl" {
                     c.args(["--policy", &format!("shm://{}", self.weights)]);
+                }
+                if let Some(g) = irl.shaping_gamma {
+                    c.args(["--shaping", "--gamma", &g.to_string()]);
+                }
+                if irl.recent > 0 {
+                    c.args(["--recent", &irl.recent.to_string()]);
                 }
                 c.arg("--out").arg(self.dir.join("reward"));
             }
@@ -515,6 +534,9 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
                     .parse::<maxent_core::sac::EntCoef>()
                     .map_err(|e| UpError::Invalid(format!("--irl-ent-coef {e}")))?;
             }
+            if a.irl_shaping && a.irl_inputs != "state" {
+                invalid!("--irl-shaping needs --irl-inputs state (a state-only reward)");
+            }
             if a.irl_steps_per_update == 0 {
                 invalid!("--irl-steps-per-update must be at least 1");
             }
@@ -605,6 +627,8 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             inputs: a.irl_inputs.clone(),
             steps_per_update: a.irl_steps_per_update,
             ent_coef: a.irl_ent_coef.clone(),
+            shaping_gamma: a.irl_shaping.then_some(sac.gamma),
+            recent: a.irl_recent,
         }),
         reward_file,
         metrics,
@@ -792,6 +816,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         let score = learner["eval_return_mean"].as_f64();
         summary["irl"] = serde_json::json!({
             "demos": path.display().to_string(), "form": a.irl_form, "inputs": a.irl_inputs,
+            "shaping": a.irl_shaping, "recent": a.irl_recent,
             "expert_return": expert, "random_return": random,
             "normalized_return": score.map(|s| (s - random) / (expert - random)),
             "reward_restarts": by_name("reward"),

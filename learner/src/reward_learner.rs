@@ -35,6 +35,9 @@ use std::time::{Duration, Instant};
 /// The file in `--out` that holds the latest reward network.
 pub const REWARD_FILE: &str = "reward.safetensors";
 
+/// The file in `--out` that holds the shaping potential h(s) (with `--shaping`).
+pub const SHAPING_FILE: &str = "shaping.safetensors";
+
 /// Every knob of the reward learner, with its default.
 #[derive(clap::Args, Clone, Debug, Serialize)]
 pub struct RewardConfig {
@@ -61,6 +64,10 @@ pub struct RewardConfig {
     /// Env steps inserted into replay per discriminator step.
     #[arg(long, default_value_t = 4)]
     pub steps_per_update: u64,
+    /// A recency window: agent transitions are drawn from the newest N in replay only, so
+    /// the discriminator scores what the current policy does (0: the whole history).
+    #[arg(long, default_value_t = 0)]
+    pub recent: u64,
     /// Agent transitions per step (as many expert ones are drawn from the demos).
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
@@ -85,6 +92,14 @@ pub struct RewardConfig {
     /// is not penalized as non-expert) or `state-action` (f(s, a)).
     #[arg(long, default_value = "state", value_parser = ["state", "state-action"])]
     pub inputs: String,
+    /// AIRL's shaping term: the logit becomes f(s) + γ·h(s′) − h(s) (− log π), with a second
+    /// network h(s) (same widths) trained along; the published reward stays f. Needs
+    /// --inputs state. h is kept in --out as shaping.safetensors.
+    #[arg(long)]
+    pub shaping: bool,
+    /// The discount of the shaping term (the learner's γ).
+    #[arg(long, default_value_t = 0.99)]
+    pub gamma: f64,
     /// The published reward is f clipped to ± this.
     #[arg(long, default_value_t = 10.0)]
     pub reward_clip: f32,
@@ -102,6 +117,9 @@ pub struct RewardConfig {
     /// Prometheus metrics endpoint (version, loss, accuracies).
     #[arg(long)]
     pub metrics_listen: Option<SocketAddr>,
+    /// TLS and the bearer token of --listen's server.
+    #[command(flatten)]
+    pub security: crate::server::SecurityFlags,
     /// Give up when replay has given no batch for this many seconds.
     #[arg(long, default_value_t = 300)]
     pub replay_timeout: u64,
@@ -122,6 +140,10 @@ fn config(a: &RewardConfig) -> DiscriminatorConfig {
 pub enum RewardLearnerError {
     #[error("--batch, --steps-per-update and --publish-every must be at least 1")]
     ZeroKnob,
+    #[error("--shaping needs --inputs state (AIRL's shaping is for a state-only reward)")]
+    ShapingNeedsStateOnly,
+    #[error("--gamma {0} is not in [0, 1]")]
+    Gamma(f64),
     #[error("demos {path}: {source}")]
     Demos { path: PathBuf, source: DemosError },
     #[error("{0} holds no transitions")]
@@ -159,6 +181,8 @@ pub enum RewardLearnerError {
     Replay(#[from] maxent_proto::client::ClientError),
     #[error("policy weights: {0}")]
     Policy(#[from] WeightSourceError),
+    #[error("the reward learner's gRPC security: {0}")]
+    Security(#[from] maxent_proto::serving::SecurityError),
 }
 
 /// What a finished (or stopped) reward learner reports.
@@ -178,6 +202,12 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
     let t0 = Instant::now();
     if a.batch == 0 || a.steps_per_update == 0 || a.publish_every == 0 {
         return Err(RewardLearnerError::ZeroKnob);
+    }
+    if a.shaping && a.inputs != "state" {
+        return Err(RewardLearnerError::ShapingNeedsStateOnly);
+    }
+    if !(0.0..=1.0).contains(&a.gamma) {
+        return Err(RewardLearnerError::Gamma(a.gamma));
     }
     let demos = Demos::load(&a.demos).map_err(|source| RewardLearnerError::Demos {
         path: a.demos.clone(),
@@ -258,7 +288,19 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
             0,
         )
     };
+    let shaping_file = run.file(SHAPING_FILE);
+    let potential = if !a.shaping {
+        None
+    } else if resumed > 0 && shaping_file.exists() {
+        let (h, _) = RewardNet::from_bytes(&std::fs::read(&shaping_file)?)?;
+        Some(h)
+    } else {
+        Some(net.potential(&a.hidden, &mut rng.fork(2))?)
+    };
     let mut disc = Discriminator::new(net, cfg);
+    if let Some(h) = potential {
+        disc = disc.with_shaping(h, a.gamma)?;
+    }
     let registry = Metrics::new();
     let g_version = registry.gauge(
         "maxent_reward_version",
@@ -286,6 +328,7 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
                     "this is the reward learner: it streams reward networks and does not act"
                         .into(),
                 ),
+                security: a.security.security()?,
                 ..Default::default()
             };
             let h = LearnerServer::start_training(addr, spec, opts, a.updates, resumed)?;
@@ -307,10 +350,21 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
         m.insert("env".into(), demos.env_id.clone());
         m.insert("form".into(), form.into());
         m.insert("reward_inputs".into(), a.inputs.clone());
+        if a.shaping {
+            m.insert("shaping_gamma".into(), a.gamma.to_string());
+        }
+        if a.recent > 0 {
+            m.insert("recent".into(), a.recent.to_string());
+        }
         m.insert("demos".into(), a.demos.display().to_string());
         m
     };
-    let form = if a.policy.is_some() { "airl" } else { "logit" };
+    let form = match (a.policy.is_some(), a.shaping) {
+        (true, false) => "airl",
+        (true, true) => "airl-shaped",
+        (false, false) => "logit",
+        (false, true) => "logit-shaped",
+    };
     // Versions continue from a resumed network's: the learner orders by (epoch, version) on
     // gRPC, and by version on shm.
     let mut version = resumed;
@@ -323,6 +377,8 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
     let (od, ad) = (demos.obs_dim, demos.act_dim);
     let mut eo = vec![0.0f32; a.batch * od];
     let mut ea = vec![0.0f32; a.batch * ad];
+    let mut en = vec![0.0f32; a.batch * od];
+    let mut et = vec![false; a.batch];
     let mut inserted = 0u64;
     let mut min_steps = a.min_steps;
     let mut last_batch = Instant::now();
@@ -382,7 +438,8 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
                 continue;
             }
         }
-        let agent = match replay.sample(&a.table, a.batch, Duration::from_secs(1)) {
+        let window = (a.recent > 0).then_some(a.recent);
+        let agent = match replay.sample_newest(&a.table, a.batch, window, Duration::from_secs(1)) {
             Ok(s) => s.batch,
             Err(e) => {
                 tracing::debug!("sample: {e}");
@@ -401,6 +458,9 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
             let i = rng.below(n_demo);
             eo[r * od..(r + 1) * od].copy_from_slice(&demos.observations[i * od..(i + 1) * od]);
             ea[r * ad..(r + 1) * ad].copy_from_slice(&demos.actions[i * ad..(i + 1) * ad]);
+            en[r * od..(r + 1) * od]
+                .copy_from_slice(&demos.next_observations[i * od..(i + 1) * od]);
+            et[r] = demos.terminated[i];
         }
         // The structured form needs π, which the learner publishes after its first update,
         // and the learner waits for a reward: until π arrives the steps use g = f (the
@@ -413,20 +473,14 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
             None => (None, None),
         };
         stats = disc.step(
-            Samples {
-                obs: &eo,
-                act: &ea,
-                log_pi: lp_e.as_deref(),
-            },
-            Samples {
-                obs: &agent.obs,
-                act: &agent.action,
-                log_pi: lp_a.as_deref(),
-            },
+            Samples::new(&eo, &ea, lp_e.as_deref()).with_next(&en, &et),
+            Samples::new(&agent.obs, &agent.action, lp_a.as_deref())
+                .with_next(&agent.next_obs, &agent.terminated),
         )?;
         steps_here += 1;
         version += 1;
         if steps_here == 1 || version % a.publish_every == 0 {
+            save_potential(&disc, &shaping_file, version)?;
             out.publish(version, disc.net.to_bytes(&meta(version, form))?)?;
             published = version;
             g_version.set(version as f64);
@@ -451,6 +505,7 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
                 "kind": "reward", "version": version, "env_steps": inserted,
                 "loss": s.loss, "expert_acc": s.expert_acc, "agent_acc": s.agent_acc,
                 "expert_f": s.expert_f, "agent_f": s.agent_f, "form": form, "inputs": a.inputs,
+                "recent": a.recent,
                 "wall_s": t0.elapsed().as_secs_f64(),
             }))?;
             tracing::info!(
@@ -464,6 +519,7 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
         }
     }
     if version > published {
+        save_potential(&disc, &shaping_file, version)?;
         out.publish(version, disc.net.to_bytes(&meta(version, form))?)?;
     }
     if let Some(h) = out.grpc() {
@@ -482,4 +538,20 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
     record["kind"] = "summary".into();
     run.log(&record)?;
     Ok(summary)
+}
+
+/// Writes the shaping potential (if any) to `path` atomically, before the reward of the same
+/// version is published: a restart that resumes the reward finds an `h` at least as new.
+fn save_potential(
+    disc: &Discriminator,
+    path: &std::path::Path,
+    version: u64,
+) -> Result<(), RewardLearnerError> {
+    if let Some(h) = disc.potential() {
+        let mut m = HashMap::new();
+        m.insert("version".into(), version.to_string());
+        m.insert("role".into(), "shaping potential h(s)".into());
+        maxent_core::sac::checkpoint::write_atomic(path, &h.to_bytes(&m)?)?;
+    }
+    Ok(())
 }

@@ -302,10 +302,23 @@ impl ReplayClient {
         n: usize,
         timeout: Duration,
     ) -> Result<SampledBatch, ClientError> {
+        self.sample_newest(table, n, None, timeout)
+    }
+
+    /// [`ReplayClient::sample`] from the `newest` most recently inserted transitions only (a
+    /// recency window; `None`: from all held).
+    pub fn sample_newest(
+        &mut self,
+        table: &str,
+        n: usize,
+        newest: Option<u64>,
+        timeout: Duration,
+    ) -> Result<SampledBatch, ClientError> {
         let req = SampleRequest {
             table: table.into(),
             batch_size: n as u32,
             timeout_ms: timeout.as_millis().max(1) as u64,
+            newest: newest.unwrap_or(0),
         };
         match &mut self.transport {
             Transport::Shm(c) => {

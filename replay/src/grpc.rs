@@ -214,7 +214,11 @@ impl ReplayService for ReplayGrpc {
         let timeout = effective_timeout(req.get_ref().timeout_ms, grpc_timeout(&req));
         let r = req.into_inner();
         let replay = self.replay.clone();
-        let s = blocking(move || replay.sample(&r.table, r.batch_size as usize, timeout)).await?;
+        let newest = (r.newest > 0).then_some(r.newest as usize);
+        let s = blocking(move || {
+            replay.sample_newest(&r.table, r.batch_size as usize, newest, timeout)
+        })
+        .await?;
         Ok(Response::new(sample_response(s)))
     }
 

@@ -462,14 +462,16 @@ impl LimitedTable {
         info: &mut SampleInfo,
         deadline: Option<Instant>,
     ) -> Result<(), LimitError> {
-        self.sample_then(n, rng, out, info, deadline, |_| ())
+        self.sample_then(n, None, rng, out, info, deadline, |_| ())
     }
 
     /// [`LimitedTable::sample_into`], then `then` on the table while its lock is still held (the
     /// service logs the sample count there, in order with the inserts).
+    #[allow(clippy::too_many_arguments)]
     pub fn sample_then<R>(
         &self,
         n: usize,
+        newest: Option<usize>,
         rng: &mut Rng,
         out: &mut Batch,
         info: &mut SampleInfo,
@@ -514,7 +516,7 @@ impl LimitedTable {
                     info.probabilities.clear();
                     return Ok(then(&mut g.table));
                 }
-                g.table.sample_into(n, rng, out, info)?;
+                g.table.sample_newest_into(n, newest, rng, out, info)?;
                 let r = then(&mut g.table);
                 drop(g);
                 self.insertable.notify_all();

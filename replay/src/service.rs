@@ -238,6 +238,18 @@ impl Replay {
         n: usize,
         timeout: Option<Duration>,
     ) -> Result<Sampled, ReplayError> {
+        self.sample_newest(table, n, None, timeout)
+    }
+
+    /// [`Replay::sample`] from the `newest` most recently inserted transitions only (a
+    /// recency window; `None`: all), see `Table::sample_newest_into`.
+    pub fn sample_newest(
+        &self,
+        table: &str,
+        n: usize,
+        newest: Option<usize>,
+        timeout: Option<Duration>,
+    ) -> Result<Sampled, ReplayError> {
         let e = self.table(table)?;
         if n == 0 {
             return Err(ReplayError::InvalidArgument(
@@ -250,6 +262,7 @@ impl Replay {
         e.table
             .sample_then(
                 n,
+                newest,
                 &mut rng,
                 &mut out.batch,
                 &mut out.info,

@@ -95,9 +95,10 @@ fn dispatch(replay: &Replay, op: shm_request::Op) -> Result<shm_response::Result
                 inserted: batch.len() as u32,
             })
         }
-        Op::Sample(r) => R::Sample(sample_response(replay.sample(
+        Op::Sample(r) => R::Sample(sample_response(replay.sample_newest(
             &r.table,
             r.batch_size as usize,
+            (r.newest > 0).then_some(r.newest as usize),
             now,
         )?)),
         Op::UpdatePriorities(r) => R::UpdatePriorities(UpdatePrioritiesResponse {

@@ -78,6 +78,14 @@ pub enum TableError {
         table: String,
         sampler: &'static str,
     },
+    #[error(
+        "table {table:?} uses the {sampler} sampler; a recency window (newest) needs a uniform \
+         table without max_times_sampled"
+    )]
+    NoRecencyWindow {
+        table: String,
+        sampler: &'static str,
+    },
     #[error("{keys} keys but {priorities} priorities; they must pair up")]
     PriorityLength { keys: usize, priorities: usize },
     #[error(
@@ -666,6 +674,58 @@ impl Table {
         Ok(())
     }
 
+    /// [`Table::sample_into`] from the `newest` most recently inserted transitions only
+    /// (`None`, or more than are held: all of them): uniform with replacement over that
+    /// window, each draw's probability 1/window. For a discriminator that must see what the
+    /// current policy does, not the whole history. Uniform tables without max_times_sampled
+    /// only (others: [`TableError::NoRecencyWindow`]).
+    pub fn sample_newest_into(
+        &mut self,
+        n: usize,
+        newest: Option<usize>,
+        rng: &mut Rng,
+        out: &mut Batch,
+        info: &mut SampleInfo,
+    ) -> Result<(), TableError> {
+        let Some(newest) = newest else {
+            return self.sample_into(n, rng, out, info);
+        };
+        if !matches!(self.sampler, Sampler::Uniform { live: None }) {
+            return Err(TableError::NoRecencyWindow {
+                table: self.name.clone(),
+                sampler: self.sampler().name(),
+            });
+        }
+        if newest == 0 {
+            return Err(TableError::Invalid(
+                "a recency window (newest) must hold at least 1 transition".into(),
+            ));
+        }
+        self.check_sample(n)?;
+        if out.spec() != self.spec {
+            *out = Batch::with_capacity(self.spec, n);
+        }
+        out.clear();
+        info.clear();
+        // Uniform without a draw limit holds no holes: the window is the held transitions,
+        // oldest at `head_slot`.
+        let window = self.window();
+        let m = newest.min(window);
+        let start = window - m;
+        let mut slots = std::mem::take(&mut self.scratch);
+        slots.clear();
+        for _ in 0..n {
+            let slot = self.wrap(self.head_slot + start + rng.below(m));
+            slots.push(slot);
+            info.keys.push(self.key_of(slot));
+        }
+        info.probabilities.resize(n, 1.0 / m as f64);
+        gather(&self.data, &slots, out);
+        self.sampled += slots.len() as u64;
+        self.scratch = slots;
+        Ok(())
+    }
+
     /// Kept from the first API: draws `n` transitions with the table's sampler into `out`,
     /// without returning keys. For a table made by [`Table::new`] that is uniform with
     /// replacement (and draws the same rows for the same seed as before keys existed).
@@ -1004,6 +1064,49 @@ mod tests {
             assert!(out.reward.contains(&(r as f32)));
         }
         assert_eq!(t.sampled(), 1000);
+    }
+
+    /// A recency window draws only the newest transitions, across the ring's wrap, each of
+    /// them, with probability 1/window and their own keys; a window wider than the table is
+    /// the whole table; other samplers and a window of 0 are refused.
+    #[test]
+    fn newest_window_draws_only_the_newest() {
+        let mut t = Table::new("t", SPEC, 8);
+        t.insert(&batch(0, 13)).unwrap(); // holds 5..=12, the ring wrapped
+        let (mut out, mut info, mut rng) = (Batch::default(), SampleInfo::default(), Rng::seed(4));
+        t.sample_newest_into(2000, Some(3), &mut rng, &mut out, &mut info)
+            .unwrap();
+        assert!(out.reward.iter().all(|r| (10.0..=12.0).contains(r)));
+        for r in 10..=12 {
+            assert!(out.reward.contains(&(r as f32)), "{r} never drawn");
+        }
+        // Each draw's key is its transition's (the reward is the insertion index here).
+        assert!(info
+            .keys
+            .iter()
+            .zip(&out.reward)
+            .all(|(k, r)| *k as f32 == *r));
+        assert!(info
+            .probabilities
+            .iter()
+            .all(|p| (p - 1.0 / 3.0).abs() < 1e-12));
+        assert_eq!(t.sampled(), 2000);
+        t.sample_newest_into(500, Some(100), &mut rng, &mut out, &mut info)
+            .unwrap();
+        assert!(out.reward.iter().all(|r| (5.0..=12.0).contains(r)));
+        assert!(out.reward.contains(&5.0) && out.reward.contains(&12.0));
+        assert!(matches!(
+            t.sample_newest_into(1, Some(0), &mut rng, &mut out, &mut info),
+            Err(TableError::Invalid(_))
+        ));
+        let mut p =
+            Table::with_sampler("p", SPEC, 4, SamplerKind::prioritized_default(), None).unwrap();
+        p.insert(&batch(0, 2)).unwrap();
+        let e = p
+            .sample_newest_into(1, Some(1), &mut rng, &mut out, &mut info)
+            .unwrap_err();
+        assert!(matches!(e, TableError::NoRecencyWindow { .. }), "{e}");
+        assert_eq!(p.sampled(), 0);
     }
 
     #[test]

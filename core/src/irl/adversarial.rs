@@ -19,6 +19,17 @@
 //! logit, `g` estimates `log ρ_E − log ρ_π` of the two occupancies and `r = g` rewards the
 //! agent for moving its occupancy toward the expert's.
 //!
+//! With AIRL's shaping term ([`Discriminator::with_shaping`]) the logit is
+//!
+//! ```text
+//! g(s,a,s′) = f(s) + γ(1 − terminated)·h(s′) − h(s) − log π(a|s)
+//! ```
+//!
+//! with a second state-only network `h`, the potential: Fu et al. (2018) show that with a
+//! state-only `f` and deterministic dynamics, `f` then recovers the expert's reward up to a
+//! constant while `h` takes the soft value, so the reward given to a policy stays `f` alone
+//! and does not reward the expert's *progress* (a value) in place of what the expert is paid.
+//!
 //! `f` may see the state alone (AIRL's state-only reward, [`DiscriminatorConfig::state_only`])
 //! or the state and the action. On Pendulum-v1 the state-only one is what stays stable: a
 //! state-action `f` also learns to tell the agent's exploration noise from the expert's
@@ -72,6 +83,14 @@ pub struct DiscriminatorConfig {
     /// `f(s)` instead of `f(s, a)`: AIRL's state-only reward. It cannot tell the agent's
     /// exploration noise from the expert's actions, only where each goes.
     pub state_only: bool,
+}
+
+/// AIRL's shaping potential `h(s)` with its optimizer (same learning rate and decay as `f`).
+#[derive(Debug)]
+struct Shaping {
+    h: RewardNet,
+    opt: Adam,
+    gamma: f64,
 }
 
 impl Default for DiscriminatorConfig {
@@ -216,6 +235,26 @@ impl RewardNet {
             mlp,
             clip: cfg.reward_clip,
         })
+    }
+
+    /// A fresh shaping potential `h(s)` for this reward: state-only, no action inputs, this
+    /// network's observation normalization, `hidden` widths.
+    pub fn potential(&self, hidden: &[usize], rng: &mut Rng) -> Result<Self> {
+        let cfg = DiscriminatorConfig {
+            hidden: hidden.to_vec(),
+            reward_clip: self.clip,
+            state_only: true,
+            ..Default::default()
+        };
+        let od = self.obs_dim;
+        RewardNet::new(
+            od,
+            0,
+            self.offset[..od].to_vec(),
+            self.scale[..od].to_vec(),
+            &cfg,
+            rng,
+        )
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -435,12 +474,37 @@ impl RewardNet {
 }
 
 /// Transitions for one side of a discriminator step: `n × obs_dim` observations, `n × act_dim`
-/// actions and, for the structured form, the current policy's `log π(a|s)` of each.
+/// actions and, for the structured form, the current policy's `log π(a|s)` of each. The next
+/// observations and `terminated` flags are read only with shaping (else they may be empty).
 #[derive(Clone, Copy, Debug)]
 pub struct Samples<'a> {
     pub obs: &'a [f32],
     pub act: &'a [f32],
     pub log_pi: Option<&'a [f32]>,
+    pub next_obs: &'a [f32],
+    pub terminated: &'a [bool],
+}
+
+impl<'a> Samples<'a> {
+    /// Samples without next observations (for a discriminator without shaping).
+    pub fn new(obs: &'a [f32], act: &'a [f32], log_pi: Option<&'a [f32]>) -> Self {
+        Self {
+            obs,
+            act,
+            log_pi,
+            next_obs: &[],
+            terminated: &[],
+        }
+    }
+
+    /// With the next observations and `terminated` flags that shaping needs.
+    pub fn with_next(self, next_obs: &'a [f32], terminated: &'a [bool]) -> Self {
+        Self {
+            next_obs,
+            terminated,
+            ..self
+        }
+    }
 }
 
 /// What one discriminator step saw (before its update).
@@ -464,6 +528,8 @@ pub struct DiscStats {
 pub struct Discriminator {
     pub net: RewardNet,
     opt: Adam,
+    adam: AdamConfig,
+    shaping: Option<Shaping>,
 }
 
 impl Clone for Discriminator {
@@ -471,6 +537,12 @@ impl Clone for Discriminator {
         Self {
             net: self.net.clone(),
             opt: self.opt.deep_clone().expect("copying CPU tensors"),
+            adam: self.adam,
+            shaping: self.shaping.as_ref().map(|s| Shaping {
+                h: s.h.clone(),
+                opt: s.opt.deep_clone().expect("copying CPU tensors"),
+                gamma: s.gamma,
+            }),
         }
     }
 }
@@ -497,7 +569,37 @@ impl Discriminator {
         // Zeroed moments for CPU tensors: an allocation, nothing that can fail on input.
         let opt = Adam::with_decay_mask(adam, &net.mlp.params(), net.mlp.weight_mask())
             .expect("Adam state for CPU tensors");
-        Self { net, opt }
+        Self {
+            net,
+            opt,
+            adam,
+            shaping: None,
+        }
+    }
+
+    /// Adds AIRL's shaping term `γ(1 − terminated)·h(s′) − h(s)` to the logit, with `h` the
+    /// potential (a state-only network with no action inputs, as
+    /// [`RewardNet::potential`] makes) and `gamma` the learner's discount. The reward stays
+    /// `f`; `h` is trained along with it.
+    pub fn with_shaping(mut self, h: RewardNet, gamma: f64) -> Result<Self> {
+        if h.uses_action() || h.act_dim != 0 || h.obs_dim != self.net.obs_dim {
+            return Err(invalid(format!(
+                "a shaping potential must be h(s) of {} observation values, not ({}, {})",
+                self.net.obs_dim, h.obs_dim, h.act_dim
+            )));
+        }
+        if !(0.0..=1.0).contains(&gamma) {
+            return Err(invalid(format!("shaping γ {gamma} is not in [0, 1]")));
+        }
+        let opt = Adam::with_decay_mask(self.adam, &h.mlp.params(), h.mlp.weight_mask())
+            .expect("Adam state for CPU tensors");
+        self.shaping = Some(Shaping { h, opt, gamma });
+        Ok(self)
+    }
+
+    /// The shaping potential `h(s)`, if the logit has one.
+    pub fn potential(&self) -> Option<&RewardNet> {
+        self.shaping.as_ref().map(|s| &s.h)
     }
 
     /// Steps taken.
@@ -508,17 +610,67 @@ impl Discriminator {
     /// One Adam step on the logistic loss `½ mean_E softplus(−g) + ½ mean_A softplus(g)`,
     /// `g = f − log π` (or `g = f` without log π).
     pub fn step(&mut self, expert: Samples<'_>, agent: Samples<'_>) -> Result<DiscStats> {
-        let (stats, grads) = self.loss_and_grads(expert, agent)?;
+        let (stats, grads, h_grads) = self.loss_and_grads(expert, agent)?;
         self.opt.step(self.net.mlp.params_mut(), &grads)?;
+        if let (Some(sh), Some(g)) = (self.shaping.as_mut(), h_grads) {
+            sh.opt.step(sh.h.mlp.params_mut(), &g)?;
+        }
         Ok(stats)
     }
 
-    /// The statistics of the loss and its gradient, in the order of [`Mlp::params`].
+    /// `γ(1 − terminated)·h(s′) − h(s)` per row of `expert` then `agent` (empty without
+    /// shaping), and what the backward pass of `h` needs.
+    #[allow(clippy::type_complexity)]
+    fn shaping_terms(
+        &self,
+        expert: &Samples<'_>,
+        agent: &Samples<'_>,
+    ) -> Result<Option<(Vec<f64>, Vec<f64>, crate::nn::MlpCache)>> {
+        let Some(sh) = &self.shaping else {
+            return Ok(None);
+        };
+        let od = self.net.obs_dim;
+        let n = expert.obs.len() / od.max(1) + agent.obs.len() / od.max(1);
+        for s in [expert, agent] {
+            let rows = s.obs.len() / od.max(1);
+            if s.next_obs.len() != s.obs.len() || s.terminated.len() != rows {
+                return Err(invalid(format!(
+                    "shaping needs the next observation and terminated flag of each of {rows} \
+                     rows; got {} next values and {} flags",
+                    s.next_obs.len(),
+                    s.terminated.len()
+                )));
+            }
+        }
+        // Rows: s of expert and agent, then s′ of expert and agent.
+        let mut obs = Vec::with_capacity(2 * n * od);
+        obs.extend_from_slice(expert.obs);
+        obs.extend_from_slice(agent.obs);
+        obs.extend_from_slice(expert.next_obs);
+        obs.extend_from_slice(agent.next_obs);
+        let (x, rows) = sh.h.inputs(&obs, &[])?;
+        let (out, cache) = sh.h.mlp.forward_cached(&sh.h.input_tensor(x, rows)?)?;
+        let hv = host(&out)?;
+        let discount: Vec<f64> = expert
+            .terminated
+            .iter()
+            .chain(agent.terminated)
+            .map(|&t| if t { 0.0 } else { sh.gamma })
+            .collect();
+        let term = (0..n)
+            .map(|i| discount[i] * hv[n + i] as f64 - hv[i] as f64)
+            .collect();
+        Ok(Some((term, discount, cache)))
+    }
+
+    /// The statistics of the loss and its gradient, in the order of [`Mlp::params`], for `f`
+    /// and (with shaping) for `h`.
+    #[allow(clippy::type_complexity)]
     fn loss_and_grads(
         &self,
         expert: Samples<'_>,
         agent: Samples<'_>,
-    ) -> Result<(DiscStats, Vec<Tensor>)> {
+    ) -> Result<(DiscStats, Vec<Tensor>, Option<Vec<Tensor>>)> {
         let (xe, ne) = self.net.inputs(expert.obs, expert.act)?;
         let (xa, na) = self.net.inputs(agent.obs, agent.act)?;
         if ne == 0 || na == 0 {
@@ -538,13 +690,14 @@ impl Discriminator {
         let n = ne + na;
         let (out, cache) = self.net.mlp.forward_cached(&self.net.input_tensor(x, n)?)?;
         let f = host(&out)?;
+        let shaping = self.shaping_terms(&expert, &agent)?;
         let lp = |s: &Samples<'_>, i: usize| s.log_pi.map_or(0.0, |l| l[i] as f64);
         let mut stats = DiscStats::default();
-        // dL/df per row.
+        // dL/dg per row (= dL/df).
         let mut delta = vec![0.0f32; n];
         for i in 0..n {
             let (is_expert, j) = if i < ne { (true, i) } else { (false, i - ne) };
-            let g = f[i] as f64
+            let g = f[i] as f64 + shaping.as_ref().map_or(0.0, |(t, _, _)| t[i])
                 - if is_expert {
                     lp(&expert, j)
                 } else {
@@ -562,9 +715,23 @@ impl Discriminator {
                 delta[i] = (0.5 * sigmoid(g) / na as f64) as f32;
             }
         }
+        let h_grads = match (&self.shaping, shaping) {
+            (Some(sh), Some((_, discount, h_cache))) => {
+                // dg/dh(s) = −1, dg/dh(s′) = γ(1 − terminated).
+                let mut dh = vec![0.0f32; 2 * n];
+                for i in 0..n {
+                    dh[i] = -delta[i];
+                    dh[n + i] = (discount[i] * delta[i] as f64) as f32;
+                }
+                let dh = Tensor::from_vec(dh, (2 * n, 1), &Device::Cpu)?;
+                let (g, _) = sh.h.mlp.backward(&h_cache, &dh, true, false)?;
+                Some(flatten_grads(g))
+            }
+            _ => None,
+        };
         let delta = Tensor::from_vec(delta, (n, 1), &Device::Cpu)?;
         let (grads, _) = self.net.mlp.backward(&cache, &delta, true, false)?;
-        Ok((stats, flatten_grads(grads)))
+        Ok((stats, flatten_grads(grads), h_grads))
     }
 }
 
@@ -609,18 +776,10 @@ mod tests {
         let (ao, aa) = (rng.normal_vec_f32(6), rng.normal_vec_f32(3));
         let lpe = rng.normal_vec_f32(4);
         let lpa = rng.normal_vec_f32(3);
-        let e = Samples {
-            obs: &eo,
-            act: &ea,
-            log_pi: Some(&lpe),
-        };
-        let a = Samples {
-            obs: &ao,
-            act: &aa,
-            log_pi: Some(&lpa),
-        };
+        let e = Samples::new(&eo, &ea, Some(&lpe));
+        let a = Samples::new(&ao, &aa, Some(&lpa));
         // Analytic gradients, in the order of `Mlp::params` (w0, b0, w1, b1, …).
-        let (_, grads) = d.loss_and_grads(e, a).unwrap();
+        let (_, grads, _) = d.loss_and_grads(e, a).unwrap();
         let h = 1e-3f32;
         let mut checked = 0;
         for (k, g) in grads.iter().enumerate() {
@@ -648,6 +807,113 @@ mod tests {
         assert_eq!(checked, d.net.num_params());
     }
 
+    /// The loss with shaping, recomputed from `f` and `h` alone.
+    fn shaped_loss(d: &Discriminator, e: Samples<'_>, a: Samples<'_>) -> f64 {
+        let h = d.potential().unwrap();
+        let gamma = d.shaping.as_ref().unwrap().gamma;
+        let side = |s: &Samples<'_>, sign: f64| -> f64 {
+            let f = d.net.f(s.obs, s.act).unwrap();
+            let hs = h.f(s.obs, &[]).unwrap();
+            let hn = h.f(s.next_obs, &[]).unwrap();
+            let n = f.len();
+            (0..n)
+                .map(|i| {
+                    let disc = if s.terminated[i] { 0.0 } else { gamma };
+                    let lp = s.log_pi.map_or(0.0, |l| l[i] as f64);
+                    let g = f[i] as f64 + disc * hn[i] as f64 - hs[i] as f64 - lp;
+                    softplus(sign * g)
+                })
+                .sum::<f64>()
+                / n as f64
+        };
+        0.5 * (side(&e, -1.0) + side(&a, 1.0))
+    }
+
+    /// With shaping, the gradients of `f` and of `h` both match finite differences of the
+    /// logistic loss on `g = f(s) + γ(1 − terminated)h(s′) − h(s) − log π`.
+    #[test]
+    fn shaping_backward_matches_finite_differences() {
+        let mut rng = Rng::seed(11);
+        let cfg = DiscriminatorConfig {
+            hidden: vec![4, 3],
+            state_only: true,
+            ..Default::default()
+        };
+        let f = RewardNet::new(2, 1, vec![0.1, 0.0], vec![1.0, 2.0], &cfg, &mut rng).unwrap();
+        let h = f.potential(&[5], &mut rng).unwrap();
+        let d = Discriminator::new(f, cfg.clone())
+            .with_shaping(h, 0.9)
+            .unwrap();
+        let (eo, en, ea) = (
+            rng.normal_vec_f32(8),
+            rng.normal_vec_f32(8),
+            rng.normal_vec_f32(4),
+        );
+        let (ao, an, aa) = (
+            rng.normal_vec_f32(6),
+            rng.normal_vec_f32(6),
+            rng.normal_vec_f32(3),
+        );
+        let (lpe, lpa) = (rng.normal_vec_f32(4), rng.normal_vec_f32(3));
+        let (te, ta) = ([false, true, false, false], [true, false, false]);
+        let e = Samples::new(&eo, &ea, Some(&lpe)).with_next(&en, &te);
+        let a = Samples::new(&ao, &aa, Some(&lpa)).with_next(&an, &ta);
+        let (_, fg, hg) = d.loss_and_grads(e, a).unwrap();
+        let hg = hg.expect("shaping gradients");
+        let step = 1e-3f32;
+        let mut checked = 0;
+        for (of_h, grads) in [(false, &fg), (true, &hg)] {
+            for (k, g) in grads.iter().enumerate() {
+                let moved = |i: usize, dx: f32| {
+                    let mut c = d.clone();
+                    let mlp = if of_h {
+                        &mut c.shaping.as_mut().unwrap().h.mlp
+                    } else {
+                        &mut c.net.mlp
+                    };
+                    let p = &mut mlp.params_mut()[k];
+                    let mut v = host(p).unwrap();
+                    v[i] += dx;
+                    **p = Tensor::from_vec(v, p.dims(), &Device::Cpu).unwrap();
+                    c
+                };
+                for (i, &ana) in host(g).unwrap().iter().enumerate() {
+                    let num = (shaped_loss(&moved(i, step), e, a)
+                        - shaped_loss(&moved(i, -step), e, a))
+                        / (2.0 * step as f64);
+                    assert!(
+                        (num - ana as f64).abs() < 2e-3 * (1.0 + num.abs()),
+                        "{} param {k} [{i}]: numeric {num} vs analytic {ana}",
+                        if of_h { "h" } else { "f" }
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        let h = d.potential().unwrap();
+        assert_eq!(checked, d.net.num_params() + h.num_params());
+        // A step moves both networks; the published reward is still f alone.
+        let mut d2 = d.clone();
+        d2.step(e, a).unwrap();
+        assert_ne!(d2.net, d.net);
+        assert_ne!(d2.potential().unwrap(), h);
+        assert_eq!(
+            d2.net.f(&eo, &ea).unwrap(),
+            d2.net.reward(&eo, &ea).unwrap()
+        );
+        // Shaping needs s′ and the flags of every row, and an h(s) of the right size.
+        assert!(d.loss_and_grads(Samples::new(&eo, &ea, None), a).is_err());
+        let wrong = RewardNet::new(3, 0, vec![0.0; 3], vec![1.0; 3], &cfg, &mut rng).unwrap();
+        let again = RewardNet::new(2, 1, vec![0.0; 2], vec![1.0; 2], &cfg, &mut rng).unwrap();
+        assert!(Discriminator::new(again.clone(), cfg.clone())
+            .with_shaping(wrong, 0.9)
+            .is_err());
+        let h2 = again.potential(&[2], &mut rng).unwrap();
+        assert!(Discriminator::new(again, cfg)
+            .with_shaping(h2, 1.5)
+            .is_err());
+    }
+
     /// Expert actions near +1, agent actions near −1, same states: the discriminator learns to
     /// tell them apart and `f` ranks expert-like actions higher.
     #[test]
@@ -667,18 +933,7 @@ mod tests {
             let ea: Vec<f32> = (0..64).map(|_| 1.0 + 0.2 * rng.normal() as f32).collect();
             let aa: Vec<f32> = (0..64).map(|_| -1.0 + 0.2 * rng.normal() as f32).collect();
             let s = d
-                .step(
-                    Samples {
-                        obs: &obs,
-                        act: &ea,
-                        log_pi: None,
-                    },
-                    Samples {
-                        obs: &obs,
-                        act: &aa,
-                        log_pi: None,
-                    },
-                )
+                .step(Samples::new(&obs, &ea, None), Samples::new(&obs, &aa, None))
                 .unwrap();
             first.get_or_insert(s);
             last = s;
@@ -832,16 +1087,8 @@ mod tests {
             let eo: Vec<f32> = (0..128).map(|_| 1.0 + 0.3 * rng.normal() as f32).collect();
             let ao: Vec<f32> = (0..128).map(|_| -1.0 + 0.3 * rng.normal() as f32).collect();
             let act = rng.normal_vec_f32(64);
-            let e = Samples {
-                obs: &eo,
-                act: &act,
-                log_pi: None,
-            };
-            let a = Samples {
-                obs: &ao,
-                act: &act,
-                log_pi: None,
-            };
+            let e = Samples::new(&eo, &act, None);
+            let a = Samples::new(&ao, &act, None);
             d.step(e, a).unwrap();
         }
         let r = d.net.reward(&[1.0, 1.0, -1.0, -1.0], &[0.0, 0.0]).unwrap();

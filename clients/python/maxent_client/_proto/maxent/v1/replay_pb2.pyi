@@ -29,14 +29,16 @@ class InsertResponse(_message.Message):
     def __init__(self, request_id: _Optional[int] = ..., seq: _Optional[int] = ..., inserted: _Optional[int] = ...) -> None: ...
 
 class SampleRequest(_message.Message):
-    __slots__ = ("table", "batch_size", "timeout_ms")
+    __slots__ = ("table", "batch_size", "timeout_ms", "newest")
     TABLE_FIELD_NUMBER: _ClassVar[int]
     BATCH_SIZE_FIELD_NUMBER: _ClassVar[int]
     TIMEOUT_MS_FIELD_NUMBER: _ClassVar[int]
+    NEWEST_FIELD_NUMBER: _ClassVar[int]
     table: str
     batch_size: int
     timeout_ms: int
-    def __init__(self, table: _Optional[str] = ..., batch_size: _Optional[int] = ..., timeout_ms: _Optional[int] = ...) -> None: ...
+    newest: int
+    def __init__(self, table: _Optional[str] = ..., batch_size: _Optional[int] = ..., timeout_ms: _Optional[int] = ..., newest: _Optional[int] = ...) -> None: ...
 
 class SampleStreamRequest(_message.Message):
     __slots__ = ("table", "batch_size", "prefetch", "max_batches")
