@@ -334,3 +334,74 @@ fn serve_over_tls_answers_act_and_health() {
     let _ = child.kill();
     let _ = child.wait();
 }
+
+/// `serve --auth-token-file`: `act` without the token (or with a wrong one) fails with
+/// UNAUTHENTICATED and says so, health answers without one, and the token from
+/// MAXENT_AUTH_TOKEN (what `maxent --auth-token` sets) gets actions.
+#[test]
+fn serve_with_a_token_refuses_calls_without_it() {
+    let dir = TempDir::new("policy-token");
+    let ckpt = train(dir.path());
+    let token = dir.path().join("token");
+    std::fs::write(&token, "s3cret-token\n").unwrap();
+    let port = free_port();
+    let mut child = maxent()
+        .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
+        .args([
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--auth-token-file",
+        ])
+        .arg(&token)
+        .env_remove("MAXENT_AUTH_TOKEN")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let url = format!("http://127.0.0.1:{port}");
+    let t0 = Instant::now();
+    let health = || {
+        maxent()
+            .args(["health", "--addr", &url])
+            .env_remove("MAXENT_AUTH_TOKEN")
+            .output()
+            .unwrap()
+    };
+    while !health().status.success() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "serve did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let act = |tok: Option<&str>| {
+        let mut c = maxent();
+        c.args([
+            "act",
+            "--addr",
+            &url,
+            "--obs",
+            "1,0,0",
+            "--deterministic",
+            "--json",
+        ]);
+        match tok {
+            Some(t) => c.env("MAXENT_AUTH_TOKEN", t),
+            None => c.env_remove("MAXENT_AUTH_TOKEN"),
+        };
+        c.output().unwrap()
+    };
+    for tok in [None, Some("wrong")] {
+        let o = act(tok);
+        let err = String::from_utf8_lossy(&o.stderr).to_lowercase();
+        assert!(!o.status.success(), "act with {tok:?} was answered");
+        assert!(err.contains("unauthenticated"), "{tok:?}: {err}");
+    }
+    let o = act(Some("s3cret-token"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
+    assert_eq!(v["actions"].as_array().unwrap().len(), 1, "{v}");
+    let _ = child.kill();
+    let _ = child.wait();
+}

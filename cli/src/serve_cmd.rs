@@ -8,8 +8,7 @@ use maxent_core::sac::{checkpoint, Sac};
 use maxent_core::space::Space;
 use maxent_learner::inference::InferenceConfig;
 use maxent_learner::run_dir;
-use maxent_learner::server::{LearnerHandle, LearnerServer, ServerOptions};
-use maxent_proto::serving::Security;
+use maxent_learner::server::{LearnerHandle, LearnerServer, SecurityFlags, ServerOptions};
 use maxent_proto::weights_grpc::{policy_spec, PolicyClient};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -43,12 +42,10 @@ pub struct ServeArgs {
     /// Threads handling gRPC calls (the forward passes run on one more thread of their own).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// Serve TLS with this PEM certificate chain (with --tls-key).
-    #[arg(long)]
-    pub tls_cert: Option<PathBuf>,
-    /// The PEM private key of --tls-cert.
-    #[arg(long)]
-    pub tls_key: Option<PathBuf>,
+    /// TLS, and the bearer token that GetSpec, StreamWeights and Act must carry (Info,
+    /// health and reflection stay open).
+    #[command(flatten)]
+    pub security: SecurityFlags,
 }
 
 /// The checkpoint file `path` names: the file itself, or `checkpoint.safetensors` in a directory.
@@ -136,14 +133,9 @@ pub fn run(a: ServeArgs) -> Result<()> {
         max_request_rows: a.max_request_rows,
         seed: a.seed,
     };
-    // Nothing PolicyService or Info does changes state: no token is asked for; TLS if given.
-    let security = Security::from_flags(None, a.tls_cert.as_deref(), a.tls_key.as_deref())?;
     let opts = ServerOptions {
         inference,
-        security: Security {
-            token: None,
-            ..security
-        },
+        security: a.security.security()?,
         threads: a.threads,
         no_act: None,
     };

@@ -92,6 +92,9 @@ pub struct LearnerConfig {
     /// Prometheus metrics endpoint (updates, policy lag, sample waits, eval return).
     #[arg(long)]
     pub metrics_listen: Option<SocketAddr>,
+    /// TLS and the bearer token of --listen's server.
+    #[command(flatten)]
+    pub security: crate::server::SecurityFlags,
     /// After the last update, go on serving the final policy over gRPC (and shm) until SIGINT
     /// or SIGTERM instead of exiting: for deployments where clients query the trained policy.
     #[arg(long, requires = "listen")]
@@ -168,6 +171,8 @@ pub enum LearnerError {
     },
     #[error("starting the learner's gRPC server: {0}")]
     Server(#[from] ServerError),
+    #[error("the learner's gRPC security: {0}")]
+    Security(#[from] maxent_proto::serving::SecurityError),
     #[error(transparent)]
     Publish(#[from] PublishError),
     #[error(transparent)]
@@ -389,13 +394,11 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     let server: Option<LearnerHandle> = match cfg.listen {
         Some(addr) => {
             let spec = maxent_proto::weights_grpc::policy_spec(&cfg.env, &obs_space, &act_space);
-            let h = LearnerServer::start_training(
-                addr,
-                spec,
-                Default::default(),
-                cfg.updates,
-                resumed_at,
-            )?;
+            let opts = crate::server::ServerOptions {
+                security: cfg.security.security()?,
+                ..Default::default()
+            };
+            let h = LearnerServer::start_training(addr, spec, opts, cfg.updates, resumed_at)?;
             tracing::info!("learner gRPC at {}", h.url());
             Some(h)
         }

@@ -94,6 +94,35 @@ pub struct ServerOptions {
     pub no_act: Option<String>,
 }
 
+/// The security flags of a learner-side gRPC server (`maxent learner`, `maxent reward`,
+/// `maxent serve`): the same flags and files as `maxent replay`'s.
+#[derive(clap::Args, Clone, Debug, Default, serde::Serialize)]
+pub struct SecurityFlags {
+    /// File holding a bearer token that every PolicyService call (GetSpec, StreamWeights, Act)
+    /// must carry (`authorization: Bearer <token>`); LearnerService.Info, health and reflection
+    /// stay open. Unset: the token of `maxent --auth-token` (the environment variable
+    /// MAXENT_AUTH_TOKEN), if any.
+    #[arg(long)]
+    pub auth_token_file: Option<std::path::PathBuf>,
+    /// PEM certificate chain: serve gRPC over TLS (needs --tls-key).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<std::path::PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<std::path::PathBuf>,
+}
+
+impl SecurityFlags {
+    /// The server's [`Security`]: files read and checked now, so a bad path fails at start.
+    pub fn security(&self) -> Result<Security, serving::SecurityError> {
+        Security::from_flags(
+            self.auth_token_file.as_deref(),
+            self.tls_cert.as_deref(),
+            self.tls_key.as_deref(),
+        )
+    }
+}
+
 /// What can go wrong starting the server or publishing.
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
@@ -150,6 +179,8 @@ struct State {
     engine: Engine,
     /// [`ServerOptions::no_act`].
     no_act: Option<String>,
+    /// The token PolicyService calls must carry, if any.
+    security: Security,
 }
 
 impl State {
@@ -203,8 +234,10 @@ impl LearnerServer {
         Self::start_with(addr, spec, ServerOptions::default())
     }
 
-    /// [`LearnerServer::start`] with `Act`'s batching and the server's security (TLS; the
-    /// token is not checked: none of these services' calls changes state) configured.
+    /// [`LearnerServer::start`] with `Act`'s batching and the server's security configured:
+    /// TLS, and a token that every PolicyService call must carry (UNAUTHENTICATED otherwise;
+    /// weights and actions are what a deployment protects). LearnerService.Info, health and
+    /// reflection answer without one, as replay's Info does.
     pub fn start_with(
         addr: SocketAddr,
         spec: PolicySpec,
@@ -257,7 +290,9 @@ impl LearnerServer {
             weights,
             engine,
             no_act: opts.no_act.clone(),
+            security: opts.security.clone(),
         });
+        serving::warn_if_exposed(local, &opts.security);
         let thread = {
             let shared = Arc::clone(&shared);
             std::thread::Builder::new()
@@ -470,13 +505,15 @@ impl PolicyService for PolicyGrpc {
     type StreamWeightsStream = WeightStream;
 
     async fn act(&self, req: Request<ActRequest>) -> Result<Response<ActResponse>, Status> {
+        self.0.security.check(&req)?;
         if let Some(why) = &self.0.no_act {
             return Err(Status::failed_precondition(why.clone()));
         }
         self.0.engine.act(req.into_inner()).await.map(Response::new)
     }
 
-    async fn get_spec(&self, _: Request<GetSpecRequest>) -> Result<Response<PolicySpec>, Status> {
+    async fn get_spec(&self, req: Request<GetSpecRequest>) -> Result<Response<PolicySpec>, Status> {
+        self.0.security.check(&req)?;
         let mut spec = self.0.spec.clone();
         spec.policy_version = self.0.version();
         Ok(Response::new(spec))
@@ -486,6 +523,7 @@ impl PolicyService for PolicyGrpc {
         &self,
         req: Request<StreamWeightsRequest>,
     ) -> Result<Response<Self::StreamWeightsStream>, Status> {
+        self.0.security.check(&req)?;
         let r = req.into_inner();
         // The newest version the client has of *this* server's weights, if any: an epoch of 0
         // means "this server's" (from_version 0 then means none); another epoch means the
@@ -569,6 +607,84 @@ mod tests {
                 .unwrap_err();
             assert_eq!(e.code(), tonic::Code::FailedPrecondition);
             assert!(e.message().contains("no policy"), "{}", e.message());
+        });
+        h.shutdown();
+    }
+
+    /// With a token set, every PolicyService call without it (or with a wrong one) gets
+    /// UNAUTHENTICATED, Info and health answer anyway, and the right token gets the spec and
+    /// the weight stream.
+    #[test]
+    fn token_guards_policy_calls_but_not_info() {
+        use maxent_proto::serving::{health_pb, ClientSecurity};
+        use maxent_proto::v1::learner_service_client::LearnerServiceClient;
+        use maxent_proto::v1::policy_service_client::PolicyServiceClient;
+        let opts = ServerOptions {
+            security: Security {
+                token: Some("s3cret".into()),
+                tls: None,
+            },
+            no_act: Some("not a policy".into()),
+            ..Default::default()
+        };
+        let h =
+            LearnerServer::start_with("127.0.0.1:0".parse().unwrap(), PolicySpec::default(), opts)
+                .expect("start");
+        h.publish(7, vec![1, 2, 3]).unwrap();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let ch = tonic::transport::Endpoint::from_shared(h.url())
+                .unwrap()
+                .connect()
+                .await
+                .unwrap();
+            let unauth = |e: Status, what: &str| {
+                assert_eq!(e.code(), tonic::Code::Unauthenticated, "{what}: {e:?}");
+            };
+            for token in [None, Some("wrong")] {
+                let sec = match token {
+                    Some(t) => ClientSecurity::default().with_token(t),
+                    None => ClientSecurity::default(),
+                };
+                let mut c =
+                    PolicyServiceClient::with_interceptor(ch.clone(), sec.interceptor().unwrap());
+                unauth(c.get_spec(GetSpecRequest {}).await.unwrap_err(), "GetSpec");
+                match c.stream_weights(StreamWeightsRequest::default()).await {
+                    Ok(_) => panic!("StreamWeights answered without the token"),
+                    Err(e) => unauth(e, "StreamWeights"),
+                }
+                // The token is checked before anything else Act does.
+                let e = c.act(ActRequest::default()).await.unwrap_err();
+                unauth(e, "Act");
+            }
+            let info = LearnerServiceClient::new(ch.clone())
+                .info(LearnerInfoRequest {})
+                .await
+                .unwrap()
+                .into_inner();
+            assert_eq!(info.policy_version, 7);
+            let r = health_pb::health_client::HealthClient::new(ch.clone())
+                .check(health_pb::HealthCheckRequest {
+                    service: "maxent.v1.PolicyService".into(),
+                })
+                .await;
+            assert!(r.is_ok(), "{r:?}");
+            let sec = ClientSecurity::default().with_token("s3cret");
+            let mut c = PolicyServiceClient::with_interceptor(ch, sec.interceptor().unwrap());
+            let spec = c.get_spec(GetSpecRequest {}).await.unwrap().into_inner();
+            assert_eq!(spec.policy_version, 7);
+            let mut s = c
+                .stream_weights(StreamWeightsRequest::default())
+                .await
+                .unwrap()
+                .into_inner();
+            let w = s.message().await.unwrap().expect("the latest weights");
+            assert_eq!((w.version, &w.safetensors[..]), (7, &[1u8, 2, 3][..]));
+            let e = c.act(ActRequest::default()).await.unwrap_err();
+            assert_eq!(e.code(), tonic::Code::FailedPrecondition);
         });
         h.shutdown();
     }

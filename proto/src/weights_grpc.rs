@@ -20,6 +20,7 @@
 //! reconnects with exponential backoff from [`RECONNECT_MIN`] to [`RECONNECT_MAX`] and resumes
 //! from the `(epoch, version)` it has, so the learner sends only what is newer.
 
+use crate::serving::BearerToken;
 use crate::v1::learner_service_client::LearnerServiceClient;
 use crate::v1::policy_service_client::PolicyServiceClient;
 use crate::v1::{
@@ -150,7 +151,7 @@ pub(crate) fn lazy_channel(url: &str) -> Result<(tokio::runtime::Runtime, Channe
 fn get_spec(
     rt: &tokio::runtime::Runtime,
     url: &str,
-    client: &mut PolicyServiceClient<Channel>,
+    client: &mut Policy,
     timeout: Duration,
 ) -> Result<PolicySpec, GrpcError> {
     rt.block_on(unary(
@@ -158,6 +159,23 @@ fn get_spec(
         timeout,
         client.get_spec(request(GetSpecRequest {}, timeout)),
     ))
+}
+
+/// A PolicyService client that sends the bearer token of `MAXENT_AUTH_TOKEN` (`maxent
+/// --auth-token`) on every call, when one is set.
+type Policy =
+    PolicyServiceClient<tonic::service::interceptor::InterceptedService<Channel, BearerToken>>;
+
+fn policy_client(url: &str, channel: Channel) -> Result<Policy, GrpcError> {
+    let bearer = crate::serving::ClientSecurity::from_env()
+        .interceptor()
+        .map_err(|e| GrpcError::Unavailable {
+            url: url.to_string(),
+            reason: e.to_string(),
+        })?;
+    Ok(PolicyServiceClient::with_interceptor(channel, bearer)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES))
 }
 
 fn runtime(url: &str) -> Result<tokio::runtime::Runtime, GrpcError> {
@@ -454,7 +472,10 @@ async fn stream_once(
         Ok(c) => c,
         Err(e) => return format!("connect: {e}"),
     };
-    let mut client = PolicyServiceClient::new(channel).max_decoding_message_size(MAX_MESSAGE_BYTES);
+    let mut client = match policy_client(&ep.uri().to_string(), channel) {
+        Ok(c) => c,
+        Err(e) => return e.to_string(),
+    };
     let (from_epoch, from_version) = have.unwrap_or((0, 0));
     let req = StreamWeightsRequest {
         from_version,
@@ -497,7 +518,7 @@ pub struct LearnerClient {
     url: String,
     rt: tokio::runtime::Runtime,
     learner: LearnerServiceClient<Channel>,
-    policy: PolicyServiceClient<Channel>,
+    policy: Policy,
 }
 
 impl std::fmt::Debug for LearnerClient {
@@ -517,7 +538,7 @@ impl LearnerClient {
             url: url.to_string(),
             rt,
             learner: LearnerServiceClient::new(channel.clone()),
-            policy: PolicyServiceClient::new(channel).max_decoding_message_size(MAX_MESSAGE_BYTES),
+            policy: policy_client(url, channel)?,
         })
     }
 
@@ -552,7 +573,7 @@ impl LearnerClient {
 pub struct PolicyClient {
     url: String,
     rt: tokio::runtime::Runtime,
-    policy: PolicyServiceClient<Channel>,
+    policy: Policy,
 }
 
 impl std::fmt::Debug for PolicyClient {
@@ -571,9 +592,7 @@ impl PolicyClient {
         Ok(Self {
             url: url.to_string(),
             rt,
-            policy: PolicyServiceClient::new(channel)
-                .max_decoding_message_size(MAX_MESSAGE_BYTES)
-                .max_encoding_message_size(MAX_MESSAGE_BYTES),
+            policy: policy_client(url, channel)?,
         })
     }
 

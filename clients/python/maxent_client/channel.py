@@ -1,33 +1,109 @@
-"""Endpoint strings to gRPC channels: maxent's URLs (``http://HOST:PORT``) or bare ``HOST:PORT``."""
+"""Endpoint strings to gRPC channels: maxent's URLs (``http://HOST:PORT``, ``https://HOST:PORT``)
+or bare ``HOST:PORT``, with the bearer token and the TLS CA that maxent's servers take.
+
+A token (``token=`` or the environment variable ``MAXENT_AUTH_TOKEN``, as ``maxent --auth-token``
+sets it) goes on every call as ``authorization: Bearer <token>``. ``https://`` speaks TLS,
+trusting the PEM CA in ``ca_cert=`` or ``MAXENT_TLS_CA`` (else gRPC's default roots).
+"""
+
+import os
+from typing import Optional
 
 import grpc
 
+TOKEN_ENV = "MAXENT_AUTH_TOKEN"
+CA_ENV = "MAXENT_TLS_CA"
+
 
 def target_of(addr: str) -> str:
-    """The gRPC target for ``addr``: ``http://h:p`` and ``grpc://h:p`` become ``h:p``.
+    """The gRPC target for ``addr``: ``http://h:p``, ``https://h:p`` and ``grpc://h:p`` become
+    ``h:p``.
 
-    ``https://`` and ``shm://`` are refused: this client speaks plain gRPC only.
+    ``shm://`` and other schemes are refused: shared memory is for the Rust processes.
     """
     a = addr.strip()
-    for scheme in ("http://", "grpc://"):
+    for scheme in ("http://", "https://", "grpc://"):
         if a.startswith(scheme):
             a = a[len(scheme):]
     if "://" in a:
-        raise ValueError(f"{addr!r}: this client speaks http://HOST:PORT (or HOST:PORT) only")
+        raise ValueError(f"{addr!r}: this client speaks http://HOST:PORT, https://HOST:PORT or HOST:PORT")
     return a.rstrip("/")
 
 
-def open_channel(addr: str, wait_s: float = 10.0) -> grpc.Channel:
-    """An insecure channel to ``addr``, waited on until it is ready (at most ``wait_s``)."""
+class _Bearer(
+    grpc.UnaryUnaryClientInterceptor,
+    grpc.UnaryStreamClientInterceptor,
+    grpc.StreamUnaryClientInterceptor,
+    grpc.StreamStreamClientInterceptor,
+):
+    """Adds ``authorization: Bearer <token>`` to every call (plain or TLS channel alike)."""
+
+    def __init__(self, token: str):
+        self._md = ("authorization", f"Bearer {token}")
+
+    def _details(self, d):
+        md = list(d.metadata or []) + [self._md]
+        return d._replace(metadata=md) if hasattr(d, "_replace") else _Details(d, md)
+
+    def intercept_unary_unary(self, cont, details, request):
+        return cont(self._details(details), request)
+
+    def intercept_unary_stream(self, cont, details, request):
+        return cont(self._details(details), request)
+
+    def intercept_stream_unary(self, cont, details, requests):
+        return cont(self._details(details), requests)
+
+    def intercept_stream_stream(self, cont, details, requests):
+        return cont(self._details(details), requests)
+
+
+class _Details(grpc.ClientCallDetails):
+    def __init__(self, d, metadata):
+        self.method = d.method
+        self.timeout = d.timeout
+        self.metadata = metadata
+        self.credentials = d.credentials
+        self.wait_for_ready = getattr(d, "wait_for_ready", None)
+        self.compression = getattr(d, "compression", None)
+
+
+def _token(token: Optional[str]) -> Optional[str]:
+    t = token if token is not None else os.environ.get(TOKEN_ENV, "")
+    t = t.strip()
+    if not t:
+        return None
+    if any(c.isspace() for c in t) or not t.isascii():
+        raise ValueError("the auth token must be printable ASCII without spaces")
+    return t
+
+
+def open_channel(
+    addr: str,
+    wait_s: float = 10.0,
+    token: Optional[str] = None,
+    ca_cert: Optional[str] = None,
+) -> grpc.Channel:
+    """A channel to ``addr`` (TLS for ``https://``), waited on until it is ready (at most
+    ``wait_s``), sending ``token`` (default: ``MAXENT_AUTH_TOKEN``) on every call."""
     opts = [
         ("grpc.max_receive_message_length", 64 << 20),
         ("grpc.max_send_message_length", 64 << 20),
     ]
-    ch = grpc.insecure_channel(target_of(addr), options=opts)
+    target = target_of(addr)
+    if addr.strip().startswith("https://"):
+        ca = ca_cert or os.environ.get(CA_ENV) or None
+        roots = open(ca, "rb").read() if ca else None
+        ch = grpc.secure_channel(target, grpc.ssl_channel_credentials(root_certificates=roots), options=opts)
+    else:
+        ch = grpc.insecure_channel(target, options=opts)
+    tok = _token(token)
     if wait_s > 0:
         try:
             grpc.channel_ready_future(ch).result(timeout=wait_s)
         except grpc.FutureTimeoutError:
             ch.close()
             raise ConnectionError(f"no gRPC server answered at {addr} within {wait_s} s") from None
+    if tok is not None:
+        ch = grpc.intercept_channel(ch, _Bearer(tok))
     return ch

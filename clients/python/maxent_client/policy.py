@@ -67,10 +67,20 @@ class PolicyClient:
     (4, 1)
     """
 
-    def __init__(self, addr: str, timeout_s: float = 30.0, connect_s: float = 10.0):
+    def __init__(
+        self,
+        addr: str,
+        timeout_s: float = 30.0,
+        connect_s: float = 10.0,
+        token: Optional[str] = None,
+        ca_cert: Optional[str] = None,
+    ):
+        """``token``: the bearer token of a server started with ``--auth-token-file`` (default:
+        ``MAXENT_AUTH_TOKEN``); ``ca_cert``: the PEM CA an ``https://`` server's certificate is
+        checked against (default: ``MAXENT_TLS_CA``)."""
         self.addr = addr
         self.timeout_s = timeout_s
-        self._channel = open_channel(addr, connect_s)
+        self._channel = open_channel(addr, connect_s, token=token, ca_cert=ca_cert)
         self._stub = policy_pb2_grpc.PolicyServiceStub(self._channel)
         self._obs_dim: Optional[int] = None
 

@@ -30,9 +30,11 @@ class TableInfo:
     inserted: int
 
 
-def replay_info(addr: str, timeout_s: float = 10.0) -> List[TableInfo]:
+def replay_info(
+    addr: str, timeout_s: float = 10.0, token: Optional[str] = None, ca_cert: Optional[str] = None
+) -> List[TableInfo]:
     """The tables a replay service holds, from its Info call."""
-    ch = open_channel(addr, timeout_s)
+    ch = open_channel(addr, timeout_s, token=token, ca_cert=ca_cert)
     try:
         r = replay_pb2_grpc.ReplayServiceStub(ch).Info(replay_pb2.InfoRequest(), timeout=timeout_s)
         return [
@@ -64,18 +66,22 @@ class ReplayWriter:
         obs_dim: Optional[int] = None,
         act_dim: Optional[int] = None,
         timeout_s: float = 30.0,
+        token: Optional[str] = None,
+        ca_cert: Optional[str] = None,
     ):
+        """``token`` and ``ca_cert`` as :class:`maxent_client.PolicyClient`'s (defaults from
+        ``MAXENT_AUTH_TOKEN`` and ``MAXENT_TLS_CA``)."""
         self.addr, self.table, self.actor_id = addr, table, int(actor_id)
         self.batch_size = int(batch_size)
         self.timeout_s = timeout_s
         if obs_dim is None or act_dim is None:
-            tables = {t.name: t for t in replay_info(addr, timeout_s)}
+            tables = {t.name: t for t in replay_info(addr, timeout_s, token, ca_cert)}
             if table not in tables:
                 raise ValueError(f"replay at {addr} has no table {table!r} (has {sorted(tables)})")
             obs_dim = tables[table].obs_dim if obs_dim is None else obs_dim
             act_dim = tables[table].act_dim if act_dim is None else act_dim
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
-        self._channel = open_channel(addr, timeout_s)
+        self._channel = open_channel(addr, timeout_s, token=token, ca_cert=ca_cert)
         self._stub = replay_pb2_grpc.ReplayServiceStub(self._channel)
         self._requests: "queue.Queue" = queue.Queue()
         self._responses = None

@@ -36,8 +36,10 @@ class FakePolicy(policy_pb2_grpc.PolicyServiceServicer):
     def __init__(self):
         self.calls = 0
         self.rows = 0
+        self.auth = []
 
     def GetSpec(self, request, context):
+        self.auth.append(dict(context.invocation_metadata()).get("authorization"))
         return policy_pb2.PolicySpec(
             env_id="Pendulum-v1",
             observation_space=common_pb2.Space(box=common_pb2.BoxSpace(low=[-1, -1, -8], high=[1, 1, 8])),
@@ -112,6 +114,7 @@ class ChannelTest(unittest.TestCase):
     def test_targets(self):
         self.assertEqual(target_of("http://127.0.0.1:5/"), "127.0.0.1:5")
         self.assertEqual(target_of("localhost:5"), "localhost:5")
+        self.assertEqual(target_of("https://h:7/"), "h:7")
         with self.assertRaises(ValueError):
             target_of("shm://replay")
 
@@ -123,6 +126,24 @@ class PolicyClientTest(unittest.TestCase):
 
     def tearDown(self):
         self.server.stop(None)
+
+    def test_token_goes_on_every_call(self):
+        old = os.environ.pop("MAXENT_AUTH_TOKEN", None)
+        try:
+            with PolicyClient(self.url) as pi:
+                pi.spec()
+            with PolicyClient(self.url, token="s3cret") as pi:
+                pi.spec()
+            os.environ["MAXENT_AUTH_TOKEN"] = "from-env"
+            with PolicyClient(self.url) as pi:
+                pi.spec()
+            with self.assertRaises(ValueError):
+                PolicyClient(self.url, token="has space")
+        finally:
+            os.environ.pop("MAXENT_AUTH_TOKEN", None)
+            if old is not None:
+                os.environ["MAXENT_AUTH_TOKEN"] = old
+        self.assertEqual(self.fake.auth, [None, "Bearer s3cret", "Bearer from-env"])
 
     def test_spec_and_act(self):
         with PolicyClient(self.url) as pi:
