@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The README's test command: everything, on a fresh machine, with nothing passing by skipping.
 # Sets up the Python venv the tests need (clients/python/setup-venv.sh: grpcio, gymnasium, the
-# MuJoCo wheel), requires it, requires Docker where an engine answers, then runs
+# MuJoCo wheel), requires it, requires Docker where an engine answers, checks the Kubernetes
+# manifests (deploy/check-k8s.sh), then runs
 # `cargo test --release --workspace`, which includes the Python package's own unittest suite
 # (tests/python_client.rs::python_unit_tests) and the tests against real Python processes.
 set -euo pipefail
@@ -13,4 +14,6 @@ if docker info >/dev/null 2>&1 && command -v docker-compose >/dev/null 2>&1; the
 else
   echo "[test] no usable Docker engine here: the compose tests report themselves skipped" >&2
 fi
+# The Kubernetes manifests: API schemas and the "restricted" Pod Security Standard (seconds).
+bash deploy/check-k8s.sh >/dev/null
 cargo test --release --workspace "$@"

@@ -16,7 +16,7 @@ spec:
             - --ship-every=1
             - --metrics-listen=0.0.0.0:9100
         - name: envhost
-          image: maxent-envhost:latest
+          image: maxent-envhost:0.1.0
           imagePullPolicy: IfNotPresent
           args: ["--listen", "127.0.0.1:50061"]
           securityContext:

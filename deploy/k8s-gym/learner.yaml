@@ -17,7 +17,7 @@ spec:
             - --metrics-listen=0.0.0.0:9100
             - --keep-serving
         - name: envhost
-          image: maxent-envhost:latest
+          image: maxent-envhost:0.1.0
           imagePullPolicy: IfNotPresent
           args: ["--listen", "127.0.0.1:50061"]
           securityContext:

@@ -14,12 +14,24 @@ spec:
     metadata:
       labels: {app.kubernetes.io/name: maxent, app.kubernetes.io/component: actor}
     spec:
-      securityContext: {runAsUser: 10001, runAsGroup: 10001, runAsNonRoot: true}
+      securityContext:
+        runAsUser: 10001
+        runAsGroup: 10001
+        runAsNonRoot: true
+        seccompProfile: {type: RuntimeDefault}
       terminationGracePeriodSeconds: 15
       containers:
         - name: actor
-          image: maxent:latest
+          image: maxent:0.1.0
           imagePullPolicy: IfNotPresent
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: ["ALL"]}
+            readOnlyRootFilesystem: true
+          env:
+            # Clients send it, servers without --auth-token-file require it (secret.yaml).
+            - name: MAXENT_AUTH_TOKEN
+              valueFrom: {secretKeyRef: {name: maxent-auth, key: token}}
           args:
             - actor
             - --replay=http://replay:50051
@@ -30,5 +42,19 @@ spec:
             - --metrics-listen=0.0.0.0:9100
           ports:
             - {name: metrics, containerPort: 9100}
+          # An actor serves no gRPC; its metrics endpoint answers while its loop runs.
+          readinessProbe:
+            httpGet: {path: /metrics, port: 9100}
+            periodSeconds: 5
+          livenessProbe:
+            httpGet: {path: /metrics, port: 9100}
+            periodSeconds: 10
+            failureThreshold: 6
           resources:
             requests: {cpu: 250m, memory: 256Mi}
+            limits: {cpu: "1", memory: 512Mi}
+          volumeMounts:
+            # The root file system is read-only; scratch space, if anything wants it.
+            - {name: tmp, mountPath: /tmp}
+      volumes:
+        - {name: tmp, emptyDir: {sizeLimit: 64Mi}}

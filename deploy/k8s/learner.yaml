@@ -36,11 +36,24 @@ spec:
     metadata:
       labels: {app.kubernetes.io/name: maxent, app.kubernetes.io/component: learner}
     spec:
-      securityContext: {runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001, runAsNonRoot: true}
+      securityContext:
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        runAsNonRoot: true
+        seccompProfile: {type: RuntimeDefault}
       containers:
         - name: learner
-          image: maxent:latest
+          image: maxent:0.1.0
           imagePullPolicy: IfNotPresent
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: ["ALL"]}
+            readOnlyRootFilesystem: true
+          env:
+            # Clients send it, servers without --auth-token-file require it (secret.yaml).
+            - name: MAXENT_AUTH_TOKEN
+              valueFrom: {secretKeyRef: {name: maxent-auth, key: token}}
           args:
             - learner
             - --replay=http://replay:50051
@@ -62,8 +75,12 @@ spec:
             failureThreshold: 6
           resources:
             requests: {cpu: "1", memory: 1Gi}
+            limits: {cpu: "2", memory: 2Gi}
           volumeMounts:
             - {name: data, mountPath: /data}
+            # The root file system is read-only; scratch space, if anything wants it.
+            - {name: tmp, mountPath: /tmp}
       volumes:
         - name: data
           persistentVolumeClaim: {claimName: learner-data}
+        - {name: tmp, emptyDir: {sizeLimit: 64Mi}}

@@ -26,12 +26,25 @@ spec:
     metadata:
       labels: {app.kubernetes.io/name: maxent, app.kubernetes.io/component: replay}
     spec:
-      securityContext: {runAsUser: 10001, runAsGroup: 10001, fsGroup: 10001, runAsNonRoot: true}
+      securityContext:
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        runAsNonRoot: true
+        seccompProfile: {type: RuntimeDefault}
       terminationGracePeriodSeconds: 30
       containers:
         - name: replay
-          image: maxent:latest
+          image: maxent:0.1.0
           imagePullPolicy: IfNotPresent
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: ["ALL"]}
+            readOnlyRootFilesystem: true
+          env:
+            # Clients send it, servers without --auth-token-file require it (secret.yaml).
+            - name: MAXENT_AUTH_TOKEN
+              valueFrom: {secretKeyRef: {name: maxent-auth, key: token}}
           args:
             - replay
             - --listen=0.0.0.0:50051
@@ -53,8 +66,13 @@ spec:
             failureThreshold: 6
           resources:
             requests: {cpu: 500m, memory: 1Gi}
+            limits: {cpu: "2", memory: 4Gi}
           volumeMounts:
             - {name: data, mountPath: /data}
+            # The root file system is read-only; scratch space, if anything wants it.
+            - {name: tmp, mountPath: /tmp}
+      volumes:
+        - {name: tmp, emptyDir: {sizeLimit: 64Mi}}
   volumeClaimTemplates:
     - metadata:
         name: data
