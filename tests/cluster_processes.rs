@@ -334,3 +334,89 @@ fn bench_cluster_runs_and_reports() {
         assert!(b["all_p50_ms"].as_f64().unwrap() >= 0.0, "{b}");
     }
 }
+
+/// Prioritized replay across processes: a replay table with the prioritized sampler, a learner
+/// and an actor. The learner weights its critic loss by the importance weights replay sends,
+/// sends |TD| priorities back and anneals β from --per-beta-start to 1 at --updates through the
+/// same calls; afterwards replay's table reports β ≈ 1 and draws non-uniformly.
+#[test]
+fn prioritized_replay_end_to_end_anneals_beta_in_replay() {
+    let dir = common::TempDir::new("per-cluster");
+    let id = std::process::id();
+    let replay_name = format!("t-per-replay-{id}");
+    let config = dir.path().join("replay.toml");
+    std::fs::write(
+        &config,
+        "[[tables]]\nname = \"replay\"\nobs_dim = 3\nact_dim = 1\ncapacity = 100000\n\
+         min_size_to_sample = 256\nsamples_per_insert = 256.0\nerror_buffer = 2560.0\n\
+         sampler = { kind = \"prioritized\", alpha = 0.6, beta = 0.4 }\n",
+    )
+    .unwrap();
+    let port = common::free_port();
+    let mut procs = Procs(Vec::new());
+    procs.0.push(
+        common::maxent()
+            .args(["replay", "--listen", &format!("127.0.0.1:{port}")])
+            .args(["--shm", &replay_name, "--config"])
+            .arg(&config)
+            .arg("--data-dir")
+            .arg(dir.path().join("replay"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let url = format!("http://127.0.0.1:{port}");
+    common::wait_replay(&url);
+    let replay_url = format!("shm://{replay_name}");
+    let weights = format!("t-per-w-{id}");
+    let updates = 600u64;
+    let learner = common::maxent()
+        .args(["learner", "--replay", &replay_url, "--publish", &weights])
+        .args(["--updates", &updates.to_string(), "--per-beta-start", "0.5"])
+        .args(["--eval-episodes", "1", "--json", "--out"])
+        .arg(dir.path().join("learner"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    procs.0.push(
+        common::maxent()
+            .args(["actor", "--replay", &replay_url, "--weights", &weights])
+            .args(["--actor-id", "0", "--ship-every", "1"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let out = learner.wait_with_output().unwrap();
+    assert!(out.status.success(), "learner failed");
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    assert_eq!(summary["updates"], updates);
+    let _ = procs.0[1].kill();
+    let _ = procs.0[1].wait();
+    let mut c = ReplayClient::connect(&url).unwrap();
+    let t = c.info(Duration::from_secs(2)).unwrap().tables.remove(0);
+    let sampler: serde_json::Value = serde_json::from_str(&t.sampler).unwrap();
+    assert_eq!(sampler["kind"], "prioritized", "{sampler}");
+    let beta = sampler["beta"].as_f64().unwrap();
+    // Annealed from 0.5 (the table's own 0.4 replaced at the first update) to 1 at the last;
+    // the final few sends may still be queued when the learner exits.
+    assert!(
+        (0.98..=1.0).contains(&beta),
+        "β {beta} after the last update ({sampler})"
+    );
+    // The learner's priorities reached the table: its draws are no longer uniform (the
+    // probabilities of the sampled keys differ), and their weights are below 1 somewhere.
+    let s = c.sample("replay", 256, Duration::from_secs(2)).unwrap();
+    let (lo, hi) = s
+        .probabilities
+        .iter()
+        .fold((f64::MAX, 0.0f64), |(l, h), &p| (l.min(p), h.max(p)));
+    assert!(
+        hi > 1.5 * lo,
+        "sampling probabilities {lo}..{hi}: no priorities arrived"
+    );
+    assert!(s.batch.weights.iter().any(|&w| w < 0.99), "all weights 1");
+}

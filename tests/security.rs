@@ -183,7 +183,7 @@ fn token_guards_every_rpc_but_info_and_standard_services_answer() {
         "set_limits without token",
     );
     assert_unauthenticated(
-        anon.update_priorities("replay", &[1], &[1.0], T),
+        anon.update_priorities("replay", &[1], &[1.0], None, T),
         "missing bearer token",
         "update_priorities without token",
     );

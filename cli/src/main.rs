@@ -33,9 +33,10 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
-    /// Bearer token: the replay server requires it on every call but Info (`maxent replay`),
-    /// and every client sends it (actors, learner, status, …). Prefer the environment variable
-    /// or the replay's --auth-token-file: a flag's value shows in the process list.
+    /// Bearer token: every server requires it when set (replay on every call but Info; the
+    /// learner, reward learner and `serve` on every PolicyService call), and every client sends
+    /// it (actors, learner, act, status, …). Prefer the environment variable or the servers'
+    /// --auth-token-file: a flag's value shows in the process list.
     #[arg(long, global = true, env = maxent_proto::serving::TOKEN_ENV, hide_env_values = true)]
     auth_token: Option<String>,
     /// PEM CA certificate that https:// clients trust (default: the host's CA store).

@@ -25,10 +25,13 @@ pub enum PrefetchError {
     Spawn(#[from] std::io::Error),
 }
 
+/// Keys, their new priorities, and the table's new β (if it changes).
+type Priorities = (Vec<u64>, Vec<f64>, Option<f64>);
+
 /// The prefetching thread's output.
 pub struct Prefetch {
     rx: mpsc::Receiver<SampledBatch>,
-    priorities: mpsc::Sender<(Vec<u64>, Vec<f64>)>,
+    priorities: mpsc::Sender<Priorities>,
     last_error: Arc<Mutex<Option<String>>>,
 }
 
@@ -36,7 +39,7 @@ impl Prefetch {
     /// Starts sampling `batch` transitions at a time from `table` of the replay at `url`.
     pub fn start(url: &str, table: &str, batch: usize) -> Result<Self, PrefetchError> {
         let (tx, rx) = mpsc::sync_channel(PREFETCH_DEPTH);
-        let (prio_tx, prio_rx) = mpsc::channel::<(Vec<u64>, Vec<f64>)>();
+        let (prio_tx, prio_rx) = mpsc::channel::<Priorities>();
         let last_error = Arc::new(Mutex::new(None));
         let (url, table, err) = (url.to_string(), table.to_string(), last_error.clone());
         // The client lives on its thread (an shm client is not Send); a connect error shows
@@ -55,10 +58,9 @@ impl Prefetch {
                     // Priorities of earlier batches first, so the next draw sees them. Keys
                     // evicted meanwhile are skipped by replay; a failed call loses only a
                     // priority refresh, and is logged.
-                    while let Ok((keys, prios)) = prio_rx.try_recv() {
-                        if let Err(e) =
-                            client.update_priorities(&table, &keys, &prios, Duration::from_secs(1))
-                        {
+                    while let Ok((keys, prios, beta)) = prio_rx.try_recv() {
+                        let t = Duration::from_secs(1);
+                        if let Err(e) = client.update_priorities(&table, &keys, &prios, beta, t) {
                             tracing::debug!("update priorities: {e}");
                         }
                     }
@@ -84,11 +86,11 @@ impl Prefetch {
         })
     }
 
-    /// Queues new priorities for sampled `keys` (prioritized tables); the prefetch thread sends
-    /// them before its next sample.
-    pub fn update_priorities(&self, keys: Vec<u64>, priorities: Vec<f64>) {
+    /// Queues new priorities for sampled `keys` (prioritized tables), with the table's new β
+    /// if it changes; the prefetch thread sends them before its next sample.
+    pub fn update_priorities(&self, keys: Vec<u64>, priorities: Vec<f64>, beta: Option<f64>) {
         // Only fails when the thread has ended, which `next` reports.
-        let _ = self.priorities.send((keys, priorities));
+        let _ = self.priorities.send((keys, priorities, beta));
     }
 
     /// The next batch; an error once nothing came for `timeout`, or when `stop` is requested.

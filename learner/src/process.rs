@@ -113,6 +113,21 @@ pub struct LearnerConfig {
     /// passes 1, AIRL's objective; see ARCHITECTURE.md).
     #[arg(long)]
     pub ent_coef: Option<maxent_core::sac::EntCoef>,
+    /// Prioritized replay (a replay table with the prioritized sampler): the importance-sampling
+    /// exponent β at the first update, annealed linearly to 1 at --updates and sent to replay
+    /// with the priority updates (Schaul et al. 2016). 0: leave the table's β as configured.
+    #[arg(long, default_value_t = 0.4)]
+    pub per_beta_start: f64,
+}
+
+/// Prioritized replay's β after `done` of `target` updates: `start` annealed linearly to 1;
+/// `None` when annealing is off (`start` 0) or there is no target.
+pub fn per_beta(start: f64, done: u64, target: u64) -> Option<f64> {
+    if start <= 0.0 || target == 0 {
+        return None;
+    }
+    let frac = (done as f64 / target as f64).min(1.0);
+    Some((start + (1.0 - start) * frac).min(1.0))
 }
 
 /// Consecutive skipped updates after which the learner gives up: the weights (and so the
@@ -148,6 +163,8 @@ pub struct Finished {
 /// Why the learner stopped early.
 #[derive(Debug, thiserror::Error)]
 pub enum LearnerError {
+    #[error("{0}")]
+    Invalid(String),
     #[error(transparent)]
     Env(#[from] maxent_core::env::EnvError),
     #[error("preset: {0}")]
@@ -347,6 +364,12 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
         None => crate::preset::sac_for_spaces(&cfg.env, &act_space)?,
     };
     let mut sac_cfg = sac_cfg;
+    if !(0.0..=1.0).contains(&cfg.per_beta_start) {
+        return Err(LearnerError::Invalid(format!(
+            "--per-beta-start {} is not in [0, 1]",
+            cfg.per_beta_start
+        )));
+    }
     if let Some(e) = cfg.ent_coef {
         sac_cfg.ent_coef = e;
     }
@@ -441,6 +464,8 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
     let mut last_eval: Option<f64> = None;
     let mut published = 0u64;
     let (mut skipped, mut skipped_in_a_row) = (0u64, 0u64);
+    // The β last sent to a prioritized table.
+    let mut last_beta: Option<f64> = None;
     // Env steps per second from replay's inserted count, since this process first saw it.
     let mut first_seen: Option<(u64, Instant)> = None;
     let mut fps = 0.0;
@@ -515,10 +540,18 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
             continue;
         }
         skipped_in_a_row = 0;
-        // Prioritized replay (the table sent importance weights): |TD| back as priorities.
+        // Prioritized replay (the table sent importance weights): |TD| back as priorities,
+        // and β on its schedule whenever it has moved by 0.001 (or reached 1).
         if !s.batch.weights.is_empty() {
             let prios = sac.td_errors().iter().map(|&d| d as f64).collect();
-            prefetch.update_priorities(std::mem::take(&mut s.keys), prios);
+            let beta = per_beta(cfg.per_beta_start, sac.updates(), cfg.updates);
+            let send = beta.filter(|b| {
+                last_beta.is_none_or(|l: f64| (b - l).abs() >= 1e-3 || (*b == 1.0 && l != 1.0))
+            });
+            if send.is_some() {
+                last_beta = send;
+            }
+            prefetch.update_priorities(std::mem::take(&mut s.keys), prios, send);
         }
         let updates = sac.updates();
         m.updates.inc();
@@ -733,5 +766,20 @@ impl EvalOutputs<'_> {
 fn curve_png(curve: &LearningCurve, run: &RunDir, env: &str) {
     if let Err(e) = curve.write(&run.file("learning_curve.png"), env) {
         tracing::warn!("learning curve: {e:#}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::per_beta;
+
+    #[test]
+    fn per_beta_anneals_linearly_to_one_and_stays() {
+        assert_eq!(per_beta(0.4, 0, 1000), Some(0.4));
+        assert!((per_beta(0.4, 500, 1000).unwrap() - 0.7).abs() < 1e-12);
+        assert_eq!(per_beta(0.4, 1000, 1000), Some(1.0));
+        assert_eq!(per_beta(0.4, 5000, 1000), Some(1.0));
+        assert_eq!(per_beta(0.0, 10, 1000), None);
+        assert_eq!(per_beta(0.4, 10, 0), None);
     }
 }

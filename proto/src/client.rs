@@ -427,18 +427,21 @@ impl ReplayClient {
         }
     }
 
-    /// Sets priorities of sampled keys; returns how many were still held.
+    /// Sets priorities of sampled keys (and, with `beta`, the table's importance-sampling
+    /// exponent); returns how many keys were still held.
     pub fn update_priorities(
         &mut self,
         table: &str,
         keys: &[u64],
         priorities: &[f64],
+        beta: Option<f64>,
         timeout: Duration,
     ) -> Result<u32, ClientError> {
         let op = shm_request::Op::UpdatePriorities(UpdatePrioritiesRequest {
             table: table.into(),
             keys: keys.to_vec(),
             priorities: priorities.to_vec(),
+            beta: beta.unwrap_or(0.0),
         });
         match self.unary(op, timeout)? {
             shm_response::Result::UpdatePriorities(r) => Ok(r.updated),

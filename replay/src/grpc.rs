@@ -275,8 +275,11 @@ impl ReplayService for ReplayGrpc {
         self.authorize(&req)?;
         let r = req.into_inner();
         let replay = self.replay.clone();
-        let updated =
-            blocking(move || replay.update_priorities(&r.table, &r.keys, &r.priorities)).await?;
+        let updated = blocking(move || {
+            let beta = (r.beta > 0.0).then_some(r.beta);
+            replay.update_priorities(&r.table, &r.keys, &r.priorities, beta)
+        })
+        .await?;
         Ok(Response::new(UpdatePrioritiesResponse {
             updated: updated as u32,
         }))

@@ -550,6 +550,11 @@ impl LimitedTable {
         Ok(applied)
     }
 
+    /// Sets β of a prioritized table (see [`Table::set_beta`]).
+    pub fn set_beta(&self, beta: f64) -> Result<(), LimitError> {
+        Ok(self.lock().table.set_beta(beta)?)
+    }
+
     /// Replaces the limits (checked) and wakes every waiter to re-check against them.
     pub fn set_limits(&self, config: RateLimiterConfig) -> Result<(), LimitError> {
         config.validate()?;

@@ -278,11 +278,14 @@ impl Replay {
         Ok(out)
     }
 
+    /// Sets the priorities of sampled `keys` (those still held; their count is returned) and,
+    /// with `beta`, the table's importance-sampling exponent first.
     pub fn update_priorities(
         &self,
         table: &str,
         keys: &[u64],
         priorities: &[f64],
+        beta: Option<f64>,
     ) -> Result<usize, ReplayError> {
         if keys.len() != priorities.len() {
             return Err(ReplayError::InvalidArgument(format!(
@@ -291,10 +294,11 @@ impl Replay {
                 priorities.len()
             )));
         }
-        self.table(table)?
-            .table
-            .update_priorities(keys, priorities)
-            .map_err(limit_err)
+        let t = &self.table(table)?.table;
+        if let Some(beta) = beta {
+            t.set_beta(beta).map_err(limit_err)?;
+        }
+        t.update_priorities(keys, priorities).map_err(limit_err)
     }
 
     pub fn set_limits(&self, table: &str, config: RateLimiterConfig) -> Result<(), ReplayError> {

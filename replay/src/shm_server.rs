@@ -102,7 +102,12 @@ fn dispatch(replay: &Replay, op: shm_request::Op) -> Result<shm_response::Result
             now,
         )?)),
         Op::UpdatePriorities(r) => R::UpdatePriorities(UpdatePrioritiesResponse {
-            updated: replay.update_priorities(&r.table, &r.keys, &r.priorities)? as u32,
+            updated: replay.update_priorities(
+                &r.table,
+                &r.keys,
+                &r.priorities,
+                (r.beta > 0.0).then_some(r.beta),
+            )? as u32,
         }),
         Op::Info(_) => R::Info(info_response(replay)),
         Op::Checkpoint(_) => {
