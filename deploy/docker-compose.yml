@@ -12,6 +12,10 @@
 # the host, loopback only), RUST_LOG.
 # Health checks go through the standard gRPC health service (`maxent health`).
 #
+# A bearer token on every service, from a Docker secret file (deploy/docker-compose.secure.yml):
+#
+#   docker compose -f deploy/docker-compose.yml -f deploy/docker-compose.secure.yml up -d
+#
 # Inverse RL (profile `irl`): a reward learner joins, trained on expert demos from the host
 # directory MAXENT_DEMOS_DIR (default deploy/demos) file MAXENT_DEMOS_FILE; the learner trains
 # on its reward and actors insert reward 0. deploy/irl.env sets the variables that switch the

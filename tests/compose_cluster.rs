@@ -36,6 +36,8 @@ struct Compose {
     replay_port: u16,
     /// The `irl` profile with deploy/irl.env and the test's demos.
     irl: bool,
+    /// deploy/docker-compose.secure.yml with this token file as the Docker secret.
+    token_file: Option<std::path::PathBuf>,
 }
 
 impl Compose {
@@ -43,6 +45,10 @@ impl Compose {
         let mut c = Command::new("docker-compose");
         c.current_dir(repo())
             .args(["-p", &self.project, "-f", "deploy/docker-compose.yml"]);
+        if let Some(t) = &self.token_file {
+            c.args(["-f", "deploy/docker-compose.secure.yml"])
+                .env("MAXENT_TOKEN_FILE", t);
+        }
         if self.irl {
             c.args(["--env-file", "deploy/irl.env", "--profile", "irl"])
                 .env("MAXENT_DEMOS_DIR", repo().join("tests/data"))
@@ -206,6 +212,7 @@ fn compose_cluster_trains_serves_and_recovers() {
         policy_port: common::free_port(),
         replay_port: common::free_port(),
         irl: false,
+        token_file: None,
     };
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=2"]);
@@ -304,6 +311,7 @@ fn compose_irl_profile_trains_on_the_learned_reward() {
         policy_port: common::free_port(),
         replay_port: common::free_port(),
         irl: true,
+        token_file: None,
     };
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=1"]);
@@ -348,4 +356,68 @@ fn compose_irl_profile_trains_on_the_learned_reward() {
         "took {:?}",
         t_all.elapsed()
     );
+}
+
+/// deploy/docker-compose.secure.yml: the token reaches every container as a Docker secret file.
+/// The cluster trains (actors' inserts, the learner's samples and its weight stream all carry
+/// it), while calls from the host without it are refused with UNAUTHENTICATED by the learner
+/// and by replay, and `act` with the token file is answered.
+#[test]
+fn compose_secure_override_requires_the_token() {
+    if !docker_ready() {
+        return;
+    }
+    let id = std::process::id();
+    let dir = common::TempDir::new("compose-token");
+    let token = dir.path().join("token");
+    std::fs::write(&token, format!("compose-token-{id}\n")).unwrap();
+    // Containers run as uid 10001 and read the bind-mounted secret.
+    std::fs::set_permissions(&token, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
+    let compose = Compose {
+        project: format!("maxentsec{id}"),
+        image: format!("maxent:sec-{id}"),
+        policy_port: common::free_port(),
+        replay_port: common::free_port(),
+        irl: false,
+        token_file: Some(token.clone()),
+    };
+    build_image(&compose.image);
+    compose.run(&["up", "-d", "--scale", "actor=1"]);
+    let limit = Duration::from_secs(180);
+    let learner = format!("http://127.0.0.1:{}", compose.policy_port);
+    let replay = format!("http://127.0.0.1:{}", compose.replay_port);
+    // Info is open: the learner's updates show that actors inserted and it sampled, with
+    // the token.
+    wait_for("learner updates behind the token", limit, || {
+        learner_version(&learner)
+    });
+    let act = |with_token: bool| {
+        let mut c = common::maxent();
+        c.args(["act", "--addr", &learner, "--obs", "1.0,0.0,0.0", "--json"])
+            .env_remove("MAXENT_AUTH_TOKEN");
+        if with_token {
+            c.env("MAXENT_AUTH_TOKEN_FILE", &token);
+        } else {
+            c.env_remove("MAXENT_AUTH_TOKEN_FILE");
+        }
+        c.output().unwrap()
+    };
+    let o = act(false);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("Unauthenticated"),
+        "act without the token: {err}"
+    );
+    let o = act(true);
+    assert!(
+        o.status.success(),
+        "act with the token: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let mut rc = ReplayClient::connect(&replay).unwrap();
+    let e = rc
+        .sample("replay", 16, Duration::from_secs(2))
+        .expect_err("replay sampled without the token");
+    assert!(e.to_string().contains("missing bearer token"), "{e}");
+    assert_torn_down(compose);
 }

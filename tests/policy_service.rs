@@ -402,6 +402,25 @@ fn serve_with_a_token_refuses_calls_without_it() {
     let v: serde_json::Value =
         serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
     assert_eq!(v["actions"].as_array().unwrap().len(), 1, "{v}");
+    // The token from a file named by MAXENT_AUTH_TOKEN_FILE (a mounted Docker or Kubernetes
+    // secret) works the same; a file that is not there stops the command with its path.
+    let act_file = |path: &std::path::Path| {
+        maxent()
+            .args(["act", "--addr", &url, "--obs", "1,0,0", "--deterministic"])
+            .env_remove("MAXENT_AUTH_TOKEN")
+            .env("MAXENT_AUTH_TOKEN_FILE", path)
+            .output()
+            .unwrap()
+    };
+    let o = act_file(&token);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let missing = dir.path().join("no-such-token");
+    let o = act_file(&missing);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("no-such-token"),
+        "{err}"
+    );
     let _ = child.kill();
     let _ = child.wait();
 }

@@ -35,8 +35,9 @@ struct Cli {
     cmd: Cmd,
     /// Bearer token: every server requires it when set (replay on every call but Info; the
     /// learner, reward learner and `serve` on every PolicyService call), and every client sends
-    /// it (actors, learner, act, status, …). Prefer the environment variable or the servers'
-    /// --auth-token-file: a flag's value shows in the process list.
+    /// it (actors, learner, act, status, …). Prefer the environment variable, a file named by
+    /// MAXENT_AUTH_TOKEN_FILE (a mounted secret) or the servers' --auth-token-file: a flag's
+    /// value shows in the process list.
     #[arg(long, global = true, env = maxent_proto::serving::TOKEN_ENV, hide_env_values = true)]
     auth_token: Option<String>,
     /// PEM CA certificate that https:// clients trust (default: the host's CA store).
@@ -92,6 +93,24 @@ fn export_globals(cli: &Cli) {
         maxent_proto::envs::KWARGS_VAR,
         cli.env_kwargs.as_deref().map(std::ffi::OsStr::new),
     );
+}
+
+/// The environment variable naming a file that holds the bearer token (a Docker or Kubernetes
+/// secret mounted as a file): read at start when no token is set otherwise, and exported as
+/// MAXENT_AUTH_TOKEN, so servers, clients and the children of `maxent up` all use it.
+const TOKEN_FILE_ENV: &str = "MAXENT_AUTH_TOKEN_FILE";
+
+fn token_from_file() -> Result<(), maxent_proto::serving::SecurityError> {
+    let has_token =
+        std::env::var(maxent_proto::serving::TOKEN_ENV).is_ok_and(|t| !t.trim().is_empty());
+    match std::env::var_os(TOKEN_FILE_ENV) {
+        Some(path) if !has_token && !path.is_empty() => {
+            let t = maxent_proto::serving::read_token_file(std::path::Path::new(&path))?;
+            std::env::set_var(maxent_proto::serving::TOKEN_ENV, t);
+            Ok(())
+        }
+        _ => Ok(()),
+    }
 }
 
 #[derive(Subcommand, Debug)]
@@ -170,6 +189,10 @@ fn main() {
         .init();
     let cli = Cli::parse();
     export_globals(&cli);
+    if let Err(e) = token_from_file() {
+        eprintln!("error: {e}");
+        std::process::exit(2);
+    }
     let result = match cli.cmd {
         Cmd::Train(args) => train_cmd::run(args),
         Cmd::Up(args) => up_cmd::run(args),
