@@ -16,6 +16,11 @@
 #
 #   docker compose -f deploy/docker-compose.yml -f deploy/docker-compose.secure.yml up -d
 #
+# TLS between the containers (deploy/docker-compose.tls.yml; MAXENT_SCHEME=https switches the
+# URLs and health checks to https://):
+#
+#   MAXENT_SCHEME=https docker compose -f deploy/docker-compose.yml -f deploy/docker-compose.tls.yml up -d
+#
 # Inverse RL (profile `irl`): a reward learner joins, trained on expert demos from the host
 # directory MAXENT_DEMOS_DIR (default deploy/demos) file MAXENT_DEMOS_FILE; the learner trains
 # on its reward and actors insert reward 0. deploy/irl.env sets the variables that switch the
@@ -64,7 +69,7 @@ services:
       # For `maxent status` and clients on the host (loopback only).
       - "127.0.0.1:${MAXENT_REPLAY_PORT:-50051}:50051"
     healthcheck:
-      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "http://127.0.0.1:50051"]
+      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "${MAXENT_SCHEME:-http}://127.0.0.1:50051"]
       interval: 2s
       timeout: 2s
       retries: 30
@@ -73,7 +78,7 @@ services:
     <<: *maxent
     command:
       - learner
-      - --replay=http://replay:50051
+      - --replay=${MAXENT_SCHEME:-http}://replay:50051
       - --listen=0.0.0.0:7071
       - --env=${MAXENT_ENV:-Pendulum-v1}
       - --updates=${MAXENT_UPDATES:-19900}
@@ -90,7 +95,7 @@ services:
       replay:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "http://127.0.0.1:7071"]
+      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "${MAXENT_SCHEME:-http}://127.0.0.1:7071"]
       interval: 2s
       timeout: 2s
       retries: 30
@@ -99,8 +104,8 @@ services:
     <<: *maxent
     command:
       - actor
-      - --replay=http://replay:50051
-      - --weights=http://learner:7071
+      - --replay=${MAXENT_SCHEME:-http}://replay:50051
+      - --weights=${MAXENT_SCHEME:-http}://learner:7071
       - --env=${MAXENT_ENV:-Pendulum-v1}
       # Each replica's id comes from its container's host name.
       - --actor-id=auto
@@ -118,10 +123,10 @@ services:
     command:
       - reward
       - --demos=/demos/${MAXENT_DEMOS_FILE:-demos.safetensors}
-      - --replay=http://replay:50051
+      - --replay=${MAXENT_SCHEME:-http}://replay:50051
       - --listen=0.0.0.0:7072
       # AIRL's structured discriminator f − log π needs the learner's policy.
-      - --policy=http://learner:7071
+      - --policy=${MAXENT_SCHEME:-http}://learner:7071
       - --seed=${MAXENT_SEED:-0}
       - --out=/data/reward
       - --metrics-listen=0.0.0.0:9100
@@ -132,7 +137,7 @@ services:
       replay:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "http://127.0.0.1:7072"]
+      test: ["CMD", "/usr/local/bin/maxent", "health", "--addr", "${MAXENT_SCHEME:-http}://127.0.0.1:7072"]
       interval: 2s
       timeout: 2s
       retries: 30

@@ -38,6 +38,9 @@ struct Compose {
     irl: bool,
     /// deploy/docker-compose.secure.yml with this token file as the Docker secret.
     token_file: Option<std::path::PathBuf>,
+    /// deploy/docker-compose.tls.yml with cert.pem and key.pem in this directory (the
+    /// certificate its own CA), and https:// everywhere.
+    tls_dir: Option<std::path::PathBuf>,
 }
 
 impl Compose {
@@ -48,6 +51,13 @@ impl Compose {
         if let Some(t) = &self.token_file {
             c.args(["-f", "deploy/docker-compose.secure.yml"])
                 .env("MAXENT_TOKEN_FILE", t);
+        }
+        if let Some(d) = &self.tls_dir {
+            c.args(["-f", "deploy/docker-compose.tls.yml"])
+                .env("MAXENT_TLS_CERT_FILE", d.join("cert.pem"))
+                .env("MAXENT_TLS_KEY_FILE", d.join("key.pem"))
+                .env("MAXENT_TLS_CA_FILE", d.join("cert.pem"))
+                .env("MAXENT_SCHEME", "https");
         }
         if self.irl {
             c.args(["--env-file", "deploy/irl.env", "--profile", "irl"])
@@ -213,6 +223,7 @@ fn compose_cluster_trains_serves_and_recovers() {
         replay_port: common::free_port(),
         irl: false,
         token_file: None,
+        tls_dir: None,
     };
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=2"]);
@@ -312,6 +323,7 @@ fn compose_irl_profile_trains_on_the_learned_reward() {
         replay_port: common::free_port(),
         irl: true,
         token_file: None,
+        tls_dir: None,
     };
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=1"]);
@@ -380,6 +392,7 @@ fn compose_secure_override_requires_the_token() {
         replay_port: common::free_port(),
         irl: false,
         token_file: Some(token.clone()),
+        tls_dir: None,
     };
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=1"]);
@@ -419,5 +432,75 @@ fn compose_secure_override_requires_the_token() {
         .sample("replay", 16, Duration::from_secs(2))
         .expect_err("replay sampled without the token");
     assert!(e.to_string().contains("missing bearer token"), "{e}");
+    assert_torn_down(compose);
+}
+
+/// deploy/docker-compose.tls.yml: every container serves and calls over TLS with the
+/// certificate and CA from Docker secrets (health checks included, or the cluster would not
+/// come up healthy). The cluster trains; from the host, `act` over https:// trusting the CA is
+/// answered, while plain http:// to the same port and https:// without the CA are not.
+#[test]
+fn compose_tls_override_serves_tls_between_containers() {
+    if !docker_ready() {
+        return;
+    }
+    let id = std::process::id();
+    let dir = common::TempDir::new("compose-tls");
+    let names = ["replay", "learner", "reward", "localhost", "127.0.0.1"];
+    let ck =
+        rcgen::generate_simple_self_signed(names.iter().map(|n| n.to_string()).collect::<Vec<_>>())
+            .expect("self-signed certificate");
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    std::fs::write(&cert, ck.cert.pem()).unwrap();
+    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    for f in [&cert, &key] {
+        // Read by the containers' uid 10001 through the bind-mounted secret.
+        std::fs::set_permissions(f, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
+    }
+    let compose = Compose {
+        project: format!("maxenttls{id}"),
+        image: format!("maxent:tls-{id}"),
+        policy_port: common::free_port(),
+        replay_port: common::free_port(),
+        irl: false,
+        token_file: None,
+        tls_dir: Some(dir.path().to_path_buf()),
+    };
+    build_image(&compose.image);
+    compose.run(&["up", "-d", "--scale", "actor=1"]);
+    let port = compose.policy_port;
+    let act = |scheme: &str, ca: bool| {
+        let mut c = common::maxent();
+        c.args(["act", "--addr", &format!("{scheme}://127.0.0.1:{port}")])
+            .args(["--obs", "1.0,0.0,0.0", "--timeout-ms", "3000"]);
+        if ca {
+            c.env("MAXENT_TLS_CA", &cert);
+        } else {
+            c.env_remove("MAXENT_TLS_CA");
+        }
+        c.output().unwrap()
+    };
+    // An answer needs a policy: the actor inserted into replay and the learner sampled and
+    // published, all over TLS.
+    wait_for(
+        "Act over https:// from a trained policy",
+        Duration::from_secs(180),
+        || act("https", true).status.success().then_some(()),
+    );
+    assert!(
+        !act("http", true).status.success(),
+        "plain http reached the TLS port"
+    );
+    assert!(
+        !act("https", false).status.success(),
+        "https without the CA was trusted"
+    );
+    let replay_health = common::maxent()
+        .args(["health", "--addr"])
+        .arg(format!("https://127.0.0.1:{}", compose.replay_port))
+        .env("MAXENT_TLS_CA", &cert)
+        .output()
+        .unwrap();
+    assert!(replay_health.status.success(), "replay over https");
     assert_torn_down(compose);
 }

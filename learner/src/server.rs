@@ -105,10 +105,10 @@ pub struct SecurityFlags {
     #[arg(long)]
     pub auth_token_file: Option<std::path::PathBuf>,
     /// PEM certificate chain: serve gRPC over TLS (needs --tls-key).
-    #[arg(long, requires = "tls_key")]
+    #[arg(long, requires = "tls_key", env = "MAXENT_TLS_CERT")]
     pub tls_cert: Option<std::path::PathBuf>,
     /// PEM private key of --tls-cert.
-    #[arg(long, requires = "tls_cert")]
+    #[arg(long, requires = "tls_cert", env = "MAXENT_TLS_KEY")]
     pub tls_key: Option<std::path::PathBuf>,
 }
 

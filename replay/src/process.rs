@@ -70,10 +70,10 @@ pub struct ReplayProcessConfig {
     #[arg(long)]
     pub auth_token_file: Option<PathBuf>,
     /// PEM certificate chain: serve gRPC over TLS (needs --tls-key).
-    #[arg(long, requires = "tls_key")]
+    #[arg(long, requires = "tls_key", env = "MAXENT_TLS_CERT")]
     pub tls_cert: Option<PathBuf>,
     /// PEM private key of --tls-cert.
-    #[arg(long, requires = "tls_cert")]
+    #[arg(long, requires = "tls_cert", env = "MAXENT_TLS_KEY")]
     pub tls_key: Option<PathBuf>,
 }
 
