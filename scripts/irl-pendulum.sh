@@ -8,7 +8,8 @@
 # Bar: normalized return ≥ 0.8 for at least 2 of the 3 seeds. Prints one JSON line per IRL run
 # and a PASS/FAIL line; exits non-zero on FAIL. About 20 minutes on 2 cores.
 # FORM=logit runs the discriminator without the policy term (default: airl). SHAPING=1 adds
-# AIRL's shaping term (`up --irl-shaping`). TRANSFER=1 then trains a fresh SAC on each run's
+# AIRL's shaping term (`up --irl-shaping`), RECENT=N the reward learner's recency window
+# (`up --irl-recent N`). TRANSFER=1 then trains a fresh SAC on each run's
 # frozen reward (`maxent train --reward`, 20k steps, seed 0) and scores it on the true reward
 # with the same normalization; its bar is 0.8 for 2 of the 3 rewards.
 set -euo pipefail
@@ -25,6 +26,10 @@ tag=$form
 if [ "${SHAPING:-0}" = 1 ]; then
   shaping=(--irl-shaping)
   tag=$form-shaped
+fi
+if [ "${RECENT:-0}" != 0 ]; then
+  shaping+=(--irl-recent "$RECENT")
+  tag=$tag-recent$RECENT
 fi
 mkdir -p "$out"
 if [ ! -f "$out/demos.safetensors" ]; then
