@@ -68,8 +68,8 @@ def check_pod(name, spec, errors):
             errors.append(f"{cn}: capabilities do not drop ALL")
         if set(caps.get("add") or []) - {"NET_BIND_SERVICE"}:
             errors.append(f"{cn}: adds capabilities {caps.get('add')}")
-        for k in ("seLinuxOptions", "appArmorProfile", "procMount", "windowsOptions"):
-            if k in csc and k != "windowsOptions":
+        for k in ("seLinuxOptions", "appArmorProfile", "procMount"):
+            if k in csc:
                 errors.append(f"{cn}: sets {k}")
         for p in c.get("ports") or []:
             if p.get("hostPort"):

@@ -13,6 +13,24 @@ use std::time::Duration;
 
 struct Procs(Vec<Child>);
 
+/// `maxent actor` inserting into `replay` with weights from `weights`, output discarded.
+fn actor(replay: &str, weights: &str, id: usize) -> Child {
+    common::maxent()
+        .args(["actor", "--replay", replay, "--weights", weights])
+        .args(["--actor-id", &id.to_string(), "--ship-every", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits for a `maxent learner --json` child and returns its summary (the last stdout line).
+fn learner_summary(learner: Child) -> serde_json::Value {
+    let out = learner.wait_with_output().unwrap();
+    assert!(out.status.success(), "learner failed");
+    serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap()
+}
+
 impl Drop for Procs {
     fn drop(&mut self) {
         for c in &mut self.0 {
@@ -86,21 +104,9 @@ fn learner_and_actors_share_weights_and_the_update_ratio_holds() {
         .unwrap();
     let grpc_weights = format!("http://127.0.0.1:{learner_port}");
     for (i, weights) in [&weights_name, &grpc_weights].into_iter().enumerate() {
-        procs.0.push(
-            common::maxent()
-                .args(["actor", "--replay", &replay_url, "--weights", weights])
-                .args(["--actor-id", &i.to_string(), "--ship-every", "1"])
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap(),
-        );
+        procs.0.push(actor(&replay_url, weights, i));
     }
-    let out = learner.wait_with_output().unwrap();
-    assert!(out.status.success(), "learner failed");
-    let summary: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
-    assert_eq!(summary["updates"], updates);
+    assert_eq!(learner_summary(learner)["updates"], updates);
 
     // Stop the actors, then look at what replay holds.
     for c in procs.0.iter_mut().skip(1) {
@@ -380,20 +386,8 @@ fn prioritized_replay_end_to_end_anneals_beta_in_replay() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    procs.0.push(
-        common::maxent()
-            .args(["actor", "--replay", &replay_url, "--weights", &weights])
-            .args(["--actor-id", "0", "--ship-every", "1"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let out = learner.wait_with_output().unwrap();
-    assert!(out.status.success(), "learner failed");
-    let summary: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
-    assert_eq!(summary["updates"], updates);
+    procs.0.push(actor(&replay_url, &weights, 0));
+    assert_eq!(learner_summary(learner)["updates"], updates);
     let _ = procs.0[1].kill();
     let _ = procs.0[1].wait();
     let mut c = ReplayClient::connect(&url).unwrap();

@@ -44,6 +44,21 @@ struct Compose {
 }
 
 impl Compose {
+    /// Project `maxent{tag}{pid}`, image `maxent:{tag}-{pid}`, free host ports, the plain
+    /// deployment (no profile, no overrides).
+    fn new(tag: &str) -> Self {
+        let id = std::process::id();
+        Self {
+            project: format!("maxent{tag}{id}"),
+            image: format!("maxent:{tag}-{id}"),
+            policy_port: common::free_port(),
+            replay_port: common::free_port(),
+            irl: false,
+            token_file: None,
+            tls_dir: None,
+        }
+    }
+
     fn cmd(&self, args: &[&str]) -> Command {
         let mut c = Command::new("docker-compose");
         c.current_dir(repo())
@@ -215,16 +230,7 @@ fn compose_cluster_trains_serves_and_recovers() {
         return;
     }
     let t_all = Instant::now();
-    let id = std::process::id();
-    let compose = Compose {
-        project: format!("maxenttest{id}"),
-        image: format!("maxent:test-{id}"),
-        policy_port: common::free_port(),
-        replay_port: common::free_port(),
-        irl: false,
-        token_file: None,
-        tls_dir: None,
-    };
+    let compose = Compose::new("test");
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=2"]);
     let limit = Duration::from_secs(180);
@@ -315,16 +321,8 @@ fn compose_irl_profile_trains_on_the_learned_reward() {
         return;
     }
     let t_all = Instant::now();
-    let id = std::process::id();
-    let compose = Compose {
-        project: format!("maxentirl{id}"),
-        image: format!("maxent:irl-{id}"),
-        policy_port: common::free_port(),
-        replay_port: common::free_port(),
-        irl: true,
-        token_file: None,
-        tls_dir: None,
-    };
+    let mut compose = Compose::new("irl");
+    compose.irl = true;
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=1"]);
     let limit = Duration::from_secs(180);
@@ -385,15 +383,8 @@ fn compose_secure_override_requires_the_token() {
     std::fs::write(&token, format!("compose-token-{id}\n")).unwrap();
     // Containers run as uid 10001 and read the bind-mounted secret.
     std::fs::set_permissions(&token, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
-    let compose = Compose {
-        project: format!("maxentsec{id}"),
-        image: format!("maxent:sec-{id}"),
-        policy_port: common::free_port(),
-        replay_port: common::free_port(),
-        irl: false,
-        token_file: Some(token.clone()),
-        tls_dir: None,
-    };
+    let mut compose = Compose::new("sec");
+    compose.token_file = Some(token.clone());
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=1"]);
     let limit = Duration::from_secs(180);
@@ -444,7 +435,6 @@ fn compose_tls_override_serves_tls_between_containers() {
     if !docker_ready() {
         return;
     }
-    let id = std::process::id();
     let dir = common::TempDir::new("compose-tls");
     let names = ["replay", "learner", "reward", "localhost", "127.0.0.1"];
     let ck =
@@ -457,15 +447,8 @@ fn compose_tls_override_serves_tls_between_containers() {
         // Read by the containers' uid 10001 through the bind-mounted secret.
         std::fs::set_permissions(f, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
     }
-    let compose = Compose {
-        project: format!("maxenttls{id}"),
-        image: format!("maxent:tls-{id}"),
-        policy_port: common::free_port(),
-        replay_port: common::free_port(),
-        irl: false,
-        token_file: None,
-        tls_dir: Some(dir.path().to_path_buf()),
-    };
+    let mut compose = Compose::new("tls");
+    compose.tls_dir = Some(dir.path().to_path_buf());
     build_image(&compose.image);
     compose.run(&["up", "-d", "--scale", "actor=1"]);
     let port = compose.policy_port;

@@ -559,6 +559,22 @@ impl LearnerService for LearnerGrpc {
 mod tests {
     use super::*;
 
+    /// A current-thread runtime and a channel to `h`, connected.
+    fn connect(h: &LearnerHandle) -> (tokio::runtime::Runtime, tonic::transport::Channel) {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let ch = rt
+            .block_on(
+                tonic::transport::Endpoint::from_shared(h.url())
+                    .unwrap()
+                    .connect(),
+            )
+            .unwrap();
+        (rt, ch)
+    }
+
     #[test]
     fn handle_is_send_and_sync() {
         fn send_sync<T: Send + Sync + Clone>() {}
@@ -573,16 +589,8 @@ mod tests {
         use maxent_proto::v1::policy_service_client::PolicyServiceClient;
         let h = LearnerServer::start("127.0.0.1:0".parse().unwrap(), PolicySpec::default())
             .expect("start");
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
+        let (rt, ch) = connect(&h);
         rt.block_on(async {
-            let ch = tonic::transport::Endpoint::from_shared(h.url())
-                .unwrap()
-                .connect()
-                .await
-                .unwrap();
             let mut c = health_pb::health_client::HealthClient::new(ch.clone());
             for service in ["", "maxent.v1.PolicyService", "maxent.v1.LearnerService"] {
                 let r = c
@@ -631,16 +639,8 @@ mod tests {
             LearnerServer::start_with("127.0.0.1:0".parse().unwrap(), PolicySpec::default(), opts)
                 .expect("start");
         h.publish(7, vec![1, 2, 3]).unwrap();
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .unwrap();
+        let (rt, ch) = connect(&h);
         rt.block_on(async {
-            let ch = tonic::transport::Endpoint::from_shared(h.url())
-                .unwrap()
-                .connect()
-                .await
-                .unwrap();
             let unauth = |e: Status, what: &str| {
                 assert_eq!(e.code(), tonic::Code::Unauthenticated, "{what}: {e:?}");
             };

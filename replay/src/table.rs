@@ -644,6 +644,34 @@ impl Table {
         out: &mut Batch,
         info: &mut SampleInfo,
     ) -> Result<(), TableError> {
+        self.sample_newest_into(n, None, rng, out, info)
+    }
+
+    /// [`Table::sample_into`] from the `newest` most recently inserted transitions only
+    /// (`None`: the table's sampler over all of them; more than are held: all of them):
+    /// uniform with replacement over that window, each draw's probability 1/window. For a
+    /// discriminator that must see what the current policy does, not the whole history.
+    /// Uniform tables without max_times_sampled only (others:
+    /// [`TableError::NoRecencyWindow`]).
+    pub fn sample_newest_into(
+        &mut self,
+        n: usize,
+        newest: Option<usize>,
+        rng: &mut Rng,
+        out: &mut Batch,
+        info: &mut SampleInfo,
+    ) -> Result<(), TableError> {
+        if newest.is_some() && !matches!(self.sampler, Sampler::Uniform { live: None }) {
+            return Err(TableError::NoRecencyWindow {
+                table: self.name.clone(),
+                sampler: self.sampler().name(),
+            });
+        }
+        if newest == Some(0) {
+            return Err(TableError::Invalid(
+                "a recency window (newest) must hold at least 1 transition".into(),
+            ));
+        }
         self.check_sample(n)?;
         if out.spec() != self.spec {
             *out = Batch::with_capacity(self.spec, n);
@@ -657,11 +685,14 @@ impl Table {
         let mut slots = std::mem::take(&mut self.scratch);
         slots.clear();
         slots.reserve(n);
-        match &self.sampler {
-            Sampler::Uniform { live: None } => self.draw_uniform(n, rng, &mut slots, info),
-            Sampler::Uniform { live: Some(_) } => self.draw_uniform_live(n, rng, &mut slots, info),
-            Sampler::Fifo => self.draw_fifo(n, &mut slots, info),
-            Sampler::Prioritized(p) => {
+        match (&self.sampler, newest) {
+            (_, Some(m)) => self.draw_newest(n, m, rng, &mut slots, info),
+            (Sampler::Uniform { live: None }, None) => self.draw_uniform(n, rng, &mut slots, info),
+            (Sampler::Uniform { live: Some(_) }, None) => {
+                self.draw_uniform_live(n, rng, &mut slots, info)
+            }
+            (Sampler::Fifo, None) => self.draw_fifo(n, &mut slots, info),
+            (Sampler::Prioritized(p), None) => {
                 let beta = p.beta;
                 self.draw_prioritized(n, rng, &mut slots, info);
                 importance_weights(&info.probabilities, beta, &mut out.weights);
@@ -674,56 +705,25 @@ impl Table {
         Ok(())
     }
 
-    /// [`Table::sample_into`] from the `newest` most recently inserted transitions only
-    /// (`None`, or more than are held: all of them): uniform with replacement over that
-    /// window, each draw's probability 1/window. For a discriminator that must see what the
-    /// current policy does, not the whole history. Uniform tables without max_times_sampled
-    /// only (others: [`TableError::NoRecencyWindow`]).
-    pub fn sample_newest_into(
-        &mut self,
+    /// Uniform draws from the `newest` most recent transitions (a uniform table without a draw
+    /// limit holds no holes: the window is the held transitions, oldest at `head_slot`).
+    fn draw_newest(
+        &self,
         n: usize,
-        newest: Option<usize>,
+        newest: usize,
         rng: &mut Rng,
-        out: &mut Batch,
+        slots: &mut Vec<usize>,
         info: &mut SampleInfo,
-    ) -> Result<(), TableError> {
-        let Some(newest) = newest else {
-            return self.sample_into(n, rng, out, info);
-        };
-        if !matches!(self.sampler, Sampler::Uniform { live: None }) {
-            return Err(TableError::NoRecencyWindow {
-                table: self.name.clone(),
-                sampler: self.sampler().name(),
-            });
-        }
-        if newest == 0 {
-            return Err(TableError::Invalid(
-                "a recency window (newest) must hold at least 1 transition".into(),
-            ));
-        }
-        self.check_sample(n)?;
-        if out.spec() != self.spec {
-            *out = Batch::with_capacity(self.spec, n);
-        }
-        out.clear();
-        info.clear();
-        // Uniform without a draw limit holds no holes: the window is the held transitions,
-        // oldest at `head_slot`.
+    ) {
         let window = self.window();
         let m = newest.min(window);
         let start = window - m;
-        let mut slots = std::mem::take(&mut self.scratch);
-        slots.clear();
         for _ in 0..n {
             let slot = self.wrap(self.head_slot + start + rng.below(m));
             slots.push(slot);
             info.keys.push(self.key_of(slot));
         }
         info.probabilities.resize(n, 1.0 / m as f64);
-        gather(&self.data, &slots, out);
-        self.sampled += slots.len() as u64;
-        self.scratch = slots;
-        Ok(())
     }
 
     /// Kept from the first API: draws `n` transitions with the table's sampler into `out`,

@@ -7,7 +7,7 @@
 //! transition that was not written.
 
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use maxent_core::batch::{Batch, BatchSpec, Transition};
 use maxent_core::rng::Rng;
@@ -15,28 +15,8 @@ use maxent_replay::snapshot::{read_snapshot, write_snapshot, TableSnapshot};
 use maxent_replay::wal::{decode_batch, encode_batch, Wal, WalOptions};
 use maxent_replay::Table;
 
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let base = std::env::var_os("MAXENT_TEST_DIR")
-            .map(PathBuf::from)
-            .unwrap_or_else(std::env::temp_dir);
-        let p = base.join(format!("maxent-hostile-{tag}-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&p);
-        fs::create_dir_all(&p).unwrap();
-        Self(p)
-    }
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = fs::remove_dir_all(&self.0);
-    }
-}
+mod common;
+use common::TempDir;
 
 const SPEC: BatchSpec = BatchSpec {
     obs_dim: 3,

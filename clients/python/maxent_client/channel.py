@@ -42,8 +42,8 @@ class _Bearer(
         self._md = ("authorization", f"Bearer {token}")
 
     def _details(self, d):
-        md = list(d.metadata or []) + [self._md]
-        return d._replace(metadata=md) if hasattr(d, "_replace") else _Details(d, md)
+        # grpc hands interceptors its call details as a namedtuple.
+        return d._replace(metadata=list(d.metadata or []) + [self._md])
 
     def intercept_unary_unary(self, cont, details, request):
         return cont(self._details(details), request)
@@ -56,16 +56,6 @@ class _Bearer(
 
     def intercept_stream_stream(self, cont, details, requests):
         return cont(self._details(details), requests)
-
-
-class _Details(grpc.ClientCallDetails):
-    def __init__(self, d, metadata):
-        self.method = d.method
-        self.timeout = d.timeout
-        self.metadata = metadata
-        self.credentials = d.credentials
-        self.wait_for_ready = getattr(d, "wait_for_ready", None)
-        self.compression = getattr(d, "compression", None)
 
 
 def _token(token: Optional[str]) -> Optional[str]:

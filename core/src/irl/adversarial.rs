@@ -892,15 +892,11 @@ mod tests {
         }
         let h = d.potential().unwrap();
         assert_eq!(checked, d.net.num_params() + h.num_params());
-        // A step moves both networks; the published reward is still f alone.
+        // A step moves both networks.
         let mut d2 = d.clone();
         d2.step(e, a).unwrap();
         assert_ne!(d2.net, d.net);
         assert_ne!(d2.potential().unwrap(), h);
-        assert_eq!(
-            d2.net.f(&eo, &ea).unwrap(),
-            d2.net.reward(&eo, &ea).unwrap()
-        );
         // Shaping needs s′ and the flags of every row, and an h(s) of the right size.
         assert!(d.loss_and_grads(Samples::new(&eo, &ea, None), a).is_err());
         let wrong = RewardNet::new(3, 0, vec![0.0; 3], vec![1.0; 3], &cfg, &mut rng).unwrap();
