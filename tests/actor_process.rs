@@ -1,6 +1,6 @@
-//! `maxent actor` against a real replay process: the replay service is SIGKILLed and restarted
-//! while the actor runs; the actor buffers and retries, and every transition it stepped arrives
-//! (at least once).
+//! `maxent actor` against a real replay process: the replay service dies and is restarted while
+//! the actor runs; the actor buffers and retries, and every transition it stepped arrives
+//! exactly once — also the batch that was durable when the service died, before its ack left.
 
 mod common;
 
@@ -18,8 +18,18 @@ impl Drop for Guard {
     }
 }
 
-fn start_replay(port: u16, dir: &std::path::Path, shm: Option<&str>) -> std::process::Child {
+/// A replay process; with `abort_after = Some(n)` it aborts right after its n-th insert is
+/// durable, before acknowledging it (`MAXENT_FAULT_ABORT_AFTER_DURABLE`).
+fn start_replay(
+    port: u16,
+    dir: &std::path::Path,
+    shm: Option<&str>,
+    abort_after: Option<u64>,
+) -> std::process::Child {
     let mut cmd = common::maxent();
+    if let Some(n) = abort_after {
+        cmd.env("MAXENT_FAULT_ABORT_AFTER_DURABLE", n.to_string());
+    }
     cmd.args(["replay", "--listen", &format!("127.0.0.1:{port}")]);
     if let Some(name) = shm {
         cmd.args(["--shm", name]);
@@ -53,7 +63,8 @@ fn actor_loses_nothing_while_replay_restarts(over_shm: bool) {
     let shm = format!("t-actor-replay-{}", std::process::id());
     let shm = over_shm.then_some(shm.as_str());
     let actor_url = shm.map_or(url.clone(), |n| format!("shm://{n}"));
-    let mut replay = Guard(start_replay(port, dir.path(), shm));
+    // 100 batches of 30 are durable and acknowledged, the 101st durable but not acknowledged.
+    let mut replay = Guard(start_replay(port, dir.path(), shm, Some(101)));
     let steps = 30_000u64;
     let actor = common::maxent()
         .args([
@@ -72,27 +83,20 @@ fn actor_loses_nothing_while_replay_restarts(over_shm: bool) {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    // Kill replay once the actor has shipped some, keep it down for a while, restart it.
-    let mut c = ReplayClient::connect(&url).unwrap();
     let t0 = Instant::now();
-    loop {
-        let n = c
-            .info(Duration::from_secs(1))
-            .map(|i| i.tables[0].inserted)
-            .unwrap_or(0);
-        if n >= 3_000 {
-            break;
+    let died = loop {
+        if let Some(status) = replay.0.try_wait().unwrap() {
+            break status;
         }
         assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "actor shipped nothing"
+            t0.elapsed() < Duration::from_secs(120),
+            "replay never reached its fault"
         );
         std::thread::sleep(Duration::from_millis(10));
-    }
-    replay.0.kill().unwrap();
-    replay.0.wait().unwrap();
+    };
+    assert!(!died.success(), "replay exited cleanly instead of aborting");
     std::thread::sleep(Duration::from_millis(1500));
-    let _replay = Guard(start_replay(port, dir.path(), shm));
+    let _replay = Guard(start_replay(port, dir.path(), shm, None));
 
     let out = actor.wait_with_output().unwrap();
     assert!(out.status.success(), "actor failed");
@@ -104,16 +108,51 @@ fn actor_loses_nothing_while_replay_restarts(over_shm: bool) {
         summary["insert_failures"].as_u64().unwrap() > 0,
         "the outage was not noticed: {summary}"
     );
+    // The unacknowledged batch was resent and recognised from the log (it was durable).
+    assert!(
+        summary["duplicates"].as_u64().unwrap() >= 1,
+        "no resend was recognised: {summary}"
+    );
+    assert!(summary["producer"]
+        .as_str()
+        .is_some_and(|p| p.ends_with("/actor-5")));
 
     let mut c = ReplayClient::connect(&url).unwrap();
     let info = c.info(Duration::from_secs(2)).unwrap();
-    // Every stepped transition arrived. Delivery is at least once: a batch that was durable
-    // when the server died, before its ack reached the actor, is sent again (one batch of 30).
-    let inserted = info.tables[0].inserted;
-    assert!(
-        (steps..=steps + 30).contains(&inserted),
-        "inserted {inserted} for {steps} steps"
-    );
+    // Exactly once: the table holds exactly the env steps taken (at least once held one more
+    // batch of 30 here).
+    assert_eq!(info.tables[0].inserted, steps, "{info:?}");
+    assert_eq!(info.tables[0].size, steps, "{info:?}");
     let s = c.sample("replay", 64, Duration::from_secs(2)).unwrap();
     assert!(s.batch.actor_id.iter().all(|&a| a == 5));
+}
+
+/// Without a producer id (`--producer-id none`) delivery is at least once: the same crash
+/// stores the unacknowledged batch twice. This is what the tag prevents.
+#[test]
+fn untagged_actor_stores_the_unacknowledged_batch_twice() {
+    let dir = common::TempDir::new("actor-replay-untagged");
+    let port = common::free_port();
+    let url = format!("http://127.0.0.1:{port}");
+    let mut replay = Guard(start_replay(port, dir.path(), None, Some(20)));
+    let steps = 3_000u64;
+    let actor = common::maxent()
+        .args(["actor", "--replay", &url, "--env", "Pendulum-v1"])
+        .args(["--steps", &steps.to_string(), "--ship-every", "30"])
+        .args(["--producer-id", "none"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while replay.0.try_wait().unwrap().is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(120), "no fault");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let _replay = Guard(start_replay(port, dir.path(), None, None));
+    let out = actor.wait_with_output().unwrap();
+    assert!(out.status.success(), "actor failed");
+    let mut c = ReplayClient::connect(&url).unwrap();
+    let info = c.info(Duration::from_secs(2)).unwrap();
+    assert_eq!(info.tables[0].inserted, steps + 30, "{info:?}");
 }

@@ -62,6 +62,12 @@ pub struct ActorConfig {
     /// Transitions per insert.
     #[arg(long, default_value_t = 64)]
     pub ship_every: usize,
+    /// The producer id this actor's batches are tagged with, for exactly-once inserts (each
+    /// batch is stored once however often a lost ack makes the actor resend it): stable across
+    /// restarts, unique in the fleet. Default HOST/actor-ID; `none` sends untagged batches
+    /// (delivery at least once). Each start is a new epoch, which fences an older incarnation.
+    #[arg(long, default_value = "")]
+    pub producer_id: String,
     /// Transitions held while the replay service is away; when full, stepping pauses.
     #[arg(long, default_value_t = 100_000)]
     pub buffer: usize,
@@ -127,14 +133,18 @@ fn parse_actor_id(s: &str) -> Result<ActorId, String> {
         .map_err(|_| format!("{s:?} is neither a non-negative integer nor `auto`"))
 }
 
-/// An id from the host name (FNV-1a, kept below 10^6 so it stays readable in logs).
-fn host_actor_id() -> u32 {
-    let host = std::fs::read_to_string("/etc/hostname")
+fn host_name() -> String {
+    std::fs::read_to_string("/etc/hostname")
         .ok()
         .map(|h| h.trim().to_string())
         .filter(|h| !h.is_empty())
         .or_else(|| std::env::var("HOSTNAME").ok())
-        .unwrap_or_else(|| format!("pid{}", std::process::id()));
+        .unwrap_or_else(|| format!("pid{}", std::process::id()))
+}
+
+/// An id from the host name (FNV-1a, kept below 10^6 so it stays readable in logs).
+fn host_actor_id() -> u32 {
+    let host = host_name();
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in host.bytes() {
         h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
@@ -150,6 +160,11 @@ pub struct ActorSummary {
     pub episodes: u64,
     pub acked: u64,
     pub insert_failures: u64,
+    /// Resends replay recognised as stored already (exactly-once inserts).
+    pub duplicates: u64,
+    /// The producer id and epoch the batches were tagged with (none: untagged).
+    pub producer: Option<String>,
+    pub epoch: Option<u64>,
     pub policy_version: Option<u64>,
     /// Times a remote env was brought back after its host went away.
     pub env_reconnects: u64,
@@ -213,6 +228,14 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
     let mut collector = Collector::new(env, actor_id, &mut rng)?
         .reconnect_for(Duration::from_secs_f64(cfg.env_reconnect_s.max(0.0)));
     let mut shipper = Shipper::new(&cfg.replay, &cfg.table, cfg.buffer)?;
+    match cfg.producer_id.as_str() {
+        "none" => {}
+        "" => shipper = shipper.with_producer(format!("{}/actor-{actor_id}", host_name())),
+        id => shipper = shipper.with_producer(id),
+    }
+    if let Some((id, epoch)) = shipper.producer() {
+        tracing::info!(producer = id, epoch, "tagging inserts (exactly once)");
+    }
     let mut batch = Batch::with_capacity(collector.spec(), cfg.ship_every + cfg.envs);
     let mut finished: Vec<EpisodeStat> = Vec::new();
     let space = collector.action_space().clone();
@@ -253,6 +276,14 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
         "maxent_actor_insert_failures_total",
         "Inserts that failed and were retried.",
     );
+    let m_acked = metrics.counter(
+        "maxent_actor_acked_transitions_total",
+        "Transitions replay acknowledged (durable), this incarnation.",
+    );
+    let m_duplicates = metrics.counter(
+        "maxent_actor_duplicate_acks_total",
+        "Resent batches replay recognised as stored already (exactly-once inserts).",
+    );
     if let Some(addr) = cfg.metrics_listen {
         let bound = metrics.serve(addr)?;
         tracing::info!("metrics at http://{bound}/metrics");
@@ -264,6 +295,7 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
     let mut last_report = Instant::now();
     let mut episodes = 0u64;
     let mut failures_seen = 0;
+    let (mut acked_seen, mut duplicates_seen) = (0, 0);
     while cfg.steps == 0 || collector.env_steps < cfg.steps {
         if stop.requested() {
             tracing::info!("stopping: shipping what is buffered");
@@ -327,6 +359,10 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
             m_queued.set(shipper.queued() as f64);
             m_failures.inc_by(shipper.stats.failures - failures_seen);
             failures_seen = shipper.stats.failures;
+            m_acked.inc_by(shipper.stats.acked - acked_seen);
+            acked_seen = shipper.stats.acked;
+            m_duplicates.inc_by(shipper.stats.duplicates - duplicates_seen);
+            duplicates_seen = shipper.stats.duplicates;
             tracing::info!(
                 env_steps = collector.env_steps,
                 episodes,
@@ -366,6 +402,9 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
         episodes,
         acked: shipper.stats.acked,
         insert_failures: shipper.stats.failures,
+        duplicates: shipper.stats.duplicates,
+        producer: shipper.producer().map(|(id, _)| id.to_string()),
+        epoch: shipper.producer().map(|(_, e)| e),
         policy_version: version,
         env_reconnects: collector.reconnects,
         episodes_abandoned: collector.abandoned,

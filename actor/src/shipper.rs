@@ -1,9 +1,13 @@
 //! Ships an actor's transitions to the replay service without losing any: batches wait in a
 //! bounded queue and are retried with exponential backoff while the service is away. When the
 //! queue is full the actor stops stepping (backpressure) instead of dropping data.
+//!
+//! With a producer id ([`Shipper::with_producer`]) every batch is tagged with the id, this
+//! incarnation's epoch and its own number, and a resend (after an insert whose ack was lost)
+//! carries the same number, so the service stores each batch exactly once.
 
 use maxent_core::batch::Batch;
-use maxent_proto::client::{ClientError, ReplayClient};
+use maxent_proto::client::{new_epoch, ClientError, ProducerTag, ReplayClient};
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
@@ -14,13 +18,19 @@ pub struct ShipStats {
     pub acked: u64,
     /// Failed insert attempts (each retried later).
     pub failures: u64,
+    /// Resends the service recognised as already stored (acknowledged, not stored again).
+    pub duplicates: u64,
 }
 
 /// A bounded queue of batches in front of a [`ReplayClient`].
 pub struct Shipper {
     client: ReplayClient,
     table: String,
-    queue: VecDeque<Batch>,
+    /// Batches with their numbers (0 when untagged).
+    queue: VecDeque<(u64, Batch)>,
+    /// Producer id and epoch, when tagging.
+    producer: Option<(String, u64)>,
+    next_seq: u64,
     queued: usize,
     limit: usize,
     backoff: Duration,
@@ -39,12 +49,25 @@ impl Shipper {
             client: ReplayClient::connect(url)?,
             table: table.into(),
             queue: VecDeque::new(),
+            producer: None,
+            next_seq: 1,
             queued: 0,
             limit: limit.max(1),
             backoff: MIN_BACKOFF,
             retry_at: None,
             stats: ShipStats::default(),
         })
+    }
+
+    /// Tags every batch from now on as producer `id` in a new epoch (exactly-once inserts).
+    pub fn with_producer(mut self, id: impl Into<String>) -> Self {
+        self.producer = Some((id.into(), new_epoch()));
+        self
+    }
+
+    /// The producer id and epoch batches are tagged with.
+    pub fn producer(&self) -> Option<(&str, u64)> {
+        self.producer.as_ref().map(|(id, e)| (id.as_str(), *e))
     }
 
     /// Transitions waiting to be acknowledged.
@@ -63,7 +86,13 @@ impl Shipper {
             self.queued += batch.len();
             let spec = batch.spec();
             let full = std::mem::replace(batch, Batch::with_capacity(spec, batch.len()));
-            self.queue.push_back(full);
+            let seq = if self.producer.is_some() {
+                self.next_seq += 1;
+                self.next_seq - 1
+            } else {
+                0
+            };
+            self.queue.push_back((seq, full));
         }
         self.flush();
     }
@@ -74,9 +103,20 @@ impl Shipper {
         if self.retry_at.is_some_and(|t| Instant::now() < t) {
             return None;
         }
-        while let Some(b) = self.queue.front() {
-            match self.client.insert(&self.table, b, CALL_TIMEOUT) {
-                Ok(_) => {
+        while let Some((seq, b)) = self.queue.front() {
+            let tag = self.producer.as_ref().map(|(id, epoch)| ProducerTag {
+                producer: id.clone(),
+                epoch: *epoch,
+                seq: *seq,
+            });
+            match self
+                .client
+                .insert_tagged(&self.table, b, tag.as_ref(), CALL_TIMEOUT)
+            {
+                Ok(ack) => {
+                    if ack.duplicate {
+                        self.stats.duplicates += 1;
+                    }
                     self.stats.acked += b.len() as u64;
                     self.queued -= b.len();
                     self.queue.pop_front();
@@ -85,9 +125,12 @@ impl Shipper {
                 }
                 Err(e) => {
                     self.stats.failures += 1;
+                    // FailedPrecondition: this producer is fenced by a newer incarnation.
                     let permanent = matches!(
                         e.code(),
-                        tonic::Code::InvalidArgument | tonic::Code::NotFound
+                        tonic::Code::InvalidArgument
+                            | tonic::Code::NotFound
+                            | tonic::Code::FailedPrecondition
                     );
                     if permanent {
                         return Some(e);

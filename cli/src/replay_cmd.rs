@@ -5,6 +5,10 @@ use maxent_proto::stop::Stop;
 use maxent_replay::process::{self, ReplayProcessConfig};
 
 pub fn run(config: ReplayProcessConfig) -> Result<()> {
+    if config.inspect {
+        println!("{}", process::inspect(&config)?);
+        return Ok(());
+    }
     process::run(&config, &Stop::on_signals())?;
     Ok(())
 }

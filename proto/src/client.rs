@@ -211,12 +211,45 @@ fn shm_call(
     }
 }
 
+/// A batch's producer tag for exactly-once inserts.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ProducerTag {
+    /// Stable across the producer's restarts (e.g. "host/actor-3").
+    pub producer: String,
+    /// New, and larger, each time the producer starts ([`new_epoch`]).
+    pub epoch: u64,
+    /// The batch's number within the epoch, from 1.
+    pub seq: u64,
+}
+
+/// An epoch for a producer starting now: microseconds since the Unix epoch, so a restarted
+/// producer's is larger than its previous incarnation's (unless the clock went back).
+pub fn new_epoch() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.as_micros() as u64)
+        .max(1)
+}
+
 impl ReplayClient {
     /// Inserts `batch` into `table`; returns once the service has made it durable.
     pub fn insert(
         &mut self,
         table: &str,
         batch: &Batch,
+        timeout: Duration,
+    ) -> Result<InsertResponse, ClientError> {
+        self.insert_tagged(table, batch, None, timeout)
+    }
+
+    /// [`ReplayClient::insert`] with the batch's producer tag: resending the same tag until it
+    /// is acknowledged stores the batch exactly once (the ack says `duplicate` for a resend the
+    /// service had stored already; see `InsertRequest.producer` in the proto).
+    pub fn insert_tagged(
+        &mut self,
+        table: &str,
+        batch: &Batch,
+        tag: Option<&ProducerTag>,
         timeout: Duration,
     ) -> Result<InsertResponse, ClientError> {
         let request_id = self.next_request;
@@ -226,6 +259,9 @@ impl ReplayClient {
             batch: Some(to_wire(batch)),
             request_id,
             timeout_ms: timeout.as_millis().max(1) as u64,
+            producer: tag.map(|t| t.producer.clone()).unwrap_or_default(),
+            epoch: tag.map_or(0, |t| t.epoch),
+            producer_seq: tag.map_or(0, |t| t.seq),
         };
         let url = self.url.clone();
         match &mut self.transport {

@@ -12,6 +12,7 @@
 
 use crate::error::{effective_timeout, ReplayError};
 use crate::limiter::RateLimiterConfig;
+use crate::producers::ProducerTag;
 use crate::service::{Replay, Sampled};
 use maxent_proto::convert::{f32_to_bytes, from_wire, to_wire};
 use maxent_proto::serving::Security;
@@ -156,6 +157,58 @@ pub fn info_response(replay: &Replay) -> InfoResponse {
     }
 }
 
+/// One insert request, on either transport: the batch with its producer tag, if any.
+pub(crate) fn insert(
+    replay: &Replay,
+    r: &InsertRequest,
+    timeout: Option<Duration>,
+) -> Result<InsertResponse, ReplayError> {
+    let batch = request_batch(r.batch.as_ref())?;
+    let tag = (!r.producer.is_empty()).then(|| ProducerTag {
+        id: r.producer.clone(),
+        epoch: r.epoch,
+        seq: r.producer_seq,
+    });
+    if tag.is_none() && (r.epoch != 0 || r.producer_seq != 0) {
+        return Err(ReplayError::InvalidArgument(
+            "epoch and producer_seq given without a producer".into(),
+        ));
+    }
+    let done = replay.insert_tagged(&r.table, &batch, tag.as_ref(), timeout)?;
+    crash_after_durable_if_asked();
+    Ok(InsertResponse {
+        request_id: r.request_id,
+        seq: done.seq,
+        inserted: if done.duplicate {
+            0
+        } else {
+            batch.len() as u32
+        },
+        duplicate: done.duplicate,
+    })
+}
+
+/// Fault injection for the delivery tests: with `MAXENT_FAULT_ABORT_AFTER_DURABLE=N` in its
+/// environment the process aborts right after its Nth insert is durable and before that insert
+/// is acknowledged: the one crash that makes an at-least-once producer store a batch twice.
+fn crash_after_durable_if_asked() {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::OnceLock;
+    static AT: OnceLock<Option<u64>> = OnceLock::new();
+    static DONE: AtomicU64 = AtomicU64::new(0);
+    let at = AT.get_or_init(|| {
+        std::env::var("MAXENT_FAULT_ABORT_AFTER_DURABLE")
+            .ok()
+            .and_then(|v| v.parse().ok())
+    });
+    if let Some(at) = *at {
+        if DONE.fetch_add(1, Ordering::SeqCst) + 1 == at {
+            tracing::error!("MAXENT_FAULT_ABORT_AFTER_DURABLE={at}: aborting before the ack");
+            std::process::abort();
+        }
+    }
+}
+
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 
 #[tonic::async_trait]
@@ -184,17 +237,7 @@ impl ReplayService for ReplayGrpc {
                     (Ok(r), Ok(_permit)) => {
                         let replay = replay.clone();
                         let timeout = effective_timeout(r.timeout_ms, grpc);
-                        blocking(move || {
-                            let batch = request_batch(r.batch.as_ref())?;
-                            let n = batch.len() as u32;
-                            let seq = replay.insert(&r.table, &batch, timeout)?;
-                            Ok(InsertResponse {
-                                request_id: r.request_id,
-                                seq,
-                                inserted: n,
-                            })
-                        })
-                        .await
+                        blocking(move || insert(&replay, &r, timeout)).await
                     }
                 };
                 let failed = result.is_err();

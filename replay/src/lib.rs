@@ -10,6 +10,7 @@
 //! | [`table`] | a table: FIFO ring of transitions with keys, sampled by a [`sampler`] |
 //! | [`sampler`] | uniform, FIFO and prioritized (sum-tree) selection |
 //! | [`limiter`] | the rate limiter: min size, samples per insert with an error buffer, deadlines |
+//! | [`producers`] | exactly-once inserts: per-producer epochs and batch numbers |
 //! | [`episodes`] | training-episode returns and insert-time policy lag seen in the inserts |
 //! | [`wal`] | the write-ahead log: format, recovery, the group-commit writer |
 //! | [`snapshot`] | background, atomic snapshots with fallback to the previous one |
@@ -24,6 +25,7 @@ pub mod error;
 pub mod grpc;
 pub mod limiter;
 pub mod process;
+pub mod producers;
 pub mod sampler;
 pub mod server;
 pub mod service;

@@ -399,6 +399,22 @@ impl LimitedTable {
         deadline: Option<Instant>,
         then: impl FnOnce(&mut Table) -> R,
     ) -> Result<R, LimitError> {
+        let r =
+            self.insert_admitted_then(batch, deadline, |_| None::<std::convert::Infallible>, then)?;
+        Ok(r.unwrap_or_else(|never| match never {}))
+    }
+
+    /// [`LimitedTable::insert_then`] for a batch that `turn_away` may refuse: it looks at the
+    /// table under the lock before the limiter is asked (and again after every wait, since the
+    /// table may have changed meanwhile); `Some(s)` returns `Ok(Err(s))` at once, inserting
+    /// nothing and waiting no more. Exactly-once inserts check a batch's producer tag with it.
+    pub fn insert_admitted_then<R, S>(
+        &self,
+        batch: &Batch,
+        deadline: Option<Instant>,
+        turn_away: impl Fn(&Table) -> Option<S>,
+        then: impl FnOnce(&mut Table) -> R,
+    ) -> Result<Result<R, S>, LimitError> {
         let start = Instant::now();
         let n = batch.len();
         let mut g = self.lock();
@@ -408,13 +424,16 @@ impl LimitedTable {
             if g.closed {
                 return Err(LimitError::Closed);
             }
+            if let Some(s) = turn_away(&g.table) {
+                return Ok(Err(s));
+            }
             let state = LimiterState::of(&g.table);
             let Some(reason) = g.config.insert_blocker(&state, n) else {
                 g.table.insert_checked(batch);
                 let r = then(&mut g.table);
                 drop(g);
                 self.sampleable.notify_all();
-                return Ok(r);
+                return Ok(Ok(r));
             };
             if !waited {
                 waited = true;

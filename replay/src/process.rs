@@ -75,6 +75,12 @@ pub struct ReplayProcessConfig {
     /// PEM private key of --tls-cert.
     #[arg(long, requires = "tls_cert", env = "MAXENT_TLS_KEY")]
     pub tls_key: Option<PathBuf>,
+    /// Do not serve: restore --data-dir as the service would (with the same table flags or
+    /// --config), print one JSON line of what it holds — per table the transitions, identical
+    /// rows held more than once, the producers' last epoch and batch number — and the log and
+    /// snapshot files, then exit. Run it on a stopped service's dir (it may start a log segment).
+    #[arg(long)]
+    pub inspect: bool,
 }
 
 /// Why the replay process could not run.
@@ -130,6 +136,58 @@ pub fn table_config(a: &ReplayProcessConfig) -> Result<ReplayConfig, ReplayProce
     let c = ReplayConfig::single(t);
     c.validate().map_err(|e| ReplayProcessError::Config(e.0))?;
     Ok(c)
+}
+
+/// `--inspect`: what `a.data_dir` holds, as JSON (see the flag's help).
+pub fn inspect(a: &ReplayProcessConfig) -> Result<serde_json::Value, ReplayProcessError> {
+    use std::hash::{Hash, Hasher};
+    let cfg = table_config(a)?;
+    let open_err = |e: crate::error::ReplayError| ReplayProcessError::Open {
+        dir: a.data_dir.clone(),
+        reason: e.to_string(),
+    };
+    let (replay, report) = Replay::open(cfg, &a.data_dir).map_err(open_err)?;
+    let mut tables = Vec::new();
+    for info in replay.info() {
+        let held = replay.contents(&info.name).map_err(open_err)?;
+        let mut seen = std::collections::HashSet::with_capacity(held.len());
+        let mut repeated = 0u64;
+        for i in 0..held.len() {
+            let t = held.get(i);
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            for x in t.obs.iter().chain(&t.action).chain(&t.next_obs) {
+                x.to_bits().hash(&mut h);
+            }
+            (t.reward.to_bits(), t.terminated, t.truncated).hash(&mut h);
+            (t.actor_id, t.episode_id, t.policy_version).hash(&mut h);
+            if !seen.insert(h.finish()) {
+                repeated += 1;
+            }
+        }
+        tables.push(serde_json::json!({
+            "name": info.name, "size": info.size, "inserted": info.inserted,
+            "sampled": info.sampled, "repeated_rows": repeated,
+            "producers": replay.producers_json(&info.name).map_err(open_err)?,
+        }));
+    }
+    let files = |sub: &str| -> (usize, u64) {
+        std::fs::read_dir(a.data_dir.join(sub))
+            .map(|d| {
+                d.flatten()
+                    .filter_map(|e| e.metadata().ok())
+                    .filter(|m| m.is_file())
+                    .fold((0, 0), |(n, b), m| (n + 1, b + m.len()))
+            })
+            .unwrap_or((0, 0))
+    };
+    let (wal_files, wal_bytes) = files("wal");
+    let (snapshot_files, snapshot_bytes) = files("snapshots");
+    Ok(serde_json::json!({
+        "data_dir": a.data_dir, "tables": tables,
+        "restored_from_snapshot": report.snapshot, "wal_records_applied": report.wal_records_applied,
+        "wal_tail": report.wal_tail, "wal_files": wal_files, "wal_bytes": wal_bytes,
+        "snapshot_files": snapshot_files, "snapshot_bytes": snapshot_bytes,
+    }))
 }
 
 /// Restores the service from `a.data_dir` and serves it until `stop` is requested; then a

@@ -50,6 +50,10 @@ pub fn metrics(replay: Arc<Replay>) -> Metrics {
         "maxent_replay_limiter_timeouts_total",
         "Calls that reached their deadline while blocked.",
     );
+    let duplicates = m.counter(
+        "maxent_replay_duplicate_inserts_total",
+        "Tagged inserts acknowledged as duplicates (resends of a batch already stored).",
+    );
     let wal = m.gauge(
         "maxent_replay_wal_seq",
         "Last write-ahead-log sequence number.",
@@ -72,6 +76,7 @@ pub fn metrics(replay: Arc<Replay>) -> Metrics {
                 i.waits.insert_timeouts + i.waits.sample_timeouts,
             );
         }
+        set_counter(&duplicates, replay.duplicate_inserts());
         wal.set(replay.wal_seq() as f64);
         snapshot.set(replay.last_snapshot_seq() as f64);
     });

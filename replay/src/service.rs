@@ -13,6 +13,7 @@
 use crate::config::{ReplayConfig, TableConfig};
 use crate::error::ReplayError;
 use crate::limiter::{LimitError, LimitedTable, RateLimiterConfig};
+use crate::producers::{Admit, ProducerTag, Producers};
 use crate::snapshot::{self, Snapshotter, TableSnapshot};
 use crate::table::{SampleInfo, Table};
 use crate::wal::{Wal, WalOptions};
@@ -32,6 +33,16 @@ pub struct RestoreReport {
     pub wal_records_applied: u64,
     pub wal_tail: Option<String>,
     pub tables: Vec<(String, usize, u64)>,
+}
+
+/// An acknowledged insert.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Inserted {
+    /// The log seq of the batch (of its first copy, for a duplicate; 0 when that copy predates
+    /// the last restart).
+    pub seq: u64,
+    /// The batch had been stored already (a resend); nothing was stored now.
+    pub duplicate: bool,
 }
 
 /// One sampled batch with its keys and probabilities.
@@ -55,6 +66,7 @@ pub struct Replay {
     config: ReplayConfig,
     rng: Mutex<Rng>,
     last_snapshot_seq: AtomicU64,
+    duplicates: AtomicU64,
 }
 
 fn limits(t: &TableConfig) -> Result<RateLimiterConfig, ReplayError> {
@@ -136,6 +148,10 @@ impl Replay {
                     t.insert(&s.contents).map_err(internal)?;
                 }
                 t.set_counters(s.inserted, s.sampled);
+                if let Some(p) = s.extra.get("producers") {
+                    *t.producers_mut() = Producers::from_json(p)
+                        .map_err(|e| internal(format!("snapshot table {:?}: {e}", s.name)))?;
+                }
                 *covered = s
                     .extra
                     .get("covered_seq")
@@ -183,6 +199,7 @@ impl Replay {
                 config,
                 rng: Mutex::new(Rng::from_entropy()),
                 last_snapshot_seq: AtomicU64::new(report.snapshot_covered_seq),
+                duplicates: AtomicU64::new(0),
             },
             report,
         ))
@@ -210,6 +227,20 @@ impl Replay {
         batch: &Batch,
         timeout: Option<Duration>,
     ) -> Result<u64, ReplayError> {
+        self.insert_tagged(table, batch, None, timeout)
+            .map(|i| i.seq)
+    }
+
+    /// [`Replay::insert`] of a batch its producer tagged (see [`crate::producers`]): a batch
+    /// already stored is acknowledged again, once durable, without storing it twice; a stale
+    /// epoch is refused with `FailedPrecondition`.
+    pub fn insert_tagged(
+        &self,
+        table: &str,
+        batch: &Batch,
+        producer: Option<&ProducerTag>,
+        timeout: Option<Duration>,
+    ) -> Result<Inserted, ReplayError> {
         let e = self.table(table)?;
         if batch.is_empty() {
             return Err(ReplayError::InvalidArgument("empty batch".into()));
@@ -221,14 +252,70 @@ impl Replay {
                 self.config.max_batch
             )));
         }
-        let record = self.wal.prepare(table, batch).map_err(internal)?;
-        let seq = e
-            .table
-            .insert_then(batch, deadline(timeout), |_| self.wal.submit(record))
-            .map_err(limit_err)?
+        if let Some(p) = producer {
+            p.validate().map_err(ReplayError::InvalidArgument)?;
+        }
+        let record = self
+            .wal
+            .prepare_tagged(table, batch, producer)
             .map_err(internal)?;
-        self.wal.wait_durable(seq).map_err(internal)?;
-        Ok(seq)
+        let turn_away = |t: &Table| match producer.map(|p| t.producers().admit(p)) {
+            None | Some(Admit::New) => None,
+            Some(other) => Some(other),
+        };
+        let outcome = e
+            .table
+            .insert_admitted_then(batch, deadline(timeout), turn_away, |t| {
+                let seq = self.wal.submit(record)?;
+                if let Some(p) = producer {
+                    t.producers_mut().record(p, seq);
+                }
+                Ok::<u64, crate::wal::WalError>(seq)
+            })
+            .map_err(limit_err)?;
+        match outcome {
+            Ok(seq) => {
+                let seq = seq.map_err(internal)?;
+                self.wal.wait_durable(seq).map_err(internal)?;
+                Ok(Inserted {
+                    seq,
+                    duplicate: false,
+                })
+            }
+            Err(Admit::Duplicate { wal_seq }) => {
+                self.duplicates.fetch_add(1, Ordering::Relaxed);
+                // The first copy may still be on its way to the disk.
+                if wal_seq > 0 {
+                    self.wal.wait_durable(wal_seq).map_err(internal)?;
+                }
+                Ok(Inserted {
+                    seq: wal_seq,
+                    duplicate: true,
+                })
+            }
+            Err(Admit::Fenced { current_epoch }) => {
+                let p = producer.expect("only tagged inserts are fenced");
+                Err(ReplayError::FailedPrecondition(format!(
+                    "producer {:?} epoch {} is fenced: table {table:?} already holds epoch \
+                     {current_epoch} of it (a newer incarnation is running; this one must stop)",
+                    p.id, p.epoch
+                )))
+            }
+            Err(Admit::New) => unreachable!("new batches are not turned away"),
+        }
+    }
+
+    /// What `table` remembers of its producers, as in its snapshots (`[[id, epoch, seq], …]`).
+    pub fn producers_json(&self, table: &str) -> Result<serde_json::Value, ReplayError> {
+        Ok(self
+            .table(table)?
+            .table
+            .with_table(|t| t.producers().to_json()))
+    }
+
+    /// Tagged inserts acknowledged as duplicates since start.
+    pub fn duplicate_inserts(&self) -> u64 {
+        self.duplicates.load(Ordering::Relaxed)
     }
 
     /// Samples `n` transitions from `table` once its limiter allows.
@@ -335,10 +422,11 @@ impl Replay {
         for e in self.tables.values() {
             let snap = e.table.with_table(|t| {
                 let covered = self.wal.next_seq().saturating_sub(1);
-                (
-                    TableSnapshot::capture(t, serde_json::json!({ "covered_seq": covered })),
-                    covered,
-                )
+                let extra = serde_json::json!({
+                    "covered_seq": covered,
+                    "producers": t.producers().to_json(),
+                });
+                (TableSnapshot::capture(t, extra), covered)
             });
             covered_min = covered_min.min(snap.1);
             copies.push(snap.0);

@@ -7,7 +7,7 @@
 //! record to be durable before it is acknowledged.
 
 use crate::error::ReplayError;
-use crate::grpc::{info_response, limits_from, request_batch, sample_response};
+use crate::grpc::{info_response, limits_from, sample_response};
 use crate::service::Replay;
 use maxent_proto::shm::{ShmOptions, ShmServer};
 use maxent_proto::v1::{shm_request, shm_response, *};
@@ -86,15 +86,7 @@ fn dispatch(replay: &Replay, op: shm_request::Op) -> Result<shm_response::Result
     // Never wait for the limiter on the shared thread (see the module doc).
     let now = Some(Duration::ZERO);
     Ok(match op {
-        Op::Insert(r) => {
-            let batch = request_batch(r.batch.as_ref())?;
-            let seq = replay.insert(&r.table, &batch, now)?;
-            R::Insert(InsertResponse {
-                request_id: r.request_id,
-                seq,
-                inserted: batch.len() as u32,
-            })
-        }
+        Op::Insert(r) => R::Insert(crate::grpc::insert(replay, &r, now)?),
         Op::Sample(r) => R::Sample(sample_response(replay.sample_newest(
             &r.table,
             r.batch_size as usize,

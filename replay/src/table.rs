@@ -174,6 +174,8 @@ pub struct Table {
     info_scratch: SampleInfo,
     /// Episode returns and policy lag of what was inserted.
     insert_stats: crate::episodes::InsertStats,
+    /// Exactly-once state of the producers that tag their inserts (the replay service's).
+    producers: crate::producers::Producers,
 }
 
 impl Table {
@@ -284,6 +286,7 @@ impl Table {
             scratch: Vec::new(),
             info_scratch: SampleInfo::default(),
             insert_stats: Default::default(),
+            producers: Default::default(),
         }
     }
 
@@ -308,6 +311,15 @@ impl Table {
     /// [`crate::episodes`]).
     pub fn insert_summary(&self) -> crate::episodes::InsertSummary {
         self.insert_stats.summary()
+    }
+
+    /// What the table remembers of tagged producers (see [`crate::producers`]).
+    pub fn producers(&self) -> &crate::producers::Producers {
+        &self.producers
+    }
+
+    pub fn producers_mut(&mut self) -> &mut crate::producers::Producers {
+        &mut self.producers
     }
 
     pub fn inserted(&self) -> u64 {

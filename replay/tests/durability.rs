@@ -124,6 +124,7 @@ fn round_trip_across_segment_rolls_and_truncation() {
             table,
             batch,
             sampled,
+            producer: None,
         });
     }
     wal.sync().unwrap();

@@ -4,10 +4,19 @@ A batch crosses the wire as maxent's ``TransitionBatch``: structure-of-arrays, e
 little-endian f32 bytes, row-major (n × dim); one byte (0 or 1) per ``terminated`` and per
 ``truncated`` flag, kept separate (a time-limit truncation bootstraps); and per-transition actor
 id, episode id and policy version. A discrete action is one float holding its index.
+
+Every batch is tagged for exactly-once delivery: the writer's producer id, an epoch (its start
+time in microseconds) and the batch's number. A ``flush`` that raised (the service went away)
+keeps the batch and its number; calling ``flush`` again resends it, and the service stores it
+once even if the first copy had been made durable before the ack was lost.
 """
 
+import os
 import queue
+import socket
 import threading
+import time
+import uuid
 from dataclasses import dataclass
 from typing import List, Optional
 
@@ -68,9 +77,14 @@ class ReplayWriter:
         timeout_s: float = 30.0,
         token: Optional[str] = None,
         ca_cert: Optional[str] = None,
+        producer: Optional[str] = None,
     ):
         """``token`` and ``ca_cert`` as :class:`maxent_client.PolicyClient`'s (defaults from
-        ``MAXENT_AUTH_TOKEN`` and ``MAXENT_TLS_CA``)."""
+        ``MAXENT_AUTH_TOKEN`` and ``MAXENT_TLS_CA``). ``producer`` names this writer for
+        exactly-once inserts (default: unique to this writer, ``HOST/PID/RANDOM``); give a
+        stable name only if no two writers with it ever run at once: a writer started later
+        fences the earlier one (its inserts then fail with FAILED_PRECONDITION). ``""`` sends
+        untagged batches (at least once)."""
         self.addr, self.table, self.actor_id = addr, table, int(actor_id)
         self.batch_size = int(batch_size)
         self.timeout_s = timeout_s
@@ -90,6 +104,14 @@ class ReplayWriter:
         self._clear()
         self.inserted = 0
         self.batches = 0
+        self.duplicates = 0
+        if producer is None:
+            producer = f"{socket.gethostname()}/{os.getpid()}/{uuid.uuid4().hex[:8]}"
+        self.producer = producer
+        self.epoch = max(1, time.time_ns() // 1000) if producer else 0
+        self._seq = 1
+        # The batch being shipped, kept until acknowledged (resent with the same number).
+        self._unacked: Optional[common_pb2.TransitionBatch] = None
 
     def _clear(self) -> None:
         self._obs, self._act, self._rew, self._next = [], [], [], []
@@ -146,43 +168,66 @@ class ReplayWriter:
             policy_version=self._ver,
         )
 
-    def _request_iter(self):
+    @staticmethod
+    def _request_iter(q: "queue.Queue"):
+        # Bound to one stream's queue: a dead stream's reader must not take a later request.
         while True:
-            r = self._requests.get()
+            r = q.get()
             if r is _END:
                 return
             yield r
 
     def flush(self) -> int:
-        """Ships whatever is buffered and waits for its ack; returns the transitions inserted."""
-        if len(self) == 0:
-            return 0
+        """Ships whatever is buffered and waits for its ack; returns the transitions stored.
+
+        If it raises, the batch it was shipping is kept with its number and the next ``flush``
+        (or ``close``) resends it first; transitions added meanwhile go in a later batch."""
         with self._lock:
-            if self._responses is None:
-                self._responses = self._stub.Insert(self._request_iter())
-            req = replay_pb2.InsertRequest(
-                table=self.table,
-                batch=self.wire_batch(),
-                request_id=self._next_id,
-                timeout_ms=int(self.timeout_s * 1000),
-            )
-            self._next_id += 1
-            self._requests.put(req)
-            try:
-                ack = next(self._responses)
-            except grpc.RpcError:
-                self._responses = None
-                self._requests = queue.Queue()
-                raise
-            except StopIteration:
-                self._responses = None
-                raise ConnectionError("replay closed the insert stream before acking") from None
-            if ack.request_id != req.request_id:
-                raise RuntimeError(f"ack for request {ack.request_id}, expected {req.request_id}")
-            self.inserted += int(ack.inserted)
-            self.batches += 1
-            self._clear()
-            return int(ack.inserted)
+            n = 0
+            if self._unacked is None and len(self) > 0:
+                self._unacked = self.wire_batch()
+                self._clear()
+            if self._unacked is not None:
+                n += self._send(self._unacked)
+                self._unacked = None
+            if len(self) > 0:
+                self._unacked = self.wire_batch()
+                self._clear()
+                n += self._send(self._unacked)
+                self._unacked = None
+            return n
+
+    def _send(self, batch: common_pb2.TransitionBatch) -> int:
+        if self._responses is None:
+            self._requests = queue.Queue()
+            self._responses = self._stub.Insert(self._request_iter(self._requests))
+        req = replay_pb2.InsertRequest(
+            table=self.table,
+            batch=batch,
+            request_id=self._next_id,
+            timeout_ms=int(self.timeout_s * 1000),
+            producer=self.producer,
+            epoch=self.epoch,
+            producer_seq=self._seq if self.producer else 0,
+        )
+        self._next_id += 1
+        self._requests.put(req)
+        try:
+            ack = next(self._responses)
+        except grpc.RpcError:
+            self._responses = None
+            raise
+        except StopIteration:
+            self._responses = None
+            raise ConnectionError("replay closed the insert stream before acking") from None
+        if ack.request_id != req.request_id:
+            self._responses = None
+            raise RuntimeError(f"ack for request {ack.request_id}, expected {req.request_id}")
+        self.inserted += int(ack.inserted)
+        self.duplicates += int(ack.duplicate)
+        self.batches += 1
+        self._seq += 1
+        return int(ack.inserted)
 
     def close(self) -> None:
         """Flushes, ends the insert stream and closes the channel."""

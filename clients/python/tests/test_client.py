@@ -65,6 +65,9 @@ class FakeReplay(replay_pb2_grpc.ReplayServiceServicer):
 
     def __init__(self):
         self.batches = []
+        self.requests = []
+        self.stored = set()
+        self.lose_acks = 0
 
     def Info(self, request, context):
         return replay_pb2.InfoResponse(
@@ -75,7 +78,17 @@ class FakeReplay(replay_pb2_grpc.ReplayServiceServicer):
 
     def Insert(self, request_iterator, context):
         for r in request_iterator:
+            self.requests.append(r)
+            key = (r.producer, r.epoch, r.producer_seq)
+            if r.producer and key in self.stored:
+                yield replay_pb2.InsertResponse(request_id=r.request_id, duplicate=True)
+                continue
             self.batches.append(r.batch)
+            self.stored.add(key)
+            if self.lose_acks > 0:
+                # Stored, but the ack never arrives: the crash that duplicates at-least-once data.
+                self.lose_acks -= 1
+                context.abort(grpc.StatusCode.UNAVAILABLE, "replay went away")
             yield replay_pb2.InsertResponse(request_id=r.request_id, seq=len(self.batches), inserted=r.batch.n)
 
 
@@ -219,6 +232,32 @@ class ReplayWriterTest(unittest.TestCase):
         last = self.fake.batches[2]
         self.assertEqual(last.truncated, bytes([0, 1]))
         self.assertEqual(list(last.episode_id), [101, 101])
+
+    def test_a_lost_ack_is_resent_with_the_same_tag_and_stored_once(self):
+        self.fake.lose_acks = 1
+        w = ReplayWriter(self.url, batch_size=100)
+        for i in range(3):
+            w.add([i, 0, 0], [0], 0, [i, 0, 0], False, False, 0)
+        with self.assertRaises(grpc.RpcError):
+            w.flush()
+        # More transitions while the first batch is unacknowledged: they go in a batch of their own.
+        w.add([7, 0, 0], [0], 0, [7, 0, 0], False, False, 0)
+        self.assertEqual(w.flush(), 1)
+        w.close()
+        tags = [(r.producer, r.epoch, r.producer_seq) for r in self.fake.requests]
+        self.assertEqual(len(tags), 3)
+        self.assertEqual(tags[0], tags[1], "the resend must carry the first copy's tag")
+        self.assertEqual(tags[2][2], tags[0][2] + 1)
+        self.assertTrue(tags[0][0] and tags[0][1] > 0)
+        self.assertEqual(self.fake.requests[1].batch, self.fake.requests[0].batch)
+        self.assertEqual([b.n for b in self.fake.batches], [3, 1])
+        self.assertEqual((w.inserted, w.duplicates), (1, 1))
+
+    def test_untagged_writer_sends_no_tag(self):
+        with ReplayWriter(self.url, producer="") as w:
+            w.add([1, 2, 3], [0], 0, [1, 2, 3], False, False, 0)
+        r = self.fake.requests[0]
+        self.assertEqual((r.producer, r.epoch, r.producer_seq), ("", 0, 0))
 
     def test_wrong_sizes_are_refused(self):
         with ReplayWriter(self.url) as w:

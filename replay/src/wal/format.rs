@@ -6,14 +6,22 @@ use maxent_core::batch::Batch;
 
 use super::{TailReason, MAX_RECORD_BYTES, MAX_TABLE_NAME_BYTES};
 use crate::codec::{read_batch, DecodeError, Reader};
+use crate::producers::{ProducerTag, MAX_PRODUCER_ID_BYTES};
 
 const SEGMENT_MAGIC: &[u8; 8] = b"MXWALSG1";
 pub(super) const SEGMENT_HEADER_BYTES: usize = 20;
 pub(super) const RECORD_MAGIC: u32 = 0x4D58_5752;
 pub(super) const RECORD_HEADER_BYTES: usize = 20;
 
-/// Decodes a record payload: table name, sample count, batch, filling `bytes` exactly.
-pub fn decode_payload(bytes: &[u8]) -> Result<(String, u64, Batch), DecodeError> {
+/// Marks the optional producer tag after a record's batch (see [`crate::producers`]).
+pub(super) const PRODUCER_TAG_MAGIC: u32 = 0x5044_5231;
+
+/// A record payload, decoded.
+pub type Payload = (String, u64, Batch, Option<ProducerTag>);
+
+/// Decodes a record payload: table name, sample count, batch and, when present, the batch's
+/// producer tag, filling `bytes` exactly.
+pub fn decode_payload(bytes: &[u8]) -> Result<Payload, DecodeError> {
     let mut r = Reader::new(bytes);
     let len = r.u32("table name length")? as usize;
     if len == 0 || len > MAX_TABLE_NAME_BYTES {
@@ -26,13 +34,52 @@ pub fn decode_payload(bytes: &[u8]) -> Result<(String, u64, Batch), DecodeError>
         .to_owned();
     let sampled = r.u64("sample count")?;
     let batch = read_batch(&mut r)?;
+    let producer = if r.remaining() == 0 {
+        None
+    } else {
+        let magic = r.u32("producer tag marker")?;
+        if magic != PRODUCER_TAG_MAGIC {
+            return Err(DecodeError::Invalid(format!(
+                "{} bytes after the batch that are not a producer tag (marker {magic:#010x})",
+                r.remaining() + 4
+            )));
+        }
+        let id_len = r.u32("producer id length")? as usize;
+        if id_len == 0 || id_len > MAX_PRODUCER_ID_BYTES {
+            return Err(DecodeError::Invalid(format!(
+                "producer id length {id_len} outside 1..={MAX_PRODUCER_ID_BYTES}"
+            )));
+        }
+        let id = std::str::from_utf8(r.take(id_len, "producer id")?)
+            .map_err(|e| DecodeError::Invalid(format!("producer id is not UTF-8: {e}")))?
+            .to_owned();
+        let epoch = r.u64("producer epoch")?;
+        let seq = r.u64("producer seq")?;
+        let tag = ProducerTag { id, epoch, seq };
+        tag.validate().map_err(DecodeError::Invalid)?;
+        Some(tag)
+    };
     if r.remaining() != 0 {
         return Err(DecodeError::Invalid(format!(
-            "{} bytes left over after the batch",
+            "{} bytes left over after the record",
             r.remaining()
         )));
     }
-    Ok((name, sampled, batch))
+    Ok((name, sampled, batch, producer))
+}
+
+/// Appends `tag` in the form [`decode_payload`] reads.
+pub(super) fn encode_producer(buf: &mut Vec<u8>, tag: &ProducerTag) {
+    buf.extend_from_slice(&PRODUCER_TAG_MAGIC.to_le_bytes());
+    buf.extend_from_slice(&(tag.id.len() as u32).to_le_bytes());
+    buf.extend_from_slice(tag.id.as_bytes());
+    buf.extend_from_slice(&tag.epoch.to_le_bytes());
+    buf.extend_from_slice(&tag.seq.to_le_bytes());
+}
+
+/// Bytes [`encode_producer`] appends.
+pub(super) fn encoded_producer_len(tag: &ProducerTag) -> usize {
+    4 + 4 + tag.id.len() + 8 + 8
 }
 
 pub(super) fn segment_name(first_seq: u64) -> String {
@@ -149,7 +196,10 @@ mod tests {
         payload.extend_from_slice(b"abc");
         payload.extend_from_slice(&5u64.to_le_bytes());
         encode_batch(&mut payload, &b).unwrap();
-        assert_eq!(decode_payload(&payload).unwrap(), ("abc".to_string(), 5, b));
+        assert_eq!(
+            decode_payload(&payload).unwrap(),
+            ("abc".to_string(), 5, b, None)
+        );
         for cut in 0..payload.len() {
             assert!(decode_payload(&payload[..cut]).is_err(), "prefix {cut}");
         }
@@ -175,6 +225,39 @@ mod tests {
             decode_payload(&huge),
             Err(DecodeError::Truncated { .. })
         ));
+    }
+
+    #[test]
+    fn a_producer_tag_after_the_batch_round_trips_and_its_prefixes_fail() {
+        let b = batch(2, 3, 1, 4);
+        let mut payload = Vec::new();
+        payload.extend_from_slice(&1u32.to_le_bytes());
+        payload.extend_from_slice(b"t");
+        payload.extend_from_slice(&0u64.to_le_bytes());
+        encode_batch(&mut payload, &b).unwrap();
+        let untagged = payload.len();
+        let tag = ProducerTag {
+            id: "host/actor-3".into(),
+            epoch: 17,
+            seq: 4,
+        };
+        encode_producer(&mut payload, &tag);
+        assert_eq!(payload.len(), untagged + encoded_producer_len(&tag));
+        assert_eq!(
+            decode_payload(&payload).unwrap(),
+            ("t".to_string(), 0, b, Some(tag))
+        );
+        for cut in untagged + 1..payload.len() {
+            assert!(decode_payload(&payload[..cut]).is_err(), "prefix {cut}");
+        }
+        // A wrong marker, or a tag with batch number 0, is refused.
+        let mut wrong = payload.clone();
+        wrong[untagged] ^= 1;
+        assert!(decode_payload(&wrong).is_err());
+        let mut zero = payload.clone();
+        let n = zero.len();
+        zero[n - 8..].copy_from_slice(&0u64.to_le_bytes());
+        assert!(decode_payload(&zero).is_err());
     }
 
     #[test]

@@ -9,7 +9,11 @@
 //! record          magic u32 = 0x4D58_5752 | payload_len u32 | crc32 u32 | seq u64 | payload
 //!                 the crc covers magic, payload_len, seq and payload
 //! payload         name_len u32 | table name (UTF-8) | sampled u64 | batch (see `encode_batch`)
+//!                 [ producer tag: 0x5044_5231 u32 | id_len u32 | id (UTF-8) | epoch u64 | seq u64 ]
 //! ```
+//!
+//! The producer tag is there only for inserts a producer tagged (exactly-once inserts, see
+//! [`crate::producers`]); logs written before it existed read unchanged.
 //!
 //! A record is "insert this batch into the table, and count `sampled` more samples from it":
 //! inserts log their batch ([`Wal::append`]); samplers log how many transitions they drew

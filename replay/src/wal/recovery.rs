@@ -12,6 +12,7 @@ use super::format::{
     check_record, check_segment_header, decode_payload, parse_segment_name, SEGMENT_HEADER_BYTES,
 };
 use super::{io_err, sync_dir, WalError, MAX_RECORD_BYTES};
+use crate::producers::ProducerTag;
 use crate::table::{Table, TableError};
 
 /// A record read back from the log.
@@ -23,13 +24,19 @@ pub struct WalRecord {
     pub batch: Batch,
     /// Transitions sampled from the table (0 for an insert).
     pub sampled: u64,
+    /// The inserting producer's tag, for exactly-once inserts (see [`crate::producers`]).
+    pub producer: Option<ProducerTag>,
 }
 
 impl WalRecord {
-    /// Replays the record into `table`: inserts the batch (if any) and adds the sample count.
+    /// Replays the record into `table`: inserts the batch (if any), moves its producer's entry
+    /// on and adds the sample count.
     pub fn apply(&self, table: &mut Table) -> Result<(), TableError> {
         if !self.batch.is_empty() {
             table.insert(&self.batch)?;
+        }
+        if let Some(tag) = &self.producer {
+            table.producers_mut().record(tag, self.seq);
         }
         if self.sampled > 0 {
             let (inserted, sampled) = (table.inserted(), table.sampled());
@@ -219,13 +226,14 @@ pub(super) fn recover(
         while pos < bytes.len() {
             let checked = check_record(&bytes[pos..], next).and_then(|(seq, payload, n)| {
                 if seq > after {
-                    let (table, sampled, batch) = decode_payload(payload)
+                    let (table, sampled, batch, producer) = decode_payload(payload)
                         .map_err(|e| TailReason::BadPayload(e.to_string()))?;
                     let record = WalRecord {
                         seq,
                         table,
                         batch,
                         sampled,
+                        producer,
                     };
                     Ok((Some(record), n))
                 } else {

@@ -13,11 +13,13 @@ use std::sync::{Condvar, Mutex, MutexGuard};
 use maxent_core::batch::Batch;
 
 use super::format::{
-    segment_header, segment_name, RECORD_HEADER_BYTES, RECORD_MAGIC, SEGMENT_HEADER_BYTES,
+    encode_producer, encoded_producer_len, segment_header, segment_name, RECORD_HEADER_BYTES,
+    RECORD_MAGIC, SEGMENT_HEADER_BYTES,
 };
 use super::recovery::{recover, Recovery, WalRecord};
 use super::{io_err, sync_dir, WalError, WalOptions, MAX_RECORD_BYTES, MAX_TABLE_NAME_BYTES};
 use crate::codec::{encode_batch, encoded_batch_len};
+use crate::producers::ProducerTag;
 
 /// Counters since open.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -242,12 +244,22 @@ impl Wal {
 
     /// Validates and encodes an insert record; takes no lock.
     pub fn prepare(&self, table: &str, batch: &Batch) -> Result<PreparedRecord, WalError> {
-        self.prepare_record(table, 0, batch)
+        self.prepare_record(table, 0, batch, None)
+    }
+
+    /// [`Wal::prepare`] with the batch's producer tag in the record (exactly-once inserts).
+    pub fn prepare_tagged(
+        &self,
+        table: &str,
+        batch: &Batch,
+        producer: Option<&ProducerTag>,
+    ) -> Result<PreparedRecord, WalError> {
+        self.prepare_record(table, 0, batch, producer)
     }
 
     /// Encodes a sample-count record; takes no lock.
     pub fn prepare_sampled(&self, table: &str, n: u64) -> Result<PreparedRecord, WalError> {
-        self.prepare_record(table, n, &Batch::default())
+        self.prepare_record(table, n, &Batch::default(), None)
     }
 
     fn prepare_record(
@@ -255,6 +267,7 @@ impl Wal {
         table: &str,
         sampled: u64,
         batch: &Batch,
+        producer: Option<&ProducerTag>,
     ) -> Result<PreparedRecord, WalError> {
         if table.is_empty() || table.len() > MAX_TABLE_NAME_BYTES {
             return Err(WalError::BadTableName {
@@ -274,7 +287,14 @@ impl Wal {
                 batch.len()
             )));
         }
-        let payload_len = 4 + table.len() + 8 + encoded_batch_len(batch);
+        if let Some(tag) = producer {
+            tag.validate().map_err(invalid)?;
+        }
+        let payload_len = 4
+            + table.len()
+            + 8
+            + encoded_batch_len(batch)
+            + producer.map_or(0, encoded_producer_len);
         if payload_len > MAX_RECORD_BYTES {
             return Err(WalError::TooLarge {
                 size: payload_len,
@@ -289,6 +309,9 @@ impl Wal {
         buf.extend_from_slice(table.as_bytes());
         buf.extend_from_slice(&sampled.to_le_bytes());
         encode_batch(&mut buf, batch).map_err(|e| invalid(e.to_string()))?;
+        if let Some(tag) = producer {
+            encode_producer(&mut buf, tag);
+        }
         debug_assert_eq!(buf.len(), RECORD_HEADER_BYTES + payload_len);
         let mut payload_crc = crc32fast::Hasher::new();
         payload_crc.update(&buf[RECORD_HEADER_BYTES..]);

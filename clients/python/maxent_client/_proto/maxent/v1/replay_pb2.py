@@ -15,49 +15,49 @@ _sym_db = _symbol_database.Default()
 from maxent_client._proto.maxent.v1 import common_pb2 as maxent_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16maxent/v1/replay.proto\x12\tmaxent.v1\x1a\x16maxent/v1/common.proto\"q\n\rInsertRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12)\n\x05\x62\x61tch\x18\x02 \x01(\x0b\x32\x1a.maxent.v1.TransitionBatch\x12\x12\n\nrequest_id\x18\x03 \x01(\x04\x12\x12\n\ntimeout_ms\x18\x04 \x01(\x04\"C\n\x0eInsertResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\x04\x12\x0b\n\x03seq\x18\x02 \x01(\x04\x12\x10\n\x08inserted\x18\x03 \x01(\r\"V\n\rSampleRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12\x12\n\nbatch_size\x18\x02 \x01(\r\x12\x12\n\ntimeout_ms\x18\x03 \x01(\x04\x12\x0e\n\x06newest\x18\x04 \x01(\x04\"_\n\x13SampleStreamRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12\x12\n\nbatch_size\x18\x02 \x01(\r\x12\x10\n\x08prefetch\x18\x03 \x01(\r\x12\x13\n\x0bmax_batches\x18\x04 \x01(\x04\"q\n\x0eSampleResponse\x12)\n\x05\x62\x61tch\x18\x01 \x01(\x0b\x32\x1a.maxent.v1.TransitionBatch\x12\x0c\n\x04keys\x18\x02 \x03(\x04\x12\x15\n\rprobabilities\x18\x03 \x03(\x01\x12\x0f\n\x07weights\x18\x04 \x01(\x0c\"X\n\x17UpdatePrioritiesRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12\x0c\n\x04keys\x18\x02 \x03(\x04\x12\x12\n\npriorities\x18\x03 \x03(\x01\x12\x0c\n\x04\x62\x65ta\x18\x04 \x01(\x01\"+\n\x18UpdatePrioritiesResponse\x12\x0f\n\x07updated\x18\x01 \x01(\r\"\r\n\x0bInfoRequest\"\xc1\x01\n\x0fRateLimiterInfo\x12\x1a\n\x12min_size_to_sample\x18\x01 \x01(\x04\x12\x1a\n\x12samples_per_insert\x18\x02 \x01(\x01\x12\x10\n\x08min_diff\x18\x03 \x01(\x01\x12\x10\n\x08max_diff\x18\x04 \x01(\x01\x12\x14\n\x0c\x63urrent_diff\x18\x05 \x01(\x01\x12\x14\n\x0cinsert_waits\x18\x06 \x01(\x04\x12\x14\n\x0csample_waits\x18\x07 \x01(\x04\x12\x10\n\x08timeouts\x18\x08 \x01(\x04\"\xa8\x02\n\tTableInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07obs_dim\x18\x02 \x01(\r\x12\x0f\n\x07\x61\x63t_dim\x18\x03 \x01(\r\x12\x10\n\x08\x63\x61pacity\x18\x04 \x01(\x04\x12\x0c\n\x04size\x18\x05 \x01(\x04\x12\x10\n\x08inserted\x18\x06 \x01(\x04\x12\x0f\n\x07sampled\x18\x07 \x01(\x04\x12\x0f\n\x07sampler\x18\x08 \x01(\t\x12+\n\x07limiter\x18\t \x01(\x0b\x32\x1a.maxent.v1.RateLimiterInfo\x12\x10\n\x08\x65pisodes\x18\n \x01(\x04\x12\x1b\n\x13\x65pisode_return_mean\x18\x0b \x01(\x01\x12\x1b\n\x13\x65pisode_length_mean\x18\x0c \x01(\x01\x12\x1e\n\x16insert_policy_lag_mean\x18\r \x01(\x01\"`\n\x0cInfoResponse\x12$\n\x06tables\x18\x01 \x03(\x0b\x32\x14.maxent.v1.TableInfo\x12\x0f\n\x07wal_seq\x18\x02 \x01(\x04\x12\x19\n\x11last_snapshot_seq\x18\x03 \x01(\x04\"\x13\n\x11\x43heckpointRequest\"7\n\x12\x43heckpointResponse\x12\x13\n\x0b\x63overed_seq\x18\x01 \x01(\x04\x12\x0c\n\x04path\x18\x02 \x01(\t\"o\n\x10SetLimitsRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12\x1a\n\x12min_size_to_sample\x18\x02 \x01(\x04\x12\x1a\n\x12samples_per_insert\x18\x03 \x01(\x01\x12\x14\n\x0c\x65rror_buffer\x18\x04 \x01(\x01\"\x13\n\x11SetLimitsResponse\"\xba\x02\n\nShmRequest\x12*\n\x06insert\x18\x01 \x01(\x0b\x32\x18.maxent.v1.InsertRequestH\x00\x12*\n\x06sample\x18\x02 \x01(\x0b\x32\x18.maxent.v1.SampleRequestH\x00\x12?\n\x11update_priorities\x18\x03 \x01(\x0b\x32\".maxent.v1.UpdatePrioritiesRequestH\x00\x12&\n\x04info\x18\x04 \x01(\x0b\x32\x16.maxent.v1.InfoRequestH\x00\x12\x32\n\ncheckpoint\x18\x05 \x01(\x0b\x32\x1c.maxent.v1.CheckpointRequestH\x00\x12\x31\n\nset_limits\x18\x06 \x01(\x0b\x32\x1b.maxent.v1.SetLimitsRequestH\x00\x42\x04\n\x02op\")\n\x08ShmError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"\xeb\x02\n\x0bShmResponse\x12+\n\x06insert\x18\x01 \x01(\x0b\x32\x19.maxent.v1.InsertResponseH\x00\x12+\n\x06sample\x18\x02 \x01(\x0b\x32\x19.maxent.v1.SampleResponseH\x00\x12@\n\x11update_priorities\x18\x03 \x01(\x0b\x32#.maxent.v1.UpdatePrioritiesResponseH\x00\x12\'\n\x04info\x18\x04 \x01(\x0b\x32\x17.maxent.v1.InfoResponseH\x00\x12\x33\n\ncheckpoint\x18\x05 \x01(\x0b\x32\x1d.maxent.v1.CheckpointResponseH\x00\x12\x32\n\nset_limits\x18\x06 \x01(\x0b\x32\x1c.maxent.v1.SetLimitsResponseH\x00\x12$\n\x05\x65rror\x18\x07 \x01(\x0b\x32\x13.maxent.v1.ShmErrorH\x00\x42\x08\n\x06result2\x87\x04\n\rReplayService\x12\x41\n\x06Insert\x12\x18.maxent.v1.InsertRequest\x1a\x19.maxent.v1.InsertResponse(\x01\x30\x01\x12=\n\x06Sample\x12\x18.maxent.v1.SampleRequest\x1a\x19.maxent.v1.SampleResponse\x12K\n\x0cSampleStream\x12\x1e.maxent.v1.SampleStreamRequest\x1a\x19.maxent.v1.SampleResponse0\x01\x12[\n\x10UpdatePriorities\x12\".maxent.v1.UpdatePrioritiesRequest\x1a#.maxent.v1.UpdatePrioritiesResponse\x12\x37\n\x04Info\x12\x16.maxent.v1.InfoRequest\x1a\x17.maxent.v1.InfoResponse\x12I\n\nCheckpoint\x12\x1c.maxent.v1.CheckpointRequest\x1a\x1d.maxent.v1.CheckpointResponse\x12\x46\n\tSetLimits\x12\x1b.maxent.v1.SetLimitsRequest\x1a\x1c.maxent.v1.SetLimitsResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16maxent/v1/replay.proto\x12\tmaxent.v1\x1a\x16maxent/v1/common.proto\"\xa8\x01\n\rInsertRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12)\n\x05\x62\x61tch\x18\x02 \x01(\x0b\x32\x1a.maxent.v1.TransitionBatch\x12\x12\n\nrequest_id\x18\x03 \x01(\x04\x12\x12\n\ntimeout_ms\x18\x04 \x01(\x04\x12\x10\n\x08producer\x18\x05 \x01(\t\x12\r\n\x05\x65poch\x18\x06 \x01(\x04\x12\x14\n\x0cproducer_seq\x18\x07 \x01(\x04\"V\n\x0eInsertResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\x04\x12\x0b\n\x03seq\x18\x02 \x01(\x04\x12\x10\n\x08inserted\x18\x03 \x01(\r\x12\x11\n\tduplicate\x18\x04 \x01(\x08\"V\n\rSampleRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12\x12\n\nbatch_size\x18\x02 \x01(\r\x12\x12\n\ntimeout_ms\x18\x03 \x01(\x04\x12\x0e\n\x06newest\x18\x04 \x01(\x04\"_\n\x13SampleStreamRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12\x12\n\nbatch_size\x18\x02 \x01(\r\x12\x10\n\x08prefetch\x18\x03 \x01(\r\x12\x13\n\x0bmax_batches\x18\x04 \x01(\x04\"q\n\x0eSampleResponse\x12)\n\x05\x62\x61tch\x18\x01 \x01(\x0b\x32\x1a.maxent.v1.TransitionBatch\x12\x0c\n\x04keys\x18\x02 \x03(\x04\x12\x15\n\rprobabilities\x18\x03 \x03(\x01\x12\x0f\n\x07weights\x18\x04 \x01(\x0c\"X\n\x17UpdatePrioritiesRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12\x0c\n\x04keys\x18\x02 \x03(\x04\x12\x12\n\npriorities\x18\x03 \x03(\x01\x12\x0c\n\x04\x62\x65ta\x18\x04 \x01(\x01\"+\n\x18UpdatePrioritiesResponse\x12\x0f\n\x07updated\x18\x01 \x01(\r\"\r\n\x0bInfoRequest\"\xc1\x01\n\x0fRateLimiterInfo\x12\x1a\n\x12min_size_to_sample\x18\x01 \x01(\x04\x12\x1a\n\x12samples_per_insert\x18\x02 \x01(\x01\x12\x10\n\x08min_diff\x18\x03 \x01(\x01\x12\x10\n\x08max_diff\x18\x04 \x01(\x01\x12\x14\n\x0c\x63urrent_diff\x18\x05 \x01(\x01\x12\x14\n\x0cinsert_waits\x18\x06 \x01(\x04\x12\x14\n\x0csample_waits\x18\x07 \x01(\x04\x12\x10\n\x08timeouts\x18\x08 \x01(\x04\"\xa8\x02\n\tTableInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07obs_dim\x18\x02 \x01(\r\x12\x0f\n\x07\x61\x63t_dim\x18\x03 \x01(\r\x12\x10\n\x08\x63\x61pacity\x18\x04 \x01(\x04\x12\x0c\n\x04size\x18\x05 \x01(\x04\x12\x10\n\x08inserted\x18\x06 \x01(\x04\x12\x0f\n\x07sampled\x18\x07 \x01(\x04\x12\x0f\n\x07sampler\x18\x08 \x01(\t\x12+\n\x07limiter\x18\t \x01(\x0b\x32\x1a.maxent.v1.RateLimiterInfo\x12\x10\n\x08\x65pisodes\x18\n \x01(\x04\x12\x1b\n\x13\x65pisode_return_mean\x18\x0b \x01(\x01\x12\x1b\n\x13\x65pisode_length_mean\x18\x0c \x01(\x01\x12\x1e\n\x16insert_policy_lag_mean\x18\r \x01(\x01\"`\n\x0cInfoResponse\x12$\n\x06tables\x18\x01 \x03(\x0b\x32\x14.maxent.v1.TableInfo\x12\x0f\n\x07wal_seq\x18\x02 \x01(\x04\x12\x19\n\x11last_snapshot_seq\x18\x03 \x01(\x04\"\x13\n\x11\x43heckpointRequest\"7\n\x12\x43heckpointResponse\x12\x13\n\x0b\x63overed_seq\x18\x01 \x01(\x04\x12\x0c\n\x04path\x18\x02 \x01(\t\"o\n\x10SetLimitsRequest\x12\r\n\x05table\x18\x01 \x01(\t\x12\x1a\n\x12min_size_to_sample\x18\x02 \x01(\x04\x12\x1a\n\x12samples_per_insert\x18\x03 \x01(\x01\x12\x14\n\x0c\x65rror_buffer\x18\x04 \x01(\x01\"\x13\n\x11SetLimitsResponse\"\xba\x02\n\nShmRequest\x12*\n\x06insert\x18\x01 \x01(\x0b\x32\x18.maxent.v1.InsertRequestH\x00\x12*\n\x06sample\x18\x02 \x01(\x0b\x32\x18.maxent.v1.SampleRequestH\x00\x12?\n\x11update_priorities\x18\x03 \x01(\x0b\x32\".maxent.v1.UpdatePrioritiesRequestH\x00\x12&\n\x04info\x18\x04 \x01(\x0b\x32\x16.maxent.v1.InfoRequestH\x00\x12\x32\n\ncheckpoint\x18\x05 \x01(\x0b\x32\x1c.maxent.v1.CheckpointRequestH\x00\x12\x31\n\nset_limits\x18\x06 \x01(\x0b\x32\x1b.maxent.v1.SetLimitsRequestH\x00\x42\x04\n\x02op\")\n\x08ShmError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"\xeb\x02\n\x0bShmResponse\x12+\n\x06insert\x18\x01 \x01(\x0b\x32\x19.maxent.v1.InsertResponseH\x00\x12+\n\x06sample\x18\x02 \x01(\x0b\x32\x19.maxent.v1.SampleResponseH\x00\x12@\n\x11update_priorities\x18\x03 \x01(\x0b\x32#.maxent.v1.UpdatePrioritiesResponseH\x00\x12\'\n\x04info\x18\x04 \x01(\x0b\x32\x17.maxent.v1.InfoResponseH\x00\x12\x33\n\ncheckpoint\x18\x05 \x01(\x0b\x32\x1d.maxent.v1.CheckpointResponseH\x00\x12\x32\n\nset_limits\x18\x06 \x01(\x0b\x32\x1c.maxent.v1.SetLimitsResponseH\x00\x12$\n\x05\x65rror\x18\x07 \x01(\x0b\x32\x13.maxent.v1.ShmErrorH\x00\x42\x08\n\x06result2\x87\x04\n\rReplayService\x12\x41\n\x06Insert\x12\x18.maxent.v1.InsertRequest\x1a\x19.maxent.v1.InsertResponse(\x01\x30\x01\x12=\n\x06Sample\x12\x18.maxent.v1.SampleRequest\x1a\x19.maxent.v1.SampleResponse\x12K\n\x0cSampleStream\x12\x1e.maxent.v1.SampleStreamRequest\x1a\x19.maxent.v1.SampleResponse0\x01\x12[\n\x10UpdatePriorities\x12\".maxent.v1.UpdatePrioritiesRequest\x1a#.maxent.v1.UpdatePrioritiesResponse\x12\x37\n\x04Info\x12\x16.maxent.v1.InfoRequest\x1a\x17.maxent.v1.InfoResponse\x12I\n\nCheckpoint\x12\x1c.maxent.v1.CheckpointRequest\x1a\x1d.maxent.v1.CheckpointResponse\x12\x46\n\tSetLimits\x12\x1b.maxent.v1.SetLimitsRequest\x1a\x1c.maxent.v1.SetLimitsResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'maxent.v1.replay_pb2', _globals)
 if _descriptor._USE_C_DESCRIPTORS == False:
   DESCRIPTOR._options = None
-  _globals['_INSERTREQUEST']._serialized_start=61
-  _globals['_INSERTREQUEST']._serialized_end=174
-  _globals['_INSERTRESPONSE']._serialized_start=176
-  _globals['_INSERTRESPONSE']._serialized_end=243
-  _globals['_SAMPLEREQUEST']._serialized_start=245
-  _globals['_SAMPLEREQUEST']._serialized_end=331
-  _globals['_SAMPLESTREAMREQUEST']._serialized_start=333
-  _globals['_SAMPLESTREAMREQUEST']._serialized_end=428
-  _globals['_SAMPLERESPONSE']._serialized_start=430
-  _globals['_SAMPLERESPONSE']._serialized_end=543
-  _globals['_UPDATEPRIORITIESREQUEST']._serialized_start=545
-  _globals['_UPDATEPRIORITIESREQUEST']._serialized_end=633
-  _globals['_UPDATEPRIORITIESRESPONSE']._serialized_start=635
-  _globals['_UPDATEPRIORITIESRESPONSE']._serialized_end=678
-  _globals['_INFOREQUEST']._serialized_start=680
-  _globals['_INFOREQUEST']._serialized_end=693
-  _globals['_RATELIMITERINFO']._serialized_start=696
-  _globals['_RATELIMITERINFO']._serialized_end=889
-  _globals['_TABLEINFO']._serialized_start=892
-  _globals['_TABLEINFO']._serialized_end=1188
-  _globals['_INFORESPONSE']._serialized_start=1190
-  _globals['_INFORESPONSE']._serialized_end=1286
-  _globals['_CHECKPOINTREQUEST']._serialized_start=1288
-  _globals['_CHECKPOINTREQUEST']._serialized_end=1307
-  _globals['_CHECKPOINTRESPONSE']._serialized_start=1309
-  _globals['_CHECKPOINTRESPONSE']._serialized_end=1364
-  _globals['_SETLIMITSREQUEST']._serialized_start=1366
-  _globals['_SETLIMITSREQUEST']._serialized_end=1477
-  _globals['_SETLIMITSRESPONSE']._serialized_start=1479
-  _globals['_SETLIMITSRESPONSE']._serialized_end=1498
-  _globals['_SHMREQUEST']._serialized_start=1501
-  _globals['_SHMREQUEST']._serialized_end=1815
-  _globals['_SHMERROR']._serialized_start=1817
-  _globals['_SHMERROR']._serialized_end=1858
-  _globals['_SHMRESPONSE']._serialized_start=1861
-  _globals['_SHMRESPONSE']._serialized_end=2224
-  _globals['_REPLAYSERVICE']._serialized_start=2227
-  _globals['_REPLAYSERVICE']._serialized_end=2746
+  _globals['_INSERTREQUEST']._serialized_start=62
+  _globals['_INSERTREQUEST']._serialized_end=230
+  _globals['_INSERTRESPONSE']._serialized_start=232
+  _globals['_INSERTRESPONSE']._serialized_end=318
+  _globals['_SAMPLEREQUEST']._serialized_start=320
+  _globals['_SAMPLEREQUEST']._serialized_end=406
+  _globals['_SAMPLESTREAMREQUEST']._serialized_start=408
+  _globals['_SAMPLESTREAMREQUEST']._serialized_end=503
+  _globals['_SAMPLERESPONSE']._serialized_start=505
+  _globals['_SAMPLERESPONSE']._serialized_end=618
+  _globals['_UPDATEPRIORITIESREQUEST']._serialized_start=620
+  _globals['_UPDATEPRIORITIESREQUEST']._serialized_end=708
+  _globals['_UPDATEPRIORITIESRESPONSE']._serialized_start=710
+  _globals['_UPDATEPRIORITIESRESPONSE']._serialized_end=753
+  _globals['_INFOREQUEST']._serialized_start=755
+  _globals['_INFOREQUEST']._serialized_end=768
+  _globals['_RATELIMITERINFO']._serialized_start=771
+  _globals['_RATELIMITERINFO']._serialized_end=964
+  _globals['_TABLEINFO']._serialized_start=967
+  _globals['_TABLEINFO']._serialized_end=1263
+  _globals['_INFORESPONSE']._serialized_start=1265
+  _globals['_INFORESPONSE']._serialized_end=1361
+  _globals['_CHECKPOINTREQUEST']._serialized_start=1363
+  _globals['_CHECKPOINTREQUEST']._serialized_end=1382
+  _globals['_CHECKPOINTRESPONSE']._serialized_start=1384
+  _globals['_CHECKPOINTRESPONSE']._serialized_end=1439
+  _globals['_SETLIMITSREQUEST']._serialized_start=1441
+  _globals['_SETLIMITSREQUEST']._serialized_end=1552
+  _globals['_SETLIMITSRESPONSE']._serialized_start=1554
+  _globals['_SETLIMITSRESPONSE']._serialized_end=1573
+  _globals['_SHMREQUEST']._serialized_start=1576
+  _globals['_SHMREQUEST']._serialized_end=1890
+  _globals['_SHMERROR']._serialized_start=1892
+  _globals['_SHMERROR']._serialized_end=1933
+  _globals['_SHMRESPONSE']._serialized_start=1936
+  _globals['_SHMRESPONSE']._serialized_end=2299
+  _globals['_REPLAYSERVICE']._serialized_start=2302
+  _globals['_REPLAYSERVICE']._serialized_end=2821
 # @@protoc_insertion_point(module_scope)

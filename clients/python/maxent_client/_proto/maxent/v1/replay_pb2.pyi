@@ -7,26 +7,34 @@ from typing import ClassVar as _ClassVar, Iterable as _Iterable, Mapping as _Map
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class InsertRequest(_message.Message):
-    __slots__ = ("table", "batch", "request_id", "timeout_ms")
+    __slots__ = ("table", "batch", "request_id", "timeout_ms", "producer", "epoch", "producer_seq")
     TABLE_FIELD_NUMBER: _ClassVar[int]
     BATCH_FIELD_NUMBER: _ClassVar[int]
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     TIMEOUT_MS_FIELD_NUMBER: _ClassVar[int]
+    PRODUCER_FIELD_NUMBER: _ClassVar[int]
+    EPOCH_FIELD_NUMBER: _ClassVar[int]
+    PRODUCER_SEQ_FIELD_NUMBER: _ClassVar[int]
     table: str
     batch: _common_pb2.TransitionBatch
     request_id: int
     timeout_ms: int
-    def __init__(self, table: _Optional[str] = ..., batch: _Optional[_Union[_common_pb2.TransitionBatch, _Mapping]] = ..., request_id: _Optional[int] = ..., timeout_ms: _Optional[int] = ...) -> None: ...
+    producer: str
+    epoch: int
+    producer_seq: int
+    def __init__(self, table: _Optional[str] = ..., batch: _Optional[_Union[_common_pb2.TransitionBatch, _Mapping]] = ..., request_id: _Optional[int] = ..., timeout_ms: _Optional[int] = ..., producer: _Optional[str] = ..., epoch: _Optional[int] = ..., producer_seq: _Optional[int] = ...) -> None: ...
 
 class InsertResponse(_message.Message):
-    __slots__ = ("request_id", "seq", "inserted")
+    __slots__ = ("request_id", "seq", "inserted", "duplicate")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     INSERTED_FIELD_NUMBER: _ClassVar[int]
+    DUPLICATE_FIELD_NUMBER: _ClassVar[int]
     request_id: int
     seq: int
     inserted: int
-    def __init__(self, request_id: _Optional[int] = ..., seq: _Optional[int] = ..., inserted: _Optional[int] = ...) -> None: ...
+    duplicate: bool
+    def __init__(self, request_id: _Optional[int] = ..., seq: _Optional[int] = ..., inserted: _Optional[int] = ..., duplicate: bool = ...) -> None: ...
 
 class SampleRequest(_message.Message):
     __slots__ = ("table", "batch_size", "timeout_ms", "newest")
