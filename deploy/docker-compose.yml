@@ -9,7 +9,7 @@
 # (or an .env file next to this one): MAXENT_IMAGE, MAXENT_ENV (Gymnasium id; its embedded TOML
 # preset sizes the networks and the rate limiter), MAXENT_UPDATES, MAXENT_SEED, MAXENT_EXPLORE,
 # MAXENT_POLICY_PORT and MAXENT_REPLAY_PORT (the learner's PolicyService and the replay service on
-# the host, loopback only), RUST_LOG.
+# the host, loopback only), MAXENT_MIN_FREE_MB (replay's free-space reserve, default 256), RUST_LOG.
 # Health checks go through the standard gRPC health service (`maxent health`).
 #
 # A bearer token on every service, from a Docker secret file (deploy/docker-compose.secure.yml):
@@ -63,6 +63,9 @@ services:
       - --samples-per-insert=${MAXENT_SAMPLES_PER_INSERT:-256}
       - --snapshot-every=30
       - --metrics-listen=0.0.0.0:9100
+      # Below this much free space on the data volume inserts get RESOURCE_EXHAUSTED (actors
+      # pause and retry; sampling goes on) until space returns.
+      - --min-free-mb=${MAXENT_MIN_FREE_MB:-256}
     volumes:
       - replay-data:/data
     ports:

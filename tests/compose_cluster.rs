@@ -41,6 +41,9 @@ struct Compose {
     /// deploy/docker-compose.tls.yml with cert.pem and key.pem in this directory (the
     /// certificate its own CA), and https:// everywhere.
     tls_dir: Option<std::path::PathBuf>,
+    /// tests/data/compose-replay-tmpfs.yml (replay's volume a 160 MiB tmpfs) and a 32 MiB
+    /// free-space reserve.
+    small_replay_disk: bool,
 }
 
 impl Compose {
@@ -56,6 +59,7 @@ impl Compose {
             irl: false,
             token_file: None,
             tls_dir: None,
+            small_replay_disk: false,
         }
     }
 
@@ -73,6 +77,10 @@ impl Compose {
                 .env("MAXENT_TLS_KEY_FILE", d.join("key.pem"))
                 .env("MAXENT_TLS_CA_FILE", d.join("cert.pem"))
                 .env("MAXENT_SCHEME", "https");
+        }
+        if self.small_replay_disk {
+            c.args(["-f", "tests/data/compose-replay-tmpfs.yml"])
+                .env("MAXENT_MIN_FREE_MB", "32");
         }
         if self.irl {
             c.args(["--env-file", "deploy/irl.env", "--profile", "irl"])
@@ -485,5 +493,216 @@ fn compose_tls_override_serves_tls_between_containers() {
         .output()
         .unwrap();
     assert!(replay_health.status.success(), "replay over https");
+    assert_torn_down(compose);
+}
+
+/// Replay's `inserted` counter, read from the host.
+fn replay_inserted(rc: &mut ReplayClient) -> Option<u64> {
+    rc.info(Duration::from_secs(2))
+        .ok()
+        .map(|i| i.tables[0].inserted)
+}
+
+/// Seconds until replay's `inserted` passes `from` (the fault's recovery time).
+fn recovery_s(rc: &mut ReplayClient, from: u64, what: &str) -> f64 {
+    let t0 = Instant::now();
+    wait_for(what, Duration::from_secs(120), || {
+        replay_inserted(rc).filter(|&n| n > from)
+    });
+    t0.elapsed().as_secs_f64()
+}
+
+fn restart_count(container: &str) -> u64 {
+    docker(&["inspect", "-f", "{{.RestartCount}}", container])
+        .parse()
+        .unwrap()
+}
+
+/// Container faults, one actor, each for 20 s: the actor's container cut off the network
+/// (`docker network disconnect`), the replay container frozen (`docker pause`), replay's data
+/// volume filled (a tmpfs, filled from the host). After each the cluster goes on by itself —
+/// no container restarts — and at the end, the actor stopped, everything it stepped is in
+/// replay exactly once: its summary's env steps = its acknowledged transitions = replay's
+/// inserted count. Recovery times are printed (`--nocapture`).
+#[test]
+fn compose_container_faults_lose_nothing() {
+    if !docker_ready() {
+        return;
+    }
+    let mut compose = Compose::new("faults");
+    compose.small_replay_disk = true;
+    build_image(&compose.image);
+    compose.run(&["up", "-d", "--scale", "actor=1"]);
+    let limit = Duration::from_secs(180);
+    let learner = format!("http://127.0.0.1:{}", compose.policy_port);
+    let mut rc =
+        ReplayClient::connect(&format!("http://127.0.0.1:{}", compose.replay_port)).unwrap();
+    wait_for("learner updates", limit, || learner_version(&learner));
+    wait_for("500 transitions", limit, || {
+        replay_inserted(&mut rc).filter(|&n| n >= 500)
+    });
+    let actor = compose.containers("actor").remove(0);
+    let replay = compose.containers("replay").remove(0);
+    let learner_c = compose.containers("learner").remove(0);
+    let restarts_before: Vec<u64> = [&actor, &replay, &learner_c]
+        .iter()
+        .map(|c| restart_count(c))
+        .collect();
+    let hold = Duration::from_secs(20);
+
+    // 1. The actor cut off the network: nothing of it arrives; reconnected, it delivers.
+    let net = format!("{}_default", compose.project);
+    docker(&["network", "disconnect", &net, &actor]);
+    // What was in flight as the link went lands within a second.
+    std::thread::sleep(Duration::from_secs(1));
+    let at_cut = replay_inserted(&mut rc).unwrap();
+    std::thread::sleep(hold - Duration::from_secs(1));
+    let during = replay_inserted(&mut rc).unwrap();
+    assert!(
+        during == at_cut,
+        "the partitioned actor still inserted: {at_cut} -> {during}"
+    );
+    docker(&["network", "connect", &net, &actor]);
+    let partition_s = recovery_s(&mut rc, during, "the actor delivering after the partition");
+
+    // 2. Replay frozen: actor and learner wait it out, no restart.
+    let updates = |u: &str| {
+        maxent_proto::weights_grpc::LearnerClient::connect(u)
+            .ok()?
+            .info(Duration::from_secs(2))
+            .ok()
+            .map(|i| i.updates)
+    };
+    let at_pause = replay_inserted(&mut rc).unwrap();
+    docker(&["pause", &replay]);
+    std::thread::sleep(hold);
+    let learner_at_unpause = updates(&learner).unwrap();
+    docker(&["unpause", &replay]);
+    let unpaused = Instant::now();
+    let from = at_pause.max(replay_inserted(&mut rc).unwrap_or(0));
+    let pause_s = recovery_s(&mut rc, from, "inserts after the pause");
+    wait_for("learner updates after the pause", limit, || {
+        updates(&learner).filter(|&u| u > learner_at_unpause + 10)
+    });
+    // From the unpause to 10 more updates.
+    let pause_learner_s = unpaused.elapsed().as_secs_f64();
+
+    // 3. Replay's volume full: inserts refused (RESOURCE_EXHAUSTED) while replay serves
+    // samples; space back, inserts resume.
+    let volume = format!("{}_replay-data", compose.project);
+    let mount = docker(&["volume", "inspect", "-f", "{{.Mountpoint}}", &volume]);
+    let avail = |p: &str| -> u64 {
+        let o = Command::new("df")
+            .args(["-B1", "--output=avail,size", p])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&o.stdout).into_owned();
+        let nums: Vec<u64> = text
+            .split_whitespace()
+            .filter_map(|w| w.parse().ok())
+            .collect();
+        assert!(
+            nums.len() == 2 && nums[1] <= 200 << 20,
+            "{p} is not the 160 MiB tmpfs of replay's volume as seen from here: {text}"
+        );
+        nums[0]
+    };
+    let fill = std::path::Path::new(&mount).join("fill");
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&fill).unwrap();
+        let chunk = vec![0u8; 1 << 20];
+        while avail(&mount) > 16 << 20 {
+            f.write_all(&chunk).unwrap();
+        }
+        f.sync_all().unwrap();
+    }
+    // The reserve is looked up every 100 ms; inserts in flight may finish.
+    std::thread::sleep(Duration::from_millis(500));
+    let at_full = replay_inserted(&mut rc).unwrap();
+    let spec = maxent_core::batch::BatchSpec {
+        obs_dim: 3,
+        act_dim: 1,
+    };
+    let mut b = maxent_core::batch::Batch::with_capacity(spec, 1);
+    b.push(&maxent_core::batch::Transition {
+        obs: vec![0.0; 3],
+        action: vec![0.0],
+        reward: 0.0,
+        next_obs: vec![0.0; 3],
+        terminated: false,
+        truncated: false,
+        actor_id: 999_999,
+        episode_id: 0,
+        policy_version: 0,
+    });
+    let e = rc
+        .insert("replay", &b, Duration::from_secs(2))
+        .expect_err("an insert onto a full disk was accepted");
+    assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+    // Replay still serves: Info answers, and a sample is answered as its rate limiter says —
+    // a batch, or (once the learner has used the samples-per-insert slack the stalled inserts
+    // left) the limiter's wait for inserts, not an error of the disk.
+    match rc.sample("replay", 64, Duration::from_secs(2)) {
+        Ok(s) => assert_eq!(s.batch.len(), 64),
+        Err(e) => assert!(
+            e.code() == tonic::Code::DeadlineExceeded
+                && e.to_string().contains("waiting for inserts"),
+            "sampling on a full disk: {e}"
+        ),
+    }
+    let health = common::maxent()
+        .args(["health", "--addr"])
+        .arg(format!("http://127.0.0.1:{}", compose.replay_port))
+        .output()
+        .unwrap();
+    assert!(health.status.success(), "replay not SERVING on a full disk");
+    std::thread::sleep(hold);
+    let still = replay_inserted(&mut rc).unwrap();
+    assert!(
+        still <= at_full + 2,
+        "inserts went on on a full disk: {at_full} -> {still}"
+    );
+    std::fs::remove_file(&fill).unwrap();
+    let disk_s = recovery_s(&mut rc, still, "inserts after space returned");
+
+    // No container was restarted by any of it.
+    let restarts_after: Vec<u64> = [&actor, &replay, &learner_c]
+        .iter()
+        .map(|c| restart_count(c))
+        .collect();
+    assert_eq!(
+        restarts_before, restarts_after,
+        "actor, replay, learner restart counts"
+    );
+
+    // Stop the actor: it ships what it holds and reports. Exactly once, nothing lost.
+    compose.run(&["stop", "-t", "20", "actor"]);
+    let logs = Command::new("docker")
+        .args(["logs", &actor])
+        .output()
+        .unwrap();
+    let summary: serde_json::Value = String::from_utf8_lossy(&logs.stdout)
+        .lines()
+        .rev()
+        .find_map(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .filter(|v| v.get("env_steps").is_some())
+        })
+        .expect("the actor's summary line");
+    let inserted = replay_inserted(&mut rc).unwrap();
+    assert_eq!(summary["acked"], summary["env_steps"], "{summary}");
+    assert_eq!(
+        summary["acked"].as_u64().unwrap(),
+        inserted,
+        "replay holds {inserted} transitions for the actor's {summary}"
+    );
+    eprintln!(
+        "container faults: recovery after a 20 s partition {partition_s:.1} s, after a 20 s pause \
+         {pause_s:.1} s (learner {pause_learner_s:.1} s), after a full disk {disk_s:.1} s; \
+         actor stepped {} and replay holds {inserted} (duplicates recognised: {}, insert failures: {})",
+        summary["env_steps"], summary["duplicates"], summary["insert_failures"]
+    );
     assert_torn_down(compose);
 }

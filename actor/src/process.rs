@@ -1,6 +1,7 @@
 //! The actor process (`maxent actor`): steps K environments and ships every transition to the
-//! replay service, buffering (bounded) and retrying while the service is away, so nothing is
-//! lost when it comes back. With `weights` it acts with the newest policy the learner
+//! replay service; while the service is away it stops stepping, holds what it had not yet
+//! delivered and retries with backoff, so nothing is lost when it comes back (and no burst of
+//! stale-policy transitions follows). With `weights` it acts with the newest policy the learner
 //! broadcast (shm or gRPC, picked up between steps); until the first one arrives it acts
 //! uniformly at random, as SAC does before learning starts. `explore` chooses how it explores
 //! once it has a policy (see [`crate::exploration`] for the spec grammar).
@@ -68,7 +69,8 @@ pub struct ActorConfig {
     /// (delivery at least once). Each start is a new epoch, which fences an older incarnation.
     #[arg(long, default_value = "")]
     pub producer_id: String,
-    /// Transitions held while the replay service is away; when full, stepping pauses.
+    /// The most transitions held unacknowledged; when full, stepping pauses. (Stepping also
+    /// pauses whenever replay is away, so this bounds only what was in flight.)
     #[arg(long, default_value_t = 100_000)]
     pub buffer: usize,
     /// Policy weights: shm://NAME (or NAME) the learner publishes on, or http://HOST:PORT of
@@ -301,8 +303,12 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
             tracing::info!("stopping: shipping what is buffered");
             break;
         }
-        if shipper.is_full() {
-            // Backpressure: hold the buffer, retry, step again once there is room.
+        if shipper.is_full() || shipper.is_away() {
+            // Backpressure: while replay is away (or the buffer is full) hold what is buffered,
+            // retry, and step again once it acknowledges. Stepping on would fill the buffer at
+            // the env's full speed with one stale policy's actions — thousands of transitions a
+            // second that then crowd out fresh data (replay's rate limiter paces actors only
+            // while it answers).
             if let Some(e) = shipper.flush() {
                 return Err(ActorError::Refused(e.to_string()));
             }
@@ -353,14 +359,16 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
         } else if let Some(e) = shipper.flush() {
             return Err(ActorError::Refused(e.to_string()));
         }
+        if shipper.stats.acked != acked_seen {
+            m_acked.inc_by(shipper.stats.acked - acked_seen);
+            acked_seen = shipper.stats.acked;
+        }
         if last_report.elapsed() >= Duration::from_secs(2) {
             last_report = Instant::now();
             m_sps.set(collector.env_steps as f64 / t0.elapsed().as_secs_f64().max(1e-9));
             m_queued.set(shipper.queued() as f64);
             m_failures.inc_by(shipper.stats.failures - failures_seen);
             failures_seen = shipper.stats.failures;
-            m_acked.inc_by(shipper.stats.acked - acked_seen);
-            acked_seen = shipper.stats.acked;
             m_duplicates.inc_by(shipper.stats.duplicates - duplicates_seen);
             duplicates_seen = shipper.stats.duplicates;
             tracing::info!(

@@ -75,6 +75,12 @@ impl Shipper {
         self.queued
     }
 
+    /// Whether the last insert failed and the service has not acknowledged one since (the caller
+    /// should stop stepping and call [`Shipper::flush`] until it has).
+    pub fn is_away(&self) -> bool {
+        self.retry_at.is_some()
+    }
+
     /// Whether the queue is full (the caller should stop stepping and call [`Shipper::flush`]).
     pub fn is_full(&self) -> bool {
         self.queued >= self.limit

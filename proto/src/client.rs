@@ -93,6 +93,33 @@ struct GrpcTransport {
     rt: tokio::runtime::Runtime,
     client: ReplayServiceClient<InterceptedService<Channel, BearerToken>>,
     insert: Option<InsertStream>,
+    /// To start over on a new connection (see [`GrpcTransport::reconnect`]).
+    endpoint: tonic::transport::Endpoint,
+    bearer: BearerToken,
+}
+
+fn grpc_client(
+    rt: &tokio::runtime::Runtime,
+    endpoint: &tonic::transport::Endpoint,
+    bearer: BearerToken,
+) -> ReplayServiceClient<InterceptedService<Channel, BearerToken>> {
+    let channel = {
+        let _g = rt.enter();
+        endpoint.connect_lazy()
+    };
+    ReplayServiceClient::with_interceptor(channel, bearer)
+        .max_decoding_message_size(256 << 20)
+        .max_encoding_message_size(256 << 20)
+}
+
+impl GrpcTransport {
+    /// A new connection for the next call. After an insert that got no answer in time the old
+    /// one may be dead without knowing it (a network partition drops packets, no reset comes),
+    /// and new calls on it would time out too until TCP gives up, minutes later.
+    fn reconnect(&mut self) {
+        self.insert = None;
+        self.client = grpc_client(&self.rt, &self.endpoint, self.bearer.clone());
+    }
 }
 
 enum Transport {
@@ -140,20 +167,16 @@ impl ReplayClient {
                 .map_err(|e| ClientError::Security(e.to_string()))?
                 .connect_timeout(Duration::from_secs(2))
                 .tcp_nodelay(true);
-            let channel = {
-                let _g = rt.enter();
-                endpoint.connect_lazy()
-            };
             let bearer = sec
                 .interceptor()
                 .map_err(|e| ClientError::Security(e.to_string()))?;
-            let client = ReplayServiceClient::with_interceptor(channel, bearer)
-                .max_decoding_message_size(256 << 20)
-                .max_encoding_message_size(256 << 20);
+            let client = grpc_client(&rt, &endpoint, bearer.clone());
             Transport::Grpc(Box::new(GrpcTransport {
                 rt,
                 client,
                 insert: None,
+                endpoint,
+                bearer,
             }))
         } else {
             return Err(ClientError::BadUrl(url.into()));
@@ -272,7 +295,10 @@ impl ReplayClient {
                 )),
             },
             Transport::Grpc(g) => {
-                let GrpcTransport { rt, client, insert } = &mut **g;
+                let GrpcTransport {
+                    rt, client, insert, ..
+                } = &mut **g;
+                let mut unanswered = false;
                 let res = rt.block_on(async {
                     tokio::time::timeout(timeout, async {
                         if insert.is_none() {
@@ -306,15 +332,18 @@ impl ReplayClient {
                     })
                     .await
                     .unwrap_or_else(|_| {
+                        unanswered = true;
                         Err(ClientError::Status {
                             code: tonic::Code::DeadlineExceeded,
                             message: format!("insert not acknowledged within {timeout:?}"),
                         })
                     })
                 });
-                if res.is_err() {
+                if unanswered {
+                    g.reconnect();
+                } else if res.is_err() {
                     // The stream's state is unknown after a failure: start a new one next time.
-                    *insert = None;
+                    g.insert = None;
                 }
                 res.map_err(|e| match e {
                     ClientError::Status { code, message }

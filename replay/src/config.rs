@@ -101,6 +101,11 @@ pub struct ReplayConfig {
     /// The largest batch one insert may carry.
     #[serde(default = "default_max_batch")]
     pub max_batch: usize,
+    /// Free bytes the data dir's file system must keep: below it inserts are refused with
+    /// RESOURCE_EXHAUSTED (sampling goes on) until space returns, so the log never meets a
+    /// full disk mid-write. 0 = no reserve.
+    #[serde(default = "default_min_free_bytes")]
+    pub min_free_bytes: u64,
 }
 
 fn default_snapshot_every() -> u64 {
@@ -112,6 +117,11 @@ fn default_true() -> bool {
 fn default_max_batch() -> usize {
     65_536
 }
+/// 256 MiB: room for the largest records and a snapshot's temporary file of a modest table.
+pub const DEFAULT_MIN_FREE_BYTES: u64 = 256 << 20;
+fn default_min_free_bytes() -> u64 {
+    DEFAULT_MIN_FREE_BYTES
+}
 
 impl ReplayConfig {
     pub fn single(table: TableConfig) -> Self {
@@ -120,6 +130,7 @@ impl ReplayConfig {
             snapshot_every_s: default_snapshot_every(),
             sync: true,
             max_batch: default_max_batch(),
+            min_free_bytes: default_min_free_bytes(),
         }
     }
 

@@ -75,6 +75,12 @@ pub struct ReplayProcessConfig {
     /// PEM private key of --tls-cert.
     #[arg(long, requires = "tls_cert", env = "MAXENT_TLS_KEY")]
     pub tls_key: Option<PathBuf>,
+    /// Free space (MiB) the data dir's file system must keep: below it inserts get
+    /// RESOURCE_EXHAUSTED while sampling goes on, and they resume once space is freed (so a full
+    /// disk never cuts the log mid-write). 0 = no reserve. Default: the config's
+    /// `min_free_bytes`, else 256.
+    #[arg(long, env = "MAXENT_MIN_FREE_MB")]
+    pub min_free_mb: Option<u64>,
     /// Do not serve: restore --data-dir as the service would (with the same table flags or
     /// --config), print one JSON line of what it holds — per table the transitions, identical
     /// rows held more than once, the producers' last epoch and batch number — and the log and
@@ -193,7 +199,10 @@ pub fn inspect(a: &ReplayProcessConfig) -> Result<serde_json::Value, ReplayProce
 /// Restores the service from `a.data_dir` and serves it until `stop` is requested; then a
 /// final snapshot.
 pub fn run(a: &ReplayProcessConfig, stop: &Stop) -> Result<(), ReplayProcessError> {
-    let cfg = table_config(a)?;
+    let mut cfg = table_config(a)?;
+    if let Some(mb) = a.min_free_mb {
+        cfg.min_free_bytes = mb << 20;
+    }
     let security = Security::from_flags(
         a.auth_token_file.as_deref(),
         a.tls_cert.as_deref(),

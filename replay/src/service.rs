@@ -67,6 +67,18 @@ pub struct Replay {
     rng: Mutex<Rng>,
     last_snapshot_seq: AtomicU64,
     duplicates: AtomicU64,
+    /// When free space was last looked up, and what it was.
+    free_space: Mutex<(Option<Instant>, u64)>,
+}
+
+/// Bytes available to an unprivileged writer on `dir`'s file system.
+fn free_bytes(dir: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: `c` is a NUL-terminated path and `s` a writable statvfs the call fills.
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut s) };
+    (rc == 0).then(|| s.f_bavail as u64 * s.f_frsize as u64)
 }
 
 fn limits(t: &TableConfig) -> Result<RateLimiterConfig, ReplayError> {
@@ -200,6 +212,7 @@ impl Replay {
                 rng: Mutex::new(Rng::from_entropy()),
                 last_snapshot_seq: AtomicU64::new(report.snapshot_covered_seq),
                 duplicates: AtomicU64::new(0),
+                free_space: Mutex::new((None, u64::MAX)),
             },
             report,
         ))
@@ -255,6 +268,7 @@ impl Replay {
         if let Some(p) = producer {
             p.validate().map_err(ReplayError::InvalidArgument)?;
         }
+        self.check_free_space()?;
         let record = self
             .wal
             .prepare_tagged(table, batch, producer)
@@ -303,6 +317,35 @@ impl Replay {
             }
             Err(Admit::New) => unreachable!("new batches are not turned away"),
         }
+    }
+
+    /// Refuses inserts while the data dir's file system has less than `min_free_bytes` free
+    /// (looked up at most every 100 ms), so the log is never cut short by a full disk.
+    fn check_free_space(&self) -> Result<(), ReplayError> {
+        let reserve = self.config.min_free_bytes;
+        if reserve == 0 {
+            return Ok(());
+        }
+        let mut g = self.free_space.lock().unwrap_or_else(|p| p.into_inner());
+        let stale =
+            g.0.is_none_or(|t| t.elapsed() >= Duration::from_millis(100));
+        if stale {
+            if let Some(free) = free_bytes(&self.data_dir) {
+                *g = (Some(Instant::now()), free);
+            }
+        }
+        let free = g.1;
+        drop(g);
+        if free < reserve {
+            return Err(ReplayError::ResourceExhausted(format!(
+                "replay's data dir {} has {} MiB free, under its reserve of {} MiB \
+                 (min_free_bytes): inserts are refused until space is freed; sampling goes on",
+                self.data_dir.display(),
+                free >> 20,
+                reserve >> 20
+            )));
+        }
+        Ok(())
     }
 
     /// What `table` remembers of its producers, as in its snapshots (`[[id, epoch, seq], …]`).
