@@ -28,6 +28,7 @@ import json
 import os
 import random
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -42,7 +43,7 @@ def parse_args():
     p.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "maxent"))
     p.add_argument("--duration", type=float, default=1800, help="seconds during which processes are killed")
     p.add_argument("--steps", type=int, default=None,
-                   help="env steps of the run (default: 55 per second of --duration)")
+                   help="env steps of the run (default: 70 per second of --duration)")
     p.add_argument("--actors", type=int, default=2)
     p.add_argument("--seed", type=int, default=0, help="seeds the kills and the run")
     p.add_argument("--kill-min", type=float, default=30)
@@ -121,9 +122,11 @@ def mib(kib_or_bytes, unit_kib=True):
 
 def main():
     a = parse_args()
-    steps = a.steps or int(55 * a.duration)
+    steps = a.steps or int(70 * a.duration)
     out = a.out or f"/tmp/maxent-soak-{a.seed}-{int(time.time())}"
     run = os.path.join(out, "run")
+    if os.path.exists(run):
+        shutil.rmtree(run)  # a run dir left by an earlier soak would be continued by `up`
     os.makedirs(out, exist_ok=True)
     rng = random.Random(a.seed)
     cmd = [a.bin, "up", "--env", "Pendulum-v1", "--actors", str(a.actors), "--steps", str(steps),
@@ -226,6 +229,13 @@ def main():
         checks.append(("no transition held twice", repeated == 0, f"{repeated} repeated rows of {t['size']}"))
         checks.append(("every acknowledged transition present", present >= acked_total,
                        f"present {present} >= acked {acked_total}"))
+        # Per actor: `up` gives actor i the id i, which tags its transitions.
+        held_by = t.get("by_actor", {})
+        for i in range(a.actors):
+            mine = int(sum(v for (n, _), v in acked.items() if n == f"actor{i}"))
+            have = int(held_by.get(str(i), 0))
+            checks.append((f"actor{i}: acknowledged transitions present", have >= mine,
+                           f"present {have} >= acked {mine}"))
         checks.append(("a producer entry per actor", producers >= a.actors, f"{producers} producers"))
         checks.append(("old log segments pruned", inspect["wal_files"] <= 4, f"{inspect['wal_files']} segments, {mib(inspect['wal_bytes'], False)} MiB"))
         checks.append(("old snapshots pruned", inspect["snapshot_files"] <= 3, f"{inspect['snapshot_files']} files, {mib(inspect['snapshot_bytes'], False)} MiB"))

@@ -46,8 +46,7 @@ fn learner_records(dir: &Path) -> Vec<Value> {
 fn up_survives_sigkill_of_actor_learner_and_replay() {
     let tmp = common::TempDir::new("faults");
     let dir = tmp.path().join("run");
-    // 8000 steps: at 6000 the final evaluation missed the bar in 2 of 7 runs (one episode of
-    // ten not swung up, mean ≈ −300 to −430); at 8000 it passed 7 of 8.
+    // 8000 steps (see the bar at the end).
     let steps = 8000u64;
     let up = Guard(
         common::maxent()
@@ -149,9 +148,11 @@ fn up_survives_sigkill_of_actor_learner_and_replay() {
     assert_eq!(s["replay_restarts"], 1, "{s}");
     assert!(s["steps"].as_u64().unwrap() >= steps, "{s}");
     let ret = s["eval_return_mean"].as_f64().unwrap();
-    // The run still learns after the faults (uniform random actions score about −1200). The
-    // bar allows one of the ten evaluation episodes not to be swung up: with −300 that made
-    // the final mean miss (−337) in 1 of 8 runs at this length, while the other runs' final
-    // evaluations were −158 to −162.
-    assert!(ret >= -450.0, "eval return {ret} after the faults: {s}");
+    eprintln!("after the faults: {s}");
+    // The run still learns after the faults (uniform random actions score about −1200). This
+    // bar missed in about 1 of 8 runs (−337) until actors stopped stepping while replay was
+    // away: during its restart each actor stepped thousands of transitions a second with one
+    // stale policy (11,552 queued in 2 s in one run), so the run's last few thousand env steps
+    // came from the policy of its middle, not from the one being trained.
+    assert!(ret >= -300.0, "eval return {ret} after the faults: {s}");
 }

@@ -82,8 +82,9 @@ pub struct ReplayProcessConfig {
     #[arg(long, env = "MAXENT_MIN_FREE_MB")]
     pub min_free_mb: Option<u64>,
     /// Do not serve: restore --data-dir as the service would (with the same table flags or
-    /// --config), print one JSON line of what it holds — per table the transitions, identical
-    /// rows held more than once, the producers' last epoch and batch number — and the log and
+    /// --config), print one JSON line of what it holds — per table the transitions (also per
+    /// actor id), identical rows held more than once, the producers' last epoch and batch
+    /// number — and the log and
     /// snapshot files, then exit. Run it on a stopped service's dir (it may start a log segment).
     #[arg(long)]
     pub inspect: bool,
@@ -158,8 +159,10 @@ pub fn inspect(a: &ReplayProcessConfig) -> Result<serde_json::Value, ReplayProce
         let held = replay.contents(&info.name).map_err(open_err)?;
         let mut seen = std::collections::HashSet::with_capacity(held.len());
         let mut repeated = 0u64;
+        let mut by_actor = std::collections::BTreeMap::<u32, u64>::new();
         for i in 0..held.len() {
             let t = held.get(i);
+            *by_actor.entry(t.actor_id).or_default() += 1;
             let mut h = std::collections::hash_map::DefaultHasher::new();
             for x in t.obs.iter().chain(&t.action).chain(&t.next_obs) {
                 x.to_bits().hash(&mut h);
@@ -173,6 +176,8 @@ pub fn inspect(a: &ReplayProcessConfig) -> Result<serde_json::Value, ReplayProce
         tables.push(serde_json::json!({
             "name": info.name, "size": info.size, "inserted": info.inserted,
             "sampled": info.sampled, "repeated_rows": repeated,
+            "by_actor": by_actor.iter().map(|(a, n)| (a.to_string(), serde_json::json!(n)))
+                .collect::<serde_json::Map<_, _>>(),
             "producers": replay.producers_json(&info.name).map_err(open_err)?,
         }));
     }

@@ -56,7 +56,9 @@ class ReplayServiceServicer(object):
 
     def Insert(self, request_iterator, context):
         """Bidirectional insert: each request is acknowledged once its transitions are durable
-        (in the write-ahead log). Acks come back in request order.
+        (in the write-ahead log). Acks come back in request order. RESOURCE_EXHAUSTED: a batch over
+        the size limit, too many inserts in flight, or the data dir's free space under the
+        service's reserve (retry later; sampling goes on).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
