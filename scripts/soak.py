@@ -3,7 +3,7 @@
 (an actor, the learner, replay, and with --irl the reward learner) is SIGKILLed every 30-90 s.
 
     python3 scripts/soak.py                          # 30 minutes (the long run)
-    python3 scripts/soak.py --duration 180 --steps 8000 --min-return -450   # CI's 3 minutes
+    python3 scripts/soak.py --duration 180 --steps 14000 --min-return -300  # CI: 3 minutes
 
 Kills happen during the first --duration seconds (never once the run has all its env steps,
 when `up` is shutting down); `up` then finishes its --steps. Afterwards it checks, and reports
@@ -43,7 +43,7 @@ def parse_args():
     p.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "maxent"))
     p.add_argument("--duration", type=float, default=1800, help="seconds during which processes are killed")
     p.add_argument("--steps", type=int, default=None,
-                   help="env steps of the run (default: 70 per second of --duration)")
+                   help="env steps of the run (default: 80 per second of --duration)")
     p.add_argument("--actors", type=int, default=2)
     p.add_argument("--seed", type=int, default=0, help="seeds the kills and the run")
     p.add_argument("--kill-min", type=float, default=30)
@@ -122,7 +122,7 @@ def mib(kib_or_bytes, unit_kib=True):
 
 def main():
     a = parse_args()
-    steps = a.steps or int(70 * a.duration)
+    steps = a.steps or int(80 * a.duration)
     out = a.out or f"/tmp/maxent-soak-{a.seed}-{int(time.time())}"
     run = os.path.join(out, "run")
     if os.path.exists(run):

@@ -156,3 +156,72 @@ fn untagged_actor_stores_the_unacknowledged_batch_twice() {
     let info = c.info(Duration::from_secs(2)).unwrap();
     assert_eq!(info.tables[0].inserted, steps + 30, "{info:?}");
 }
+
+/// A restarted actor (`--incarnation 1`, as `maxent up` passes after a restart) does not step
+/// its predecessor's episodes again: other env resets and random actions, episode ids from
+/// 2^32. The same incarnation repeats itself exactly (the seeded start stays reproducible).
+#[test]
+fn a_restarted_actor_draws_new_streams() {
+    let dir = common::TempDir::new("actor-incarnation");
+    let port = common::free_port();
+    let url = format!("http://127.0.0.1:{port}");
+    let _replay = Guard(start_replay(port, dir.path(), None, None));
+    let run = |incarnation: &str| {
+        let o = common::maxent()
+            .args([
+                "actor",
+                "--replay",
+                &url,
+                "--env",
+                "Pendulum-v1",
+                "--seed",
+                "3",
+            ])
+            .args([
+                "--steps",
+                "40",
+                "--ship-every",
+                "40",
+                "--incarnation",
+                incarnation,
+            ])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", common::stderr(&o));
+    };
+    let mut c = ReplayClient::connect(&url).unwrap();
+    let mut contents = Vec::new();
+    for inc in ["0", "0", "1"] {
+        run(inc);
+        let info = c.info(Duration::from_secs(2)).unwrap();
+        contents.push(info.tables[0].inserted);
+    }
+    assert_eq!(contents, vec![40, 80, 120]);
+    // All 120 held: group by the first observation and episode id.
+    let s = c.sample("replay", 4096, Duration::from_secs(2)).unwrap();
+    let mut rows = std::collections::HashMap::<(u32, u32, u64), usize>::new();
+    for k in 0..s.batch.len() {
+        let o = &s.batch.obs[k * 3..k * 3 + 3];
+        *rows
+            .entry((o[0].to_bits(), o[2].to_bits(), s.batch.episode_id[k]))
+            .or_default() += 1;
+    }
+    let twice = rows.keys().filter(|k| k.2 < 1 << 32).count();
+    let restarted = rows.keys().filter(|k| k.2 >= 1 << 32).count();
+    // Incarnation 0 twice: the same 40 rows (each seen); incarnation 1: 40 new ones.
+    assert_eq!(twice, 40, "incarnation 0 did not repeat itself");
+    assert_eq!(restarted, 40, "incarnation 1 repeated incarnation 0's rows");
+    let first: std::collections::HashSet<_> = rows
+        .keys()
+        .filter(|k| k.2 < 1 << 32)
+        .map(|k| (k.0, k.1))
+        .collect();
+    let same = rows
+        .keys()
+        .filter(|k| k.2 >= 1 << 32 && first.contains(&(k.0, k.1)))
+        .count();
+    assert_eq!(
+        same, 0,
+        "incarnation 1 stepped incarnation 0's states again"
+    );
+}

@@ -75,6 +75,15 @@ impl Collector {
         })
     }
 
+    /// Numbers this actor's episodes from `first` on (a restarted actor's start past its
+    /// predecessors', so (actor id, episode id) stays unique across restarts).
+    pub fn first_episode(mut self, first: u64) -> Self {
+        let k = self.episode.len() as u64;
+        self.episode = (first..first + k).collect();
+        self.next_episode = first + k;
+        self
+    }
+
     /// How long to keep trying to bring a remote environment back before failing.
     pub fn reconnect_for(mut self, d: Duration) -> Self {
         self.reconnect_for = d;

@@ -57,6 +57,11 @@ pub struct ActorConfig {
     pub actor_id: ActorId,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Which start of this actor this is (0: the first). A restart with the next number draws
+    /// new env and action streams and numbers its episodes from N·2^32, so it does not step
+    /// its predecessor's episodes again; `maxent up` passes its restart count.
+    #[arg(long, default_value_t = 0)]
+    pub incarnation: u64,
     /// Stop after this many env steps (all envs together); 0 = run until stopped.
     #[arg(long, default_value_t = 0)]
     pub steps: u64,
@@ -217,6 +222,10 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
         actor_id as usize
     };
     let mut rng = Rng::seed(cfg.seed).fork(actor_id as u64 + 1);
+    if cfg.incarnation > 0 {
+        // Incarnation 0 keeps the streams a first start always had.
+        rng = rng.fork(u64::MAX - cfg.incarnation);
+    }
     // Checked before anything connects. A bandit forks its stream off a copy of `rng`, so the
     // choice of exploration leaves the env and policy draws as they were.
     let mut exploration = Exploration::new(
@@ -228,6 +237,7 @@ pub fn run(cfg: &ActorConfig, stop: &Stop) -> Result<ActorSummary, ActorError> {
     )?;
     let env = maxent_proto::envs::open_default(&cfg.env, cfg.envs)?;
     let mut collector = Collector::new(env, actor_id, &mut rng)?
+        .first_episode(cfg.incarnation << 32)
         .reconnect_for(Duration::from_secs_f64(cfg.env_reconnect_s.max(0.0)));
     let mut shipper = Shipper::new(&cfg.replay, &cfg.table, cfg.buffer)?;
     match cfg.producer_id.as_str() {

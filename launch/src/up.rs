@@ -226,7 +226,10 @@ impl Spec {
         Ok(f.into())
     }
 
-    fn command(&self, kind: Kind, name: &str) -> Command {
+    /// The command of process `name`; `restarts`: how often it was restarted before (actors
+    /// get it as `--incarnation`, so a restarted actor does not repeat its predecessor's
+    /// episodes).
+    fn command(&self, kind: Kind, name: &str, restarts: u32) -> Command {
         let mut c = Command::new(&self.exe);
         let shm = format!("shm://{}", self.replay_shm);
         match kind {
@@ -279,7 +282,8 @@ impl Spec {
                     .args(["--seed", &self.seed.to_string(), "--ship-every", "1"])
                     .args(["--envs", &self.envs.to_string()])
                     .args(["--explore", &self.explore])
-                    .args(["--num-actors", &self.actors.to_string()]);
+                    .args(["--num-actors", &self.actors.to_string()])
+                    .args(["--incarnation", &restarts.to_string()]);
                 if self.irl.is_some() || self.reward_file.is_some() {
                     c.arg("--hide-reward");
                 }
@@ -318,13 +322,13 @@ impl Spec {
         c
     }
 
-    fn spawn(&self, kind: Kind, name: &str) -> Result<Child> {
+    fn spawn(&self, kind: Kind, name: &str, restarts: u32) -> Result<Child> {
         let stdout = if kind == Kind::Learner {
             Stdio::piped()
         } else {
             Stdio::null()
         };
-        self.command(kind, name)
+        self.command(kind, name, restarts)
             .stdout(stdout)
             .stderr(self.log(name)?)
             .spawn()
@@ -658,7 +662,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
     };
     // Replay first: the others need it.
     let p = cluster.get(Kind::Replay);
-    p.child = Some(spec.spawn(Kind::Replay, "replay")?);
+    p.child = Some(spec.spawn(Kind::Replay, "replay", 0)?);
     p.restart_at = None;
     cluster.write_pids(&spec)?;
     let mut info = ReplayClient::connect(&format!("http://127.0.0.1:{port}"))?;
@@ -714,7 +718,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
                 p.restarts += 1;
             }
             if p.child.is_none() && p.restart_at.is_some_and(|t| Instant::now() >= t) {
-                p.child = Some(spec.spawn(p.kind, &p.name)?);
+                p.child = Some(spec.spawn(p.kind, &p.name, p.restarts)?);
                 p.started = Instant::now();
                 p.restart_at = None;
                 started = true;

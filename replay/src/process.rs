@@ -159,6 +159,7 @@ pub fn inspect(a: &ReplayProcessConfig) -> Result<serde_json::Value, ReplayProce
         let held = replay.contents(&info.name).map_err(open_err)?;
         let mut seen = std::collections::HashSet::with_capacity(held.len());
         let mut repeated = 0u64;
+        let mut examples = Vec::new();
         let mut by_actor = std::collections::BTreeMap::<u32, u64>::new();
         for i in 0..held.len() {
             let t = held.get(i);
@@ -171,11 +172,17 @@ pub fn inspect(a: &ReplayProcessConfig) -> Result<serde_json::Value, ReplayProce
             (t.actor_id, t.episode_id, t.policy_version).hash(&mut h);
             if !seen.insert(h.finish()) {
                 repeated += 1;
+                if examples.len() < 10 {
+                    examples.push(serde_json::json!({
+                        "actor_id": t.actor_id, "episode_id": t.episode_id,
+                        "policy_version": t.policy_version, "obs": t.obs, "action": t.action,
+                    }));
+                }
             }
         }
         tables.push(serde_json::json!({
             "name": info.name, "size": info.size, "inserted": info.inserted,
-            "sampled": info.sampled, "repeated_rows": repeated,
+            "sampled": info.sampled, "repeated_rows": repeated, "repeated_examples": examples,
             "by_actor": by_actor.iter().map(|(a, n)| (a.to_string(), serde_json::json!(n)))
                 .collect::<serde_json::Map<_, _>>(),
             "producers": replay.producers_json(&info.name).map_err(open_err)?,
