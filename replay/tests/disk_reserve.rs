@@ -2,14 +2,13 @@
 //! inserts are refused with RESOURCE_EXHAUSTED and change nothing, sampling goes on, and inserts
 //! resume once there is room. (A real full volume under a container: tests/compose_cluster.rs.)
 
-use maxent_core::batch::{Batch, BatchSpec, Transition};
 use maxent_replay::config::{ReplayConfig, TableConfig};
 use maxent_replay::error::ReplayError;
 use maxent_replay::service::Replay;
 use std::path::Path;
 
 mod common;
-use common::TempDir;
+use common::{numbered, TempDir};
 
 fn open(dir: &Path, min_free_bytes: u64) -> Replay {
     let mut cfg = ReplayConfig::single(TableConfig::new("replay", 3, 1));
@@ -18,39 +17,17 @@ fn open(dir: &Path, min_free_bytes: u64) -> Replay {
     Replay::open(cfg, dir).unwrap().0
 }
 
-fn batch(n: usize) -> Batch {
-    let spec = BatchSpec {
-        obs_dim: 3,
-        act_dim: 1,
-    };
-    let mut b = Batch::with_capacity(spec, n);
-    for i in 0..n {
-        b.push(&Transition {
-            obs: vec![i as f32, 0.0, 0.0],
-            action: vec![0.0],
-            reward: 0.0,
-            next_obs: vec![0.0; 3],
-            terminated: false,
-            truncated: false,
-            actor_id: 0,
-            episode_id: 0,
-            policy_version: 0,
-        });
-    }
-    b
-}
-
 #[test]
 fn under_the_reserve_inserts_are_refused_and_sampling_goes_on() {
     let dir = TempDir::new("disk-reserve");
     {
         let r = open(dir.path(), 0);
-        r.insert("replay", &batch(50), None).unwrap();
+        r.insert("replay", &numbered(0, 50), None).unwrap();
     }
     // No file system has u64::MAX bytes free: the reserve is never met.
     {
         let r = open(dir.path(), u64::MAX);
-        match r.insert("replay", &batch(10), None) {
+        match r.insert("replay", &numbered(0, 10), None) {
             Err(ReplayError::ResourceExhausted(m)) => {
                 assert!(m.contains("free") && m.contains("sampling goes on"), "{m}")
             }
@@ -67,6 +44,6 @@ fn under_the_reserve_inserts_are_refused_and_sampling_goes_on() {
     // Room again: inserts go on, and nothing refused was logged.
     let r = open(dir.path(), 1);
     assert_eq!(r.info()[0].inserted, 50);
-    r.insert("replay", &batch(10), None).unwrap();
+    r.insert("replay", &numbered(0, 10), None).unwrap();
     assert_eq!(r.info()[0].inserted, 60);
 }

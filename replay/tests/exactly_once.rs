@@ -3,7 +3,6 @@
 //! snapshot, from threads racing each other — is stored once; an older epoch is fenced; the
 //! producer entries survive restarts; untagged inserts keep at-least-once behaviour.
 
-use maxent_core::batch::{Batch, BatchSpec, Transition};
 use maxent_replay::config::{ReplayConfig, TableConfig};
 use maxent_replay::error::ReplayError;
 use maxent_replay::producers::ProducerTag;
@@ -12,7 +11,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 mod common;
-use common::TempDir;
+use common::{numbered as batch, TempDir};
 
 fn open(dir: &Path) -> Replay {
     let mut t = TableConfig::new("replay", 3, 1);
@@ -20,33 +19,6 @@ fn open(dir: &Path) -> Replay {
     let mut cfg = ReplayConfig::single(t);
     cfg.sync = false;
     Replay::open(cfg, dir).unwrap().0
-}
-
-/// `n` transitions whose first observation is `from`, `from + 1`, … (so contents show which
-/// were stored, and how often).
-fn batch(from: u64, n: usize) -> Batch {
-    let mut b = Batch::with_capacity(
-        BatchSpec {
-            obs_dim: 3,
-            act_dim: 1,
-        },
-        n,
-    );
-    for i in 0..n {
-        let x = (from + i as u64) as f32;
-        b.push(&Transition {
-            obs: vec![x, 0.0, 0.0],
-            action: vec![0.0],
-            reward: 1.0,
-            next_obs: vec![x, 1.0, 0.0],
-            terminated: false,
-            truncated: false,
-            actor_id: 0,
-            episode_id: 0,
-            policy_version: 0,
-        });
-    }
-    b
 }
 
 fn tag(id: &str, epoch: u64, seq: u64) -> ProducerTag {

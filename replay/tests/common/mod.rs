@@ -38,3 +38,30 @@ impl Drop for TempDir {
         let _ = fs::remove_dir_all(&self.0);
     }
 }
+
+/// `n` Pendulum-shaped transitions whose first observation is `from`, `from + 1`, … (so a
+/// table's contents show which were stored, and how often).
+#[allow(dead_code)] // not every test crate that includes this module uses it
+pub fn numbered(from: u64, n: usize) -> maxent_core::batch::Batch {
+    use maxent_core::batch::{Batch, BatchSpec, Transition};
+    let spec = BatchSpec {
+        obs_dim: 3,
+        act_dim: 1,
+    };
+    let mut b = Batch::with_capacity(spec, n);
+    for i in 0..n {
+        let x = (from + i as u64) as f32;
+        b.push(&Transition {
+            obs: vec![x, 0.0, 0.0],
+            action: vec![0.0],
+            reward: 1.0,
+            next_obs: vec![x, 1.0, 0.0],
+            terminated: false,
+            truncated: false,
+            actor_id: 0,
+            episode_id: 0,
+            policy_version: 0,
+        });
+    }
+    b
+}
