@@ -23,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import queue
 import statistics
 import subprocess
 import sys
@@ -93,7 +94,25 @@ def time_raw(env_id: str, k: int, seconds: float, seed: int) -> dict:
     return {"vector_steps": n, "seconds": dt, "cpu_s": cpu}
 
 
-def time_host(stub, env_id: str, k: int, seconds: float, seed: int, host_pid=None) -> dict:
+def lockstep(stream_method):
+    """A Step function over one StepStream: each call sends a request and waits for its answer,
+    as an actor must (its next action needs this observation)."""
+    q: "queue.Queue" = queue.Queue()
+    responses = stream_method(iter(q.get, None))
+
+    def step(req):
+        q.put(req)
+        return next(responses)
+
+    def close():
+        q.put(None)
+        for _ in responses:
+            pass
+
+    return step, close
+
+
+def time_host(stub, env_id: str, k: int, seconds: float, seed: int, host_pid=None, stream=False) -> dict:
     spec = stub.CreateSession(env_pb2.CreateSessionRequest(env_id=env_id, num_envs=k, seed=seed))
     sid = spec.session_id
     try:
@@ -101,7 +120,7 @@ def time_host(stub, env_id: str, k: int, seconds: float, seed: int, host_pid=Non
         pool = [a.tobytes() for a in action_pool(space, k, seed)]
         requests = [env_pb2.EnvStepRequest(session_id=sid, actions=a) for a in pool]
         stub.Reset(env_pb2.EnvResetRequest(session_id=sid))
-        step = stub.Step
+        step, close = (lockstep(stub.StepStream) if stream else (stub.Step, lambda: None))
         h0 = process_cpu_s(host_pid) if host_pid else 0.0
         n, t0, c0 = 0, time.perf_counter(), time.process_time()
         while True:
@@ -113,6 +132,7 @@ def time_host(stub, env_id: str, k: int, seconds: float, seed: int, host_pid=Non
                 break
         client_cpu = time.process_time() - c0
         host_cpu = process_cpu_s(host_pid) - h0 if host_pid else None
+        close()
     finally:
         stub.CloseSession(env_pb2.CloseSessionRequest(session_id=sid))
     out = {"vector_steps": n, "seconds": dt, "client_cpu_s": client_cpu}
@@ -160,15 +180,16 @@ def main() -> None:
         stub = env_pb2_grpc.EnvServiceStub(channel)
     try:
         for k in ks:
-            rates = {"raw": [], "host": []}
-            cpus = {"raw": {}, "host": {}}
+            rates = {"raw": [], "host": [], "stream": []}
+            cpus = {"raw": {}, "host": {}, "stream": {}}
             for r in range(args.rounds):
-                modes = ["raw"] if args.no_host else (["raw", "host"] if r % 2 == 0 else ["host", "raw"])
+                modes = ["raw"] if args.no_host else (["raw", "host", "stream"] if r % 2 == 0 else ["stream", "host", "raw"])
                 for mode in modes:
                     if mode == "raw":
                         m = time_raw(args.env, k, args.seconds, args.seed + r)
                     else:
-                        m = time_host(stub, args.env, k, args.seconds, args.seed + r, proc.pid if proc else None)
+                        m = time_host(stub, args.env, k, args.seconds, args.seed + r, proc.pid if proc else None,
+                                      stream=mode == "stream")
                     rate = k * m["vector_steps"] / m["seconds"]
                     rates[mode].append(rate)
                     line = {"env": args.env, "k": k, "mode": mode, "round": r,
@@ -183,15 +204,17 @@ def main() -> None:
             summary = {"env": args.env, "k": k, "summary": True, "cpu": cpu,
                        "raw_env_steps_per_s": round(statistics.median(rates["raw"]), 1)}
             summary["raw_cpu_us_per_vector_step"] = round(statistics.median(cpus["raw"]["cpu_s"]), 1)
-            if rates["host"]:
-                summary["host_env_steps_per_s"] = round(statistics.median(rates["host"]), 1)
-                summary["host_over_raw"] = round(summary["host_env_steps_per_s"] / summary["raw_env_steps_per_s"], 3)
+            for mode in ("host", "stream"):
+                if not rates[mode]:
+                    continue
+                summary[f"{mode}_env_steps_per_s"] = round(statistics.median(rates[mode]), 1)
+                summary[f"{mode}_over_raw"] = round(summary[f"{mode}_env_steps_per_s"] / summary["raw_env_steps_per_s"], 3)
                 for key in ("cpu_s", "client_cpu_s", "host_cpu_s"):
-                    if key in cpus["host"]:
-                        summary["host_" + key.replace("_s", "_us_per_vector_step")] = round(statistics.median(cpus["host"][key]), 1)
-                if "cpu_s" in cpus["host"]:
+                    if key in cpus[mode]:
+                        summary[f"{mode}_" + key.replace("_s", "_us_per_vector_step")] = round(statistics.median(cpus[mode][key]), 1)
+                if "cpu_s" in cpus[mode]:
                     # The rate if CPU were the only limit: raw CPU per step over host CPU per step.
-                    summary["cpu_bound_host_over_raw"] = round(summary["raw_cpu_us_per_vector_step"] / summary["host_cpu_us_per_vector_step"], 3)
+                    summary[f"cpu_bound_{mode}_over_raw"] = round(summary["raw_cpu_us_per_vector_step"] / summary[f"{mode}_cpu_us_per_vector_step"], 3)
             print(json.dumps(summary), flush=True)
     finally:
         if proc is not None:

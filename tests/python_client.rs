@@ -517,9 +517,12 @@ fn pendulum_step_is_physical(obs: &[f32], u: f32, reward: f32, next: &[f32]) -> 
 
 /// `maxent train --env gym:Pendulum-v1`: the Python env host is started and supervised by the
 /// run itself (no host started by the test), and SAC learns through it as it does on the
-/// built-in Pendulum-v1: same preset, same seed, both well above random (≈ −1200) after 8000
-/// steps (3-seed parity at full length: bench/parity_gym.sh). `env step --env gym:…` gives the same numbers as the
-/// grpc:// URL of a host started by hand.
+/// built-in Pendulum-v1: same preset, same seed, both well above random (≈ −1200) after 10000
+/// steps (3-seed parity at full length: bench/parity_gym.sh). At 8000 steps, seed 0's
+/// deterministic policy on an AVX-512 machine was caught at a bad moment (eval −1335 ± 546
+/// while its training episodes were at −300 to −440; the same to the digit over gRPC and over
+/// the local step socket). `env step --env gym:…` gives the same numbers as the grpc:// URL of
+/// a host started by hand.
 #[test]
 fn train_learns_pendulum_through_a_python_host_it_starts() {
     let Some(py) = python("train_learns_pendulum_through_a_python_host_it_starts") else {
@@ -530,7 +533,7 @@ fn train_learns_pendulum_through_a_python_host_it_starts() {
     for env in ["gym:Pendulum-v1", "Pendulum-v1"] {
         let out = dir.path().join(env.replace(':', "_"));
         let o = maxent_with(&py)
-            .args(["train", "--env", env, "--steps", "8000", "--seed", "0"])
+            .args(["train", "--env", env, "--steps", "10000", "--seed", "0"])
             .args(["--eval-episodes", "5", "--json", "--out"])
             .arg(&out)
             .output()
@@ -538,7 +541,7 @@ fn train_learns_pendulum_through_a_python_host_it_starts() {
         assert!(o.status.success(), "{env}: {}", common::stderr(&o));
         let s = common::stdout_lines(&o).pop().unwrap();
         assert_eq!(s["env"], env);
-        assert_eq!(s["steps"], 8000);
+        assert_eq!(s["steps"], 10000);
         evals.push(s["eval_return_mean"].as_f64().unwrap());
     }
     let (remote, local) = (evals[0], evals[1]);
@@ -583,6 +586,41 @@ fn train_learns_pendulum_through_a_python_host_it_starts() {
     assert!(b.status.success(), "{}", common::stderr(&b));
     assert_eq!(common::stdout_lines(&a), common::stdout_lines(&b));
     assert_eq!(common::stdout_lines(&a).len(), 1 + 210 + 1);
+
+    // Through gym: the steps go over the host's local step socket: a refused action gets the
+    // same status there, and the socket's private directory goes when the process ends.
+    let c = maxent_with(&py)
+        .args(["env", "step", "--env", "gym:Pendulum-v1"])
+        .env("RUST_LOG", "maxent_proto=info")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = c.id();
+    let c = {
+        let mut c = c;
+        c.stdin
+            .take()
+            .unwrap()
+            .write_all(b"[0.5]\n[5.0]\n")
+            .unwrap();
+        c.wait_with_output().unwrap()
+    };
+    assert!(!c.status.success());
+    let e = common::stderr(&c);
+    assert!(
+        e.contains("step_socket=Some("),
+        "the host opened a step socket: {e}"
+    );
+    assert!(
+        e.contains("InvalidArgument")
+            && e.contains("outside the action space")
+            && e.contains("stdin line 2"),
+        "{e}"
+    );
+    let dir = std::env::temp_dir().join(format!("maxent-env-{pid}-0"));
+    assert!(!dir.exists(), "{} left behind", dir.display());
 }
 
 /// A MuJoCo env with 6 action dimensions, end to end: `train --env gym:HalfCheetah-v5` for a

@@ -131,8 +131,77 @@ pub struct EnvSession {
     obs_dim: usize,
     act_dim: usize,
     timeout: Duration,
+    /// The open StepStream, if any (opened by the first step, dropped after any error).
+    stream: Option<StepStream>,
+    /// The host answered StepStream with UNIMPLEMENTED: steps go as unary calls.
+    unary_only: bool,
+    /// The host's local step socket, when this session steps over it.
+    local: Option<LocalSteps>,
     /// The host is gone: dropping sends no CloseSession.
     gone: bool,
+}
+
+/// A connection to a host's local step socket (`EnvStepReply` in env.proto).
+struct LocalSteps {
+    conn: std::os::unix::net::UnixStream,
+    path: std::path::PathBuf,
+    buf: Vec<u8>,
+    /// How long to poll for the answer, yielding the core, before blocking.
+    spin: Duration,
+}
+
+/// How long a local step polls for its answer before it blocks, in µs (0 = always block; the
+/// `gym:` host takes the same value for its side, `--spin-us`).
+pub const SPIN_VAR: &str = "MAXENT_ENV_SPIN_US";
+/// [`SPIN_VAR`]'s default: longer than a step of a few MuJoCo copies.
+pub const DEFAULT_SPIN_US: u64 = 2000;
+
+/// The spin of local steps, from [`SPIN_VAR`].
+pub fn spin_us() -> u64 {
+    std::env::var(SPIN_VAR)
+        .ok()
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(DEFAULT_SPIN_US)
+}
+
+/// Waits until `conn` has something to read (or an error or EOF to report), polling without
+/// blocking and yielding the core between polls for up to `spin`. On a virtual machine a
+/// blocked thread that is woken costs 100–200 µs on each side, more than a step of 8 MuJoCo
+/// copies; a yielding one costs nothing when another process needs the core. After `spin` the
+/// caller's blocking read takes over.
+fn spin_until_readable(conn: &std::os::unix::net::UnixStream, spin: Duration) {
+    use std::os::fd::AsRawFd;
+    if spin.is_zero() {
+        return;
+    }
+    let start = std::time::Instant::now();
+    let mut b = 0u8;
+    loop {
+        // SAFETY: a one-byte peek into a local on a socket this struct owns.
+        let n = unsafe {
+            libc::recv(
+                conn.as_raw_fd(),
+                (&mut b as *mut u8).cast(),
+                1,
+                libc::MSG_PEEK | libc::MSG_DONTWAIT,
+            )
+        };
+        let again =
+            n < 0 && std::io::Error::last_os_error().kind() == std::io::ErrorKind::WouldBlock;
+        if !again || start.elapsed() >= spin {
+            return;
+        }
+        // SAFETY: no arguments, no memory.
+        unsafe {
+            libc::sched_yield();
+        }
+    }
+}
+
+/// One open `StepStream`: requests go in through `tx`, answers come back in order on `rx`.
+struct StepStream {
+    tx: tokio::sync::mpsc::Sender<EnvStepRequest>,
+    rx: tonic::Streaming<EnvStepResponse>,
 }
 
 impl std::fmt::Debug for EnvSession {
@@ -222,6 +291,9 @@ impl EnvSession {
             obs_dim,
             act_dim,
             timeout,
+            stream: None,
+            unary_only: false,
+            local: None,
             gone: false,
         })
     }
@@ -257,20 +329,181 @@ impl EnvSession {
     }
 
     /// Steps every copy with its row of `actions` (K × act_dim).
+    ///
+    /// Steps go over one `StepStream` (opened by the first step, reopened after an error),
+    /// or as unary `Step` calls to a host that does not implement the stream.
     pub fn step(&mut self, actions: &[f32]) -> Result<StepBatch, EnvClientError> {
         let req = EnvStepRequest {
             session_id: self.id.clone(),
             actions: f32_bytes(actions),
         };
+        let r = if self.local.is_some() {
+            self.step_local(&req)?
+        } else if self.unary_only {
+            self.step_unary(req)?
+        } else {
+            match self.step_streamed(req.clone()) {
+                Err(EnvClientError::Status {
+                    code: tonic::Code::Unimplemented,
+                    ..
+                }) => {
+                    tracing::debug!(url = %self.url, "the env host has no StepStream: unary Step");
+                    self.unary_only = true;
+                    self.step_unary(req)?
+                }
+                r => r?,
+            }
+        };
+        self.decode_step(r)
+    }
+
+    /// Steps over the host's local step socket at `path` from now on (a host on this machine,
+    /// e.g. one this process started: env.proto's local step channel). Every other call stays
+    /// on gRPC.
+    pub fn use_step_socket(&mut self, path: &std::path::Path) -> Result<(), EnvClientError> {
+        let gone = |e: std::io::Error| EnvClientError::Unavailable {
+            url: self.url.clone(),
+            reason: format!("step socket {}: {e}", path.display()),
+        };
+        let conn = std::os::unix::net::UnixStream::connect(path).map_err(gone)?;
+        conn.set_read_timeout(Some(self.timeout)).map_err(gone)?;
+        conn.set_write_timeout(Some(self.timeout)).map_err(gone)?;
+        self.local = Some(LocalSteps {
+            conn,
+            path: path.to_path_buf(),
+            buf: Vec::new(),
+            spin: Duration::from_micros(spin_us()),
+        });
+        Ok(())
+    }
+
+    /// Whether steps go over a local step socket.
+    pub fn steps_locally(&self) -> bool {
+        self.local.is_some()
+    }
+
+    /// One step over the local socket: a frame out, a frame back. A broken or silent socket
+    /// drops the channel and is reported as the host gone (transient).
+    fn step_local(&mut self, req: &EnvStepRequest) -> Result<EnvStepResponse, EnvClientError> {
+        use prost::Message;
+        use std::io::{Read, Write};
+        let l = self.local.as_mut().expect("checked by the caller");
+        let exchange = |l: &mut LocalSteps| -> std::io::Result<crate::v1::EnvStepReply> {
+            l.buf.clear();
+            l.buf
+                .extend_from_slice(&(req.encoded_len() as u32).to_le_bytes());
+            req.encode(&mut l.buf).expect("a Vec grows");
+            l.conn.write_all(&l.buf)?;
+            spin_until_readable(&l.conn, l.spin);
+            let mut head = [0u8; 4];
+            l.conn.read_exact(&mut head)?;
+            let n = u32::from_le_bytes(head) as usize;
+            if n > MAX_MESSAGE_BYTES {
+                return Err(std::io::Error::other(format!("a reply of {n} bytes")));
+            }
+            l.buf.resize(n, 0);
+            l.conn.read_exact(&mut l.buf)?;
+            crate::v1::EnvStepReply::decode(l.buf.as_slice())
+                .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))
+        };
+        match exchange(l) {
+            Ok(reply) if reply.code == 0 => {
+                reply.response.ok_or_else(|| EnvClientError::BadResponse {
+                    url: self.url.clone(),
+                    why: "a step reply with neither a response nor an error".into(),
+                })
+            }
+            Ok(reply) => Err(EnvClientError::Status {
+                url: self.url.clone(),
+                code: tonic::Code::from(reply.code as i32),
+                message: reply.message,
+            }),
+            Err(e) => {
+                let path = self.local.take().expect("checked above").path;
+                let reason = if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) {
+                    format!(
+                        "no answer within {:?} on step socket {}",
+                        self.timeout,
+                        path.display()
+                    )
+                } else {
+                    format!("step socket {}: {e}", path.display())
+                };
+                Err(EnvClientError::Unavailable {
+                    url: self.url.clone(),
+                    reason,
+                })
+            }
+        }
+    }
+
+    fn step_unary(&mut self, req: EnvStepRequest) -> Result<EnvStepResponse, EnvClientError> {
         let (url, t) = (&self.url, self.timeout);
-        let r: EnvStepResponse = self
-            .rt
+        self.rt
             .block_on(weights_grpc::unary(
                 url,
                 t,
                 self.client.step(weights_grpc::request(req, t)),
             ))
-            .map_err(|e| EnvClientError::from_grpc(url, e))?;
+            .map_err(|e| EnvClientError::from_grpc(url, e))
+    }
+
+    /// One step over the open stream (opening it first if none is open). Any failure drops
+    /// the stream: the host ended it, or its state is unknown after a missed deadline.
+    fn step_streamed(&mut self, req: EnvStepRequest) -> Result<EnvStepResponse, EnvClientError> {
+        let (url, t) = (self.url.clone(), self.timeout);
+        let late = || weights_grpc::GrpcError::Unavailable {
+            url: url.clone(),
+            reason: format!("no answer within {t:?}"),
+        };
+        let mut stream = self.stream.take();
+        let client = &mut self.client;
+        let r = self.rt.block_on(async {
+            let mut pending = Some(req);
+            if let Some(s) = stream.as_mut() {
+                if let Err(back) = s.tx.send(pending.take().expect("set above")).await {
+                    // The host ended the stream since the last step: open a new one.
+                    pending = Some(back.0);
+                    stream = None;
+                }
+            }
+            if let Some(req) = pending {
+                // The first request goes in before the call is made: a host may send its
+                // response headers only with its first answer.
+                let (tx, rx) = tokio::sync::mpsc::channel(1);
+                tx.send(req).await.expect("the receiver is alive");
+                let call = client.step_stream(tokio_stream::wrappers::ReceiverStream::new(rx));
+                let rx = match tokio::time::timeout(t, call).await {
+                    Ok(Ok(r)) => r.into_inner(),
+                    Ok(Err(s)) => return Err(weights_grpc::status_error(&url, s)),
+                    Err(_) => return Err(late()),
+                };
+                stream = Some(StepStream { tx, rx });
+            }
+            let s = stream.as_mut().expect("opened above");
+            match tokio::time::timeout(t, s.rx.message()).await {
+                Ok(Ok(Some(r))) => Ok(r),
+                Ok(Ok(None)) => Err(weights_grpc::GrpcError::Unavailable {
+                    url: url.clone(),
+                    reason: "the host ended the step stream without an answer".into(),
+                }),
+                Ok(Err(s)) => Err(weights_grpc::status_error(&url, s)),
+                Err(_) => Err(late()),
+            }
+        });
+        match r {
+            Ok(r) => {
+                self.stream = stream;
+                Ok(r)
+            }
+            Err(e) => Err(EnvClientError::from_grpc(&url, e)),
+        }
+    }
+
+    fn decode_step(&self, r: EnvStepResponse) -> Result<StepBatch, EnvClientError> {
         let k = self.spec.num_envs;
         let obs = f32s(&r.obs);
         let rewards = f32s(&r.rewards);
@@ -353,6 +586,8 @@ impl EnvSession {
 
 impl Drop for EnvSession {
     fn drop(&mut self) {
+        // Ends the step stream first (the host's handler returns), then closes the session.
+        self.stream = None;
         if self.gone {
             return;
         }

@@ -205,10 +205,27 @@ fn connect(
                 *host = Some(GymHost::start(&opts.python)?);
             }
             let h = host.as_ref().expect("started above");
-            EnvUrl {
+            let url = EnvUrl {
                 endpoint: format!("http://{}", h.addr),
                 env_id: id.clone(),
+            };
+            let mut s = EnvSession::create_with(
+                &url,
+                &opts.kwargs_json,
+                k,
+                seed,
+                opts.timeout,
+                opts.render,
+            )
+            .map_err(remote_err)?;
+            // Steps go over the host's local socket when it has one (env.proto's local step
+            // channel); gRPC otherwise.
+            if let Some(path) = &h.step_socket {
+                if let Err(e) = s.use_step_socket(path) {
+                    tracing::warn!("gym:{id}: stepping over gRPC: {e}");
+                }
             }
+            return Ok(s);
         }
     };
     EnvSession::create_with(&url, &opts.kwargs_json, k, seed, opts.timeout, opts.render)
@@ -329,6 +346,10 @@ pub struct GymHost {
     child: Child,
     /// HOST:PORT it serves on.
     pub addr: String,
+    /// Its local step socket (in `socket_dir`), if it opened one.
+    pub step_socket: Option<PathBuf>,
+    /// A private directory (mode 0700) for the socket, removed on drop.
+    socket_dir: Option<PathBuf>,
     stderr_tail: Arc<Mutex<VecDeque<String>>>,
 }
 
@@ -342,8 +363,14 @@ impl GymHost {
             transient: false,
         };
         let mut cmd = Command::new(python);
-        cmd.args(["-m", "maxent_client.env_host", "--listen", "127.0.0.1:0"])
-            .stdin(Stdio::null())
+        cmd.args(["-m", "maxent_client.env_host", "--listen", "127.0.0.1:0"]);
+        let socket_dir = private_dir();
+        if let Some(dir) = &socket_dir {
+            cmd.arg("--step-socket").arg(dir.join("step.sock"));
+            cmd.arg("--spin-us")
+                .arg(crate::env_client::spin_us().to_string());
+        }
+        cmd.stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         // From a checkout, the package is importable without installing it.
@@ -395,6 +422,8 @@ impl GymHost {
         let mut host = Self {
             child,
             addr: String::new(),
+            step_socket: None,
+            socket_dir,
             stderr_tail: tail,
         };
         let line = match rx.recv_timeout(HOST_START_TIMEOUT) {
@@ -423,7 +452,8 @@ impl GymHost {
                 line.trim()
             ))
         })?;
-        tracing::info!(addr = %host.addr, pid = host.child.id(), "env host serving");
+        host.step_socket = ready_field(&line, "step_socket").map(PathBuf::from);
+        tracing::info!(addr = %host.addr, pid = host.child.id(), step_socket = ?host.step_socket, "env host serving");
         Ok(host)
     }
 
@@ -453,10 +483,31 @@ fn hint() -> &'static str {
      interpreter with --python or MAXENT_PYTHON"
 }
 
+/// A fresh directory only this user can enter, for a host's step socket; `None` (no socket,
+/// steps over gRPC) if it cannot be made or its path is too long for a socket address.
+fn private_dir() -> Option<PathBuf> {
+    use std::os::unix::fs::DirBuilderExt;
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("maxent-env-{}-{n}", std::process::id()));
+    // sun_path holds 108 bytes; leave room for "/step.sock".
+    if dir.as_os_str().len() > 90 {
+        return None;
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::DirBuilder::new().mode(0o700).create(&dir).ok()?;
+    Some(dir)
+}
+
 /// HOST:PORT from the host's ready line, `{"listening": "HOST:PORT", "pid": N}`.
 fn ready_addr(line: &str) -> Option<String> {
-    // A tiny parse of a fixed shape: the value of "listening".
-    let rest = line.split_once("\"listening\"")?.1;
+    ready_field(line, "listening")
+}
+
+/// A string field of the host's ready line (one JSON object of string and number fields).
+fn ready_field(line: &str, key: &str) -> Option<String> {
+    // A tiny parse of a fixed shape: the value of "key", a string without escapes.
+    let rest = line.split_once(&format!("\"{key}\""))?.1;
     let rest = rest
         .trim_start()
         .strip_prefix(':')?
@@ -468,6 +519,15 @@ fn ready_addr(line: &str) -> Option<String> {
 
 impl Drop for GymHost {
     fn drop(&mut self) {
+        self.stop();
+        if let Some(dir) = &self.socket_dir {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+impl GymHost {
+    fn stop(&mut self) {
         if self.exited().is_some() {
             return;
         }
@@ -517,6 +577,16 @@ mod tests {
             Some("127.0.0.1:4321")
         );
         assert_eq!(ready_addr("Traceback (most recent call last):"), None);
+        let line = "{\"listening\": \"127.0.0.1:4321\", \"pid\": 9, \"step_socket\": \"/tmp/d/step.sock\"}";
+        assert_eq!(
+            ready_field(line, "step_socket").as_deref(),
+            Some("/tmp/d/step.sock")
+        );
+        assert_eq!(
+            ready_field(line, "listening").as_deref(),
+            Some("127.0.0.1:4321")
+        );
+        assert_eq!(ready_field("{\"listening\": \"h:1\"}", "step_socket"), None);
     }
 
     #[test]

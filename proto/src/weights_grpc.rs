@@ -99,7 +99,7 @@ impl GrpcError {
 
 /// A status as an error: transport failures (UNAVAILABLE, or the UNKNOWN "transport error" a
 /// broken connection surfaces as) become [`GrpcError::Unavailable`].
-fn status_error(url: &str, s: tonic::Status) -> GrpcError {
+pub(crate) fn status_error(url: &str, s: tonic::Status) -> GrpcError {
     match s.code() {
         tonic::Code::Unavailable => GrpcError::Unavailable {
             url: url.to_string(),

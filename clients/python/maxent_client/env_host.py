@@ -2,8 +2,9 @@
 
     python -m maxent_client.env_host --listen 127.0.0.1:0 [--vector sync|async]
 
-Once serving, it prints exactly one line to stdout, ``{"listening": "HOST:PORT", "pid": N}``,
-and flushes it (a supervisor, e.g. ``maxent --env gym:ID``, spawns the host and reads that line
+Once serving, it prints exactly one line to stdout, ``{"listening": "HOST:PORT", "pid": N}``
+(with ``"step_socket": PATH`` added when it was started with ``--step-socket PATH``), and
+flushes it (a supervisor, e.g. ``maxent --env gym:ID``, spawns the host and reads that line
 to learn the port); everything else, its own log and whatever the environments print, goes to
 stderr. SIGTERM or SIGINT stops it gracefully: it reports NOT_SERVING, finishes the calls in
 flight and closes every session.
@@ -17,6 +18,14 @@ last observation of the episode that ended (Gymnasium hands that back in
 ``module:EnvId`` form import the module first, so a user's own package registers its
 environments without maxent knowing it. See ``proto/proto/maxent/v1/env.proto`` for the contract
 and the error codes; the host keeps serving its other sessions through every error.
+
+Steps come as unary ``Step`` calls or over one ``StepStream`` per client (a response per
+request, in order; a Python gRPC server spends about half the CPU on a stream message that it
+spends on a call). With ``--step-socket PATH`` the host also steps sessions over a Unix socket,
+env.proto's local step channel: one ``EnvStepRequest`` frame in, one ``EnvStepReply`` frame
+out, no gRPC at all. ``maxent --env gym:ID`` starts its hosts that way, in a private
+directory. The socket thread polls for the next request for ``--spin-us`` (yielding the core)
+before it blocks: on a virtual machine a woken thread costs more than the step it waited for.
 
 Besides EnvService it serves the standard gRPC health service (``grpc.health.v1``: SERVING for
 "" and "maxent.v1.EnvService") and server reflection, so generic clients (grpcurl and the like)
@@ -39,8 +48,10 @@ import multiprocessing
 import os
 import platform
 import signal
+import socket
 import sys
 import threading
+import time
 import uuid
 from concurrent import futures
 from typing import Callable, Dict, List, Optional
@@ -435,6 +446,25 @@ class EnvHost(env_pb2_grpc.EnvServiceServicer):
 
     @_rpc
     def Step(self, request):
+        return self._step(request)
+
+    def StepStream(self, request_iterator, context):
+        """Step over one stream: a response per request, in order; an error ends the stream."""
+        steps = 0
+        try:
+            for request in request_iterator:
+                yield self._step(request)
+                steps += 1
+        except RpcFailure as f:
+            log.warning("StepStream (after %d steps): %s: %s", steps, f.code.name, f.message)
+            context.abort(f.code, _clip(f.message))
+        except Exception as e:  # a bug in the host itself: say so, keep serving
+            if isinstance(e, grpc.RpcError) or not context.is_active():
+                return  # the client went away mid-stream: nothing to answer
+            log.exception("StepStream failed")
+            context.abort(grpc.StatusCode.INTERNAL, _clip(f"env host error in StepStream: {_describe(e)}"))
+
+    def _step(self, request):
         s = self._session(request.session_id)
         k = s.num_envs
         with s.lock:
@@ -522,14 +552,124 @@ class EnvHost(env_pb2_grpc.EnvServiceServicer):
                 s.close()
 
 
+# --- the local step channel -------------------------------------------------------------------
+
+
+def _read_exact(conn, n: int, spin_s: float = 0.0) -> Optional[bytes]:
+    """``n`` bytes from ``conn``, or None if it closed before the first of them.
+
+    With ``spin_s`` it first polls without blocking (yielding the core between polls) for up to
+    that long: on a virtual machine, a thread that blocks and is woken costs 100-200 us of
+    wake-up on each side, more than the step it waits for; one that yields costs nothing when
+    another process needs the core.
+    """
+    buf = bytearray()
+    if spin_s > 0:
+        give_up = time.perf_counter() + spin_s
+        while True:
+            try:
+                chunk = conn.recv(n, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                if time.perf_counter() >= give_up:
+                    break
+                os.sched_yield()
+                continue
+            if not chunk:
+                return None
+            buf += chunk
+            break
+    while len(buf) < n:
+        chunk = conn.recv(n - len(buf))
+        if not chunk:
+            if buf:
+                raise ConnectionError(f"the connection closed inside a frame ({len(buf)} of {n} bytes)")
+            return None
+        buf += chunk
+    return bytes(buf)
+
+
+class StepSocket:
+    """Steps sessions over a Unix socket (``EnvStepReply`` in env.proto): for a client on this
+    machine, the same step as ``Step`` without gRPC's per-call cost. A thread per connection."""
+
+    def __init__(self, env_host: "EnvHost", path: str, spin_us: int = 2000):
+        self.env_host = env_host
+        self.path = path
+        self.spin_s = max(0, spin_us) / 1e6
+        if os.path.exists(path):
+            os.unlink(path)
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.bind(path)
+        os.chmod(path, 0o600)
+        self.sock.listen(64)
+        self._stopped = False
+        threading.Thread(target=self._accept, name="step-socket", daemon=True).start()
+
+    def _accept(self) -> None:
+        while not self._stopped:
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                return  # closed by stop()
+            threading.Thread(target=self._serve, args=(conn,), name="step-conn", daemon=True).start()
+
+    def _serve(self, conn) -> None:
+        steps = 0
+        with conn:
+            try:
+                while True:
+                    head = _read_exact(conn, 4, self.spin_s)
+                    if head is None:
+                        return
+                    n = int.from_bytes(head, "little")
+                    if n > MAX_MESSAGE_BYTES:
+                        log.warning("step socket: a frame of %d bytes is over the limit; closing", n)
+                        return
+                    body = _read_exact(conn, n) or b""
+                    reply = self._reply(body)
+                    out = reply.SerializeToString()
+                    conn.sendall(len(out).to_bytes(4, "little") + out)
+                    steps += 1
+            except (ConnectionError, OSError) as e:
+                log.info("step socket: connection ended after %d steps (%s)", steps, _describe(e))
+
+    def _reply(self, body: bytes):
+        try:
+            request = env_pb2.EnvStepRequest.FromString(body)
+        except Exception as e:
+            return env_pb2.EnvStepReply(code=grpc.StatusCode.INVALID_ARGUMENT.value[0],
+                                        message=f"not an EnvStepRequest: {_describe(e)}")
+        try:
+            return env_pb2.EnvStepReply(response=self.env_host._step(request))
+        except RpcFailure as f:
+            log.warning("step socket: %s: %s", f.code.name, f.message)
+            return env_pb2.EnvStepReply(code=f.code.value[0], message=_clip(f.message))
+        except Exception as e:  # a bug in the host itself: say so, keep serving
+            log.exception("step socket: step failed")
+            return env_pb2.EnvStepReply(code=grpc.StatusCode.INTERNAL.value[0],
+                                        message=_clip(f"env host error in Step: {_describe(e)}"))
+
+    def stop(self) -> None:
+        self._stopped = True
+        self.sock.close()
+        try:
+            os.unlink(self.path)
+        except OSError:
+            pass
+
+
 # --- the server ------------------------------------------------------------------------------
 
 
 class HostServer:
     """A running host: the gRPC server, its EnvService, health and reflection."""
 
-    def __init__(self, listen: str, vector_mode: str = "sync", workers: int = 16, max_envs: int = 4096):
+    def __init__(self, listen: str, vector_mode: str = "sync", workers: int = 64, max_envs: int = 4096,
+                 step_socket: Optional[str] = None, spin_us: int = 2000):
         self.env_host = EnvHost(vector_mode, max_envs)
+        self.step_socket_path = step_socket
+        self.spin_us = spin_us
+        self.step_socket: Optional[StepSocket] = None
         self.server = grpc.server(
             futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="env-host"),
             options=[
@@ -562,6 +702,8 @@ class HostServer:
 
     def start(self) -> "HostServer":
         self.server.start()
+        if self.step_socket_path:
+            self.step_socket = StepSocket(self.env_host, self.step_socket_path, self.spin_us)
         for name in ("", SERVICE_NAME):
             self.health.set(name, health_pb2.HealthCheckResponse.SERVING)
         return self
@@ -569,6 +711,8 @@ class HostServer:
     def stop(self, grace_s: float = 2.0) -> None:
         """NOT_SERVING, then the calls in flight finish (up to ``grace_s``), then sessions close."""
         self.health.enter_graceful_shutdown()
+        if self.step_socket is not None:
+            self.step_socket.stop()
         self.server.stop(grace_s).wait()
         self.env_host.close_all()
 
@@ -581,8 +725,15 @@ def _parse_args(argv):
     p.add_argument("--listen", default="127.0.0.1:0", help="HOST:PORT to serve on (port 0: a free port); default %(default)s")
     p.add_argument("--vector", choices=("sync", "async"), default="sync",
                    help="gymnasium.vector SyncVectorEnv (one process) or AsyncVectorEnv (a worker process per copy); default %(default)s")
-    p.add_argument("--workers", type=int, default=16, help="gRPC handler threads (sessions stepped at once); default %(default)s")
+    p.add_argument("--workers", type=int, default=64,
+                   help="gRPC handler threads: calls served at once, each open StepStream holding one; default %(default)s")
     p.add_argument("--max-envs", type=int, default=4096, help="most copies one session may ask for; default %(default)s")
+    p.add_argument("--step-socket", metavar="PATH",
+                   help="also step sessions over a Unix socket at PATH (the local step channel of env.proto; "
+                        "for a client on this machine, e.g. the maxent process that started this host)")
+    p.add_argument("--spin-us", type=int, default=2000,
+                   help="on the step socket, poll (yielding the core) this long for the next request before "
+                        "blocking: a woken thread costs more than a yielding one; 0 = always block; default %(default)s")
     p.add_argument("--log-level", default="INFO", help="stderr log level; default %(default)s")
     return p.parse_args(argv)
 
@@ -601,11 +752,14 @@ def main(argv=None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda signum, frame: stop.set())
     try:
-        host = HostServer(args.listen, args.vector, args.workers, args.max_envs).start()
+        host = HostServer(args.listen, args.vector, args.workers, args.max_envs, args.step_socket, args.spin_us).start()
     except (OSError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    sys.stdout.write(json.dumps({"listening": host.address, "pid": os.getpid()}) + "\n")
+    ready = {"listening": host.address, "pid": os.getpid()}
+    if host.step_socket is not None:
+        ready["step_socket"] = host.step_socket.path
+    sys.stdout.write(json.dumps(ready) + "\n")
     sys.stdout.flush()
     # That line is the only thing on stdout: whatever prints later (an environment, MuJoCo's C
     # code) lands on stderr, and a supervisor that stops reading stdout can never block us.

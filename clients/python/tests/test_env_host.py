@@ -11,7 +11,9 @@ same-step autoreset does, so obs, rewards, flags and final observations must mat
 import json
 import logging
 import os
+import queue
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -326,6 +328,107 @@ class HealthAndReflectionTest(HostTestCase):
         names = {s.name for s in listed.list_services_response.service}
         self.assertLessEqual({"maxent.v1.EnvService", "grpc.health.v1.Health"}, names)
         self.assertTrue(described.file_descriptor_response.file_descriptor_proto)
+
+
+class StreamSteps:
+    """Steps over one StepStream per test instead of unary Step: the same answers, the same errors."""
+
+    def step(self, spec, actions):
+        a = np.asarray(actions, dtype=F32)
+        if getattr(self, "_stream", None) is None:
+            q = queue.Queue()
+            self._stream = (q, self.env.StepStream(iter(q.get, None), timeout=60))
+            self.addCleanup(lambda: self._stream and self._stream[0].put(None))
+        q, responses = self._stream
+        q.put(env_pb2.EnvStepRequest(session_id=spec.session_id, actions=a.tobytes()))
+        try:
+            return next(responses)
+        except grpc.RpcError:
+            self._stream = None  # the error ended the stream; the next step opens another
+            raise
+
+
+class SocketStatus(grpc.RpcError):
+    """An error reply on the local step socket, shaped like the RpcError that Step raises."""
+
+    CODES = {c.value[0]: c for c in grpc.StatusCode}
+
+    def __init__(self, reply):
+        super().__init__(reply.message)
+        self._code, self._details = self.CODES[reply.code], reply.message
+
+    def code(self):
+        return self._code
+
+    def details(self):
+        return self._details
+
+
+class SocketSteps:
+    """Steps over the host's local step socket (env.proto's EnvStepReply frames)."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls._dir = tempfile.TemporaryDirectory()
+        cls.host = HostServer("127.0.0.1:0", vector_mode=cls.vector_mode,
+                              step_socket=os.path.join(cls._dir.name, "step.sock"), spin_us=200).start()
+        cls.channel = grpc.insecure_channel(cls.host.address)
+        cls.env = env_pb2_grpc.EnvServiceStub(cls.channel)
+        cls.health = health_pb2_grpc.HealthStub(cls.channel)
+        cls.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        cls.sock.settimeout(60)
+        cls.sock.connect(cls.host.step_socket.path)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.sock.close()
+        super().tearDownClass()
+        cls._dir.cleanup()
+
+    @classmethod
+    def exchange(cls, body: bytes):
+        cls.sock.sendall(len(body).to_bytes(4, "little") + body)
+        n = int.from_bytes(cls.recv(4), "little")
+        return env_pb2.EnvStepReply.FromString(cls.recv(n))
+
+    @classmethod
+    def recv(cls, n):
+        buf = b""
+        while len(buf) < n:
+            chunk = cls.sock.recv(n - len(buf))
+            assert chunk, "the host closed the step socket"
+            buf += chunk
+        return buf
+
+    def step(self, spec, actions):
+        a = np.asarray(actions, dtype=F32)
+        reply = self.exchange(env_pb2.EnvStepRequest(session_id=spec.session_id, actions=a.tobytes()).SerializeToString())
+        if reply.code != 0:
+            raise SocketStatus(reply)
+        self.assertTrue(reply.HasField("response"))
+        return reply.response
+
+
+class TrajectoryOverStreamTest(StreamSteps, TrajectoryTest):
+    pass
+
+
+class ErrorOverStreamTest(StreamSteps, ErrorTest):
+    pass
+
+
+class TrajectoryOverSocketTest(SocketSteps, TrajectoryTest):
+    pass
+
+
+class ErrorOverSocketTest(SocketSteps, ErrorTest):
+    def test_garbage_frame_gets_invalid_argument_and_the_socket_serves_on(self):
+        reply = self.exchange(b"\xff\xff\xff")
+        self.assertEqual(reply.code, grpc.StatusCode.INVALID_ARGUMENT.value[0])
+        self.assertIn("not an EnvStepRequest", reply.message)
+        spec = self.create(COUNTDOWN, 1)
+        self.reset(spec)
+        self.assertEqual(flags(self.step(spec, [1]).terminated).tolist(), [0])
 
 
 class AsyncVectorTest(HostTestCase):

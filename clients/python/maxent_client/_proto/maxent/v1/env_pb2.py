@@ -15,7 +15,7 @@ _sym_db = _symbol_database.Default()
 from maxent_client._proto.maxent.v1 import common_pb2 as maxent_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x13maxent/v1/env.proto\x12\tmaxent.v1\x1a\x16maxent/v1/common.proto\"k\n\x14\x43reateSessionRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x13\n\x0bkwargs_json\x18\x02 \x01(\t\x12\x10\n\x08num_envs\x18\x03 \x01(\r\x12\x0c\n\x04seed\x18\x04 \x01(\x04\x12\x0e\n\x06render\x18\x05 \x01(\x08\"\xc4\x01\n\x0e\x45nvSessionSpec\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0e\n\x06\x65nv_id\x18\x02 \x01(\t\x12\x10\n\x08num_envs\x18\x03 \x01(\r\x12+\n\x11observation_space\x18\x04 \x01(\x0b\x32\x10.maxent.v1.Space\x12&\n\x0c\x61\x63tion_space\x18\x05 \x01(\x0b\x32\x10.maxent.v1.Space\x12\x19\n\x11max_episode_steps\x18\x06 \x01(\r\x12\x0c\n\x04host\x18\x07 \x01(\t\"4\n\x0f\x45nvResetRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05seeds\x18\x02 \x03(\x04\"\x1f\n\x10\x45nvResetResponse\x12\x0b\n\x03obs\x18\x01 \x01(\x0c\"5\n\x0e\x45nvStepRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0f\n\x07\x61\x63tions\x18\x02 \x01(\x0c\"i\n\x0f\x45nvStepResponse\x12\x0b\n\x03obs\x18\x01 \x01(\x0c\x12\x0f\n\x07rewards\x18\x02 \x01(\x0c\x12\x12\n\nterminated\x18\x03 \x01(\x0c\x12\x11\n\ttruncated\x18\x04 \x01(\x0c\x12\x11\n\tfinal_obs\x18\x05 \x01(\x0c\"5\n\x10\x45nvRenderRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05index\x18\x02 \x01(\r\"6\n\x08\x45nvFrame\x12\r\n\x05width\x18\x01 \x01(\r\x12\x0e\n\x06height\x18\x02 \x01(\r\x12\x0b\n\x03rgb\x18\x03 \x01(\x0c\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x16\n\x14\x43loseSessionResponse2\xe7\x02\n\nEnvService\x12K\n\rCreateSession\x12\x1f.maxent.v1.CreateSessionRequest\x1a\x19.maxent.v1.EnvSessionSpec\x12@\n\x05Reset\x12\x1a.maxent.v1.EnvResetRequest\x1a\x1b.maxent.v1.EnvResetResponse\x12=\n\x04Step\x12\x19.maxent.v1.EnvStepRequest\x1a\x1a.maxent.v1.EnvStepResponse\x12:\n\x06Render\x12\x1b.maxent.v1.EnvRenderRequest\x1a\x13.maxent.v1.EnvFrame\x12O\n\x0c\x43loseSession\x12\x1e.maxent.v1.CloseSessionRequest\x1a\x1f.maxent.v1.CloseSessionResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x13maxent/v1/env.proto\x12\tmaxent.v1\x1a\x16maxent/v1/common.proto\"k\n\x14\x43reateSessionRequest\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12\x13\n\x0bkwargs_json\x18\x02 \x01(\t\x12\x10\n\x08num_envs\x18\x03 \x01(\r\x12\x0c\n\x04seed\x18\x04 \x01(\x04\x12\x0e\n\x06render\x18\x05 \x01(\x08\"\xc4\x01\n\x0e\x45nvSessionSpec\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0e\n\x06\x65nv_id\x18\x02 \x01(\t\x12\x10\n\x08num_envs\x18\x03 \x01(\r\x12+\n\x11observation_space\x18\x04 \x01(\x0b\x32\x10.maxent.v1.Space\x12&\n\x0c\x61\x63tion_space\x18\x05 \x01(\x0b\x32\x10.maxent.v1.Space\x12\x19\n\x11max_episode_steps\x18\x06 \x01(\r\x12\x0c\n\x04host\x18\x07 \x01(\t\"4\n\x0f\x45nvResetRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05seeds\x18\x02 \x03(\x04\"\x1f\n\x10\x45nvResetResponse\x12\x0b\n\x03obs\x18\x01 \x01(\x0c\"5\n\x0e\x45nvStepRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0f\n\x07\x61\x63tions\x18\x02 \x01(\x0c\"i\n\x0f\x45nvStepResponse\x12\x0b\n\x03obs\x18\x01 \x01(\x0c\x12\x0f\n\x07rewards\x18\x02 \x01(\x0c\x12\x12\n\nterminated\x18\x03 \x01(\x0c\x12\x11\n\ttruncated\x18\x04 \x01(\x0c\x12\x11\n\tfinal_obs\x18\x05 \x01(\x0c\"[\n\x0c\x45nvStepReply\x12,\n\x08response\x18\x01 \x01(\x0b\x32\x1a.maxent.v1.EnvStepResponse\x12\x0c\n\x04\x63ode\x18\x02 \x01(\r\x12\x0f\n\x07message\x18\x03 \x01(\t\"5\n\x10\x45nvRenderRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05index\x18\x02 \x01(\r\"6\n\x08\x45nvFrame\x12\r\n\x05width\x18\x01 \x01(\r\x12\x0e\n\x06height\x18\x02 \x01(\r\x12\x0b\n\x03rgb\x18\x03 \x01(\x0c\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x16\n\x14\x43loseSessionResponse2\xb0\x03\n\nEnvService\x12K\n\rCreateSession\x12\x1f.maxent.v1.CreateSessionRequest\x1a\x19.maxent.v1.EnvSessionSpec\x12@\n\x05Reset\x12\x1a.maxent.v1.EnvResetRequest\x1a\x1b.maxent.v1.EnvResetResponse\x12=\n\x04Step\x12\x19.maxent.v1.EnvStepRequest\x1a\x1a.maxent.v1.EnvStepResponse\x12G\n\nStepStream\x12\x19.maxent.v1.EnvStepRequest\x1a\x1a.maxent.v1.EnvStepResponse(\x01\x30\x01\x12:\n\x06Render\x12\x1b.maxent.v1.EnvRenderRequest\x1a\x13.maxent.v1.EnvFrame\x12O\n\x0c\x43loseSession\x12\x1e.maxent.v1.CloseSessionRequest\x1a\x1f.maxent.v1.CloseSessionResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,14 +34,16 @@ if _descriptor._USE_C_DESCRIPTORS == False:
   _globals['_ENVSTEPREQUEST']._serialized_end=506
   _globals['_ENVSTEPRESPONSE']._serialized_start=508
   _globals['_ENVSTEPRESPONSE']._serialized_end=613
-  _globals['_ENVRENDERREQUEST']._serialized_start=615
-  _globals['_ENVRENDERREQUEST']._serialized_end=668
-  _globals['_ENVFRAME']._serialized_start=670
-  _globals['_ENVFRAME']._serialized_end=724
-  _globals['_CLOSESESSIONREQUEST']._serialized_start=726
-  _globals['_CLOSESESSIONREQUEST']._serialized_end=767
-  _globals['_CLOSESESSIONRESPONSE']._serialized_start=769
-  _globals['_CLOSESESSIONRESPONSE']._serialized_end=791
-  _globals['_ENVSERVICE']._serialized_start=794
-  _globals['_ENVSERVICE']._serialized_end=1153
+  _globals['_ENVSTEPREPLY']._serialized_start=615
+  _globals['_ENVSTEPREPLY']._serialized_end=706
+  _globals['_ENVRENDERREQUEST']._serialized_start=708
+  _globals['_ENVRENDERREQUEST']._serialized_end=761
+  _globals['_ENVFRAME']._serialized_start=763
+  _globals['_ENVFRAME']._serialized_end=817
+  _globals['_CLOSESESSIONREQUEST']._serialized_start=819
+  _globals['_CLOSESESSIONREQUEST']._serialized_end=860
+  _globals['_CLOSESESSIONRESPONSE']._serialized_start=862
+  _globals['_CLOSESESSIONRESPONSE']._serialized_end=884
+  _globals['_ENVSERVICE']._serialized_start=887
+  _globals['_ENVSERVICE']._serialized_end=1319
 # @@protoc_insertion_point(module_scope)

@@ -74,6 +74,16 @@ class EnvStepResponse(_message.Message):
     final_obs: bytes
     def __init__(self, obs: _Optional[bytes] = ..., rewards: _Optional[bytes] = ..., terminated: _Optional[bytes] = ..., truncated: _Optional[bytes] = ..., final_obs: _Optional[bytes] = ...) -> None: ...
 
+class EnvStepReply(_message.Message):
+    __slots__ = ("response", "code", "message")
+    RESPONSE_FIELD_NUMBER: _ClassVar[int]
+    CODE_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    response: EnvStepResponse
+    code: int
+    message: str
+    def __init__(self, response: _Optional[_Union[EnvStepResponse, _Mapping]] = ..., code: _Optional[int] = ..., message: _Optional[str] = ...) -> None: ...
+
 class EnvRenderRequest(_message.Message):
     __slots__ = ("session_id", "index")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]

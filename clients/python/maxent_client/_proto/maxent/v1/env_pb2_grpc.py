@@ -29,6 +29,11 @@ class EnvServiceStub(object):
                 request_serializer=maxent_dot_v1_dot_env__pb2.EnvStepRequest.SerializeToString,
                 response_deserializer=maxent_dot_v1_dot_env__pb2.EnvStepResponse.FromString,
                 )
+        self.StepStream = channel.stream_stream(
+                '/maxent.v1.EnvService/StepStream',
+                request_serializer=maxent_dot_v1_dot_env__pb2.EnvStepRequest.SerializeToString,
+                response_deserializer=maxent_dot_v1_dot_env__pb2.EnvStepResponse.FromString,
+                )
         self.Render = channel.unary_unary(
                 '/maxent.v1.EnvService/Render',
                 request_serializer=maxent_dot_v1_dot_env__pb2.EnvRenderRequest.SerializeToString,
@@ -66,6 +71,20 @@ class EnvServiceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def StepStream(self, request_iterator, context):
+        """Step over one long-lived stream: each request is answered, in order, by the response Step
+        would give it, and leaves the session as Step would. It exists for speed: an actor steps
+        its session thousands of times a second, and a stream message costs a server far less
+        than a call (no call set-up, no thread hand-off; measured in docs/ARCHITECTURE.md).
+        Requests may name different sessions. An error ends the stream with the status Step would
+        have returned (the session is then in the state that status describes); the client opens a
+        new stream for its next step. A host that does not implement it answers UNIMPLEMENTED, and
+        clients fall back to Step.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def Render(self, request, context):
         """An RGB frame of one copy (sessions created with render = true).
         """
@@ -95,6 +114,11 @@ def add_EnvServiceServicer_to_server(servicer, server):
             ),
             'Step': grpc.unary_unary_rpc_method_handler(
                     servicer.Step,
+                    request_deserializer=maxent_dot_v1_dot_env__pb2.EnvStepRequest.FromString,
+                    response_serializer=maxent_dot_v1_dot_env__pb2.EnvStepResponse.SerializeToString,
+            ),
+            'StepStream': grpc.stream_stream_rpc_method_handler(
+                    servicer.StepStream,
                     request_deserializer=maxent_dot_v1_dot_env__pb2.EnvStepRequest.FromString,
                     response_serializer=maxent_dot_v1_dot_env__pb2.EnvStepResponse.SerializeToString,
             ),
@@ -164,6 +188,23 @@ class EnvService(object):
             timeout=None,
             metadata=None):
         return grpc.experimental.unary_unary(request, target, '/maxent.v1.EnvService/Step',
+            maxent_dot_v1_dot_env__pb2.EnvStepRequest.SerializeToString,
+            maxent_dot_v1_dot_env__pb2.EnvStepResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def StepStream(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(request_iterator, target, '/maxent.v1.EnvService/StepStream',
             maxent_dot_v1_dot_env__pb2.EnvStepRequest.SerializeToString,
             maxent_dot_v1_dot_env__pb2.EnvStepResponse.FromString,
             options, channel_credentials,
