@@ -10,6 +10,8 @@ use common::*;
 use candle_core::Device;
 use maxent_core::rng::Rng;
 use maxent_core::sac::{checkpoint, Sac};
+use maxent_proto::v1::policy_service_client::PolicyServiceClient;
+use maxent_proto::v1::{ActRequest, ActStreamRequest, ActStreamResponse};
 use maxent_proto::weights_grpc::{Code, GrpcError, PolicyClient};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -86,6 +88,51 @@ fn train(dir: &std::path::Path) -> std::path::PathBuf {
     );
     assert!(o.status.success(), "train failed: {}", stderr(&o));
     out
+}
+
+/// Opens an ActStream to `url` (with `token` as a bearer token, if any), sends `requests`
+/// before reading anything, and returns the answers to them (by id) and the stream's sender
+/// and receiver for more.
+type Opened = (
+    std::collections::HashMap<u64, ActStreamResponse>,
+    tokio::sync::mpsc::Sender<ActStreamRequest>,
+    tonic::Streaming<ActStreamResponse>,
+);
+
+async fn act_stream(
+    url: &str,
+    token: Option<&str>,
+    requests: Vec<ActStreamRequest>,
+) -> Result<Opened, tonic::Status> {
+    let mut c = PolicyServiceClient::connect(url.to_string()).await.unwrap();
+    let (tx, rx) = tokio::sync::mpsc::channel(256);
+    let n = requests.len();
+    for r in requests {
+        tx.send(r).await.unwrap();
+    }
+    let mut req = tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+    if let Some(t) = token {
+        req.metadata_mut()
+            .insert("authorization", format!("Bearer {t}").parse().unwrap());
+    }
+    let mut answers = c.act_stream(req).await?.into_inner();
+    let mut got = std::collections::HashMap::new();
+    while got.len() < n {
+        let a = answers.message().await?.expect("an answer per request");
+        assert!(got.insert(a.id, a).is_none(), "two answers to one id");
+    }
+    Ok((got, tx, answers))
+}
+
+fn stream_request(id: u64, obs: &[f32], rows: u32, deterministic: bool) -> ActStreamRequest {
+    ActStreamRequest {
+        id,
+        request: Some(ActRequest {
+            observations: obs.to_vec(),
+            batch_size: rows,
+            deterministic,
+        }),
+    }
 }
 
 fn invalid(r: Result<maxent_proto::v1::ActResponse, GrpcError>, what: &str, want: &str) {
@@ -206,6 +253,59 @@ fn serve_answers_act_like_the_checkpoint() {
         }
     }
 
+    // ActStream: 100 requests in flight on one stream (with one bad one among them), all
+    // answered by id, deterministic rows equal to the checkpoint's; the bad one's answer carries
+    // INVALID_ARGUMENT and the stream goes on; closing our side ends it after the last answer.
+    let rows: Vec<Vec<f32>> = (0..100)
+        .map(|i| {
+            let th = i as f32 * 0.063 - 3.1;
+            vec![th.cos(), th.sin(), 0.1 * i as f32 - 5.0]
+        })
+        .collect();
+    let mut requests: Vec<_> = rows
+        .iter()
+        .enumerate()
+        .map(|(i, o)| stream_request(i as u64 + 1, o, 1, true))
+        .collect();
+    requests.insert(50, stream_request(777, &[1.0, 0.0], 1, true));
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let (got, tx, mut answers) = act_stream(&server.url, None, requests).await.unwrap();
+        assert_eq!(got.len(), 101);
+        for (i, o) in rows.iter().enumerate() {
+            let a = &got[&(i as u64 + 1)];
+            assert_eq!(a.code, 0, "{}", a.message);
+            let r = a.response.as_ref().unwrap();
+            let want = sac.act(o, true, &mut Rng::seed(0)).unwrap();
+            assert!(
+                (r.actions[0] - want[0]).abs() < 1e-5,
+                "row {i}: {r:?} vs {want:?}"
+            );
+            assert_eq!(r.policy_version, sac.updates());
+        }
+        let bad = &got[&777];
+        assert_eq!(bad.code, tonic::Code::InvalidArgument as u32);
+        assert!(
+            bad.message.contains("expected batch_size 1"),
+            "{}",
+            bad.message
+        );
+        assert!(bad.response.is_none());
+        tx.send(stream_request(9000, &rows[0], 1, false))
+            .await
+            .unwrap();
+        let a = answers.message().await.unwrap().unwrap();
+        assert_eq!((a.id, a.code), (9000, 0), "{}", a.message);
+        drop(tx);
+        assert!(
+            answers.message().await.unwrap().is_none(),
+            "the stream ends"
+        );
+    });
+
     // `maxent act` prints the same deterministic action.
     let o = run(
         &[
@@ -264,9 +364,13 @@ fn bench_act_reports_one_json_line_per_client_count() {
     );
     assert!(o.status.success(), "bench act failed: {}", stderr(&o));
     let lines = stdout_lines(&o);
-    assert_eq!(lines.len(), 2, "{lines:?}");
-    for (l, n) in lines.iter().zip([1, 4]) {
-        assert_eq!(l["clients"], n);
+    assert_eq!(lines.len(), 4, "{lines:?}");
+    for (l, (mode, n)) in
+        lines
+            .iter()
+            .zip([("unary", 1), ("unary", 4), ("stream", 1), ("stream", 4)])
+    {
+        assert_eq!((l["mode"].as_str(), &l["clients"]), (Some(mode), &n.into()));
         assert_eq!(l["errors"], 0);
         assert!(l["actions_per_s"].as_f64().unwrap() > 0.0, "{l}");
         let (p50, p99) = (l["p50_us"].as_f64().unwrap(), l["p99_us"].as_f64().unwrap());
@@ -399,6 +503,33 @@ fn serve_with_a_token_refuses_calls_without_it() {
     }
     let o = act(Some("s3cret-token"));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // ActStream: refused when it opens without the token, answered with it.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        for tok in [None, Some("wrong")] {
+            match act_stream(
+                &url,
+                tok,
+                vec![stream_request(1, &[1.0, 0.0, 0.0], 1, true)],
+            )
+            .await
+            {
+                Err(s) => assert_eq!(s.code(), tonic::Code::Unauthenticated, "{tok:?}: {s}"),
+                Ok(_) => panic!("ActStream with {tok:?} was answered"),
+            }
+        }
+        let (got, _, _) = act_stream(
+            &url,
+            Some("s3cret-token"),
+            vec![stream_request(1, &[1.0, 0.0, 0.0], 1, true)],
+        )
+        .await
+        .unwrap();
+        assert_eq!(got[&1].code, 0, "{}", got[&1].message);
+    });
     let v: serde_json::Value =
         serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap();
     assert_eq!(v["actions"].as_array().unwrap().len(), 1, "{v}");

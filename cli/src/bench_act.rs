@@ -1,7 +1,10 @@
 //! `maxent bench act`: `PolicyService.Act` throughput and latency on loopback with 1, 16 and 64
-//! concurrent clients (by default). Each client is a tokio task with a connection of its own
-//! that calls `Act` back to back with `--batch` observations per call; after a warm-up, each
-//! client count is measured for `--seconds`. Reported per client count: actions/s (rows acted
+//! concurrent clients (by default), each through unary `Act` calls and through `ActStream`.
+//! Each client is a tokio task with a connection of its own that acts back to back with
+//! `--batch` observations per request, one request at a time (as an actor that needs this
+//! action before its next observation): a unary client calls `Act`, a streaming client keeps
+//! one `ActStream` open and sends its next request when the answer to the last one came.
+//! After a warm-up, each client count is measured for `--seconds`. Reported per client count: actions/s (rows acted
 //! on per second, over all clients), p50/p99 of the call latency in µs, and, for the in-process
 //! server, the mean rows per forward pass (how well concurrent calls were batched).
 //!
@@ -28,6 +31,9 @@ pub struct ActBenchArgs {
     /// Observations per Act call.
     #[arg(long, default_value_t = 1)]
     pub batch: u32,
+    /// How clients act, comma-separated: `unary` (Act calls), `stream` (one ActStream each).
+    #[arg(long, default_value = "unary,stream", value_delimiter = ',')]
+    pub modes: Vec<Mode>,
     /// Seconds measured per client count (after a warm-up of a quarter of it).
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
@@ -51,9 +57,17 @@ pub struct ActBenchArgs {
     pub json: bool,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    Unary,
+    Stream,
+}
+
 /// What one client count measured.
 #[derive(Debug, serde::Serialize)]
 struct Measurement {
+    mode: Mode,
     clients: usize,
     batch: u32,
     actions_per_s: f64,
@@ -108,6 +122,68 @@ async fn client(
     Ok((lat, errors))
 }
 
+/// One streaming client: one ActStream, a request at a time until `end`; the latencies (µs,
+/// request sent to its answer read) of requests sent after `measure_from`, and the errors.
+async fn stream_client(
+    url: String,
+    obs: Vec<f32>,
+    batch: u32,
+    deterministic: bool,
+    measure_from: Instant,
+    end: Instant,
+) -> Result<(Vec<u32>, u64)> {
+    use maxent_proto::v1::ActStreamRequest;
+    let mut c = PolicyServiceClient::connect(url.clone())
+        .await
+        .with_context(|| format!("connecting to {url}"))?;
+    let (tx, rx) = tokio::sync::mpsc::channel(1);
+    let request = |id: u64| ActStreamRequest {
+        id,
+        request: Some(ActRequest {
+            observations: obs.clone(),
+            batch_size: batch,
+            deterministic,
+        }),
+    };
+    // The first request goes in before the call: a server may send its headers with its first
+    // answer only.
+    tx.send(request(0)).await?;
+    let mut answers = c
+        .act_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .context("opening ActStream")?
+        .into_inner();
+    let mut lat = Vec::with_capacity(1 << 16);
+    let mut errors = 0;
+    let (mut id, mut t) = (0u64, Instant::now());
+    loop {
+        let a = answers
+            .message()
+            .await
+            .context("ActStream")?
+            .context("the server ended ActStream")?;
+        let us = t.elapsed().as_micros().min(u32::MAX as u128) as u32;
+        if a.id != id {
+            anyhow::bail!("answer {} to request {id}", a.id);
+        }
+        if a.code != 0 {
+            errors += 1;
+            if errors == 1 {
+                tracing::warn!("ActStream request failed: {}", a.message);
+            }
+        } else if t >= measure_from {
+            lat.push(us);
+        }
+        t = Instant::now();
+        if t >= end {
+            break;
+        }
+        id += 1;
+        tx.send(request(id)).await?;
+    }
+    Ok((lat, errors))
+}
+
 pub fn run(a: ActBenchArgs) -> Result<()> {
     let (url, server) = match &a.addr {
         Some(u) => (u.clone(), None),
@@ -158,7 +234,11 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
         .worker_threads(a.client_threads.max(1))
         .enable_all()
         .build()?;
-    for &n in &a.clients {
+    for (&mode, &n) in a
+        .modes
+        .iter()
+        .flat_map(|m| a.clients.iter().map(move |n| (m, n)))
+    {
         let n = n.max(1);
         let before = server.as_ref().map(|h| h.inference_stats());
         let warm = Duration::from_secs_f64(a.seconds * 0.25);
@@ -168,14 +248,20 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
         let tasks: Vec<_> = (0..n)
             .map(|_| {
                 let obs = rng.normal_vec_f32(obs_dim * a.batch as usize);
-                rt.spawn(client(
+                let args = (
                     url.clone(),
                     obs,
                     a.batch,
                     a.deterministic,
                     measure_from,
                     end,
-                ))
+                );
+                match mode {
+                    Mode::Unary => rt.spawn(client(args.0, args.1, args.2, args.3, args.4, args.5)),
+                    Mode::Stream => rt.spawn(stream_client(
+                        args.0, args.1, args.2, args.3, args.4, args.5,
+                    )),
+                }
             })
             .collect();
         let mut lat = Vec::new();
@@ -195,6 +281,7 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
             _ => None,
         };
         let m = Measurement {
+            mode,
             clients: n,
             batch: a.batch,
             actions_per_s: calls_per_s * a.batch as f64,
@@ -208,7 +295,8 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
             println!("{}", serde_json::to_string(&m)?);
         } else {
             println!(
-                "{:>3} clients × batch {}: {:>9.0} actions/s, p50 {:>6.0} µs, p99 {:>6.0} µs{}{}",
+                "{:>6} {:>3} clients × batch {}: {:>9.0} actions/s, p50 {:>6.0} µs, p99 {:>6.0} µs{}{}",
+                format!("{:?}", m.mode).to_lowercase(),
                 m.clients,
                 m.batch,
                 m.actions_per_s,

@@ -18,8 +18,8 @@ use maxent_proto::serving::{self, Security};
 use maxent_proto::v1::learner_service_server::{LearnerService, LearnerServiceServer};
 use maxent_proto::v1::policy_service_server::{PolicyService, PolicyServiceServer};
 use maxent_proto::v1::{
-    ActRequest, ActResponse, GetSpecRequest, LearnerInfo, LearnerInfoRequest, PolicySpec,
-    PolicyWeights, StreamWeightsRequest,
+    ActRequest, ActResponse, ActStreamRequest, ActStreamResponse, GetSpecRequest, LearnerInfo,
+    LearnerInfoRequest, PolicySpec, PolicyWeights, StreamWeightsRequest,
 };
 use maxent_proto::weights_grpc::{KEEPALIVE, MAX_MESSAGE_BYTES, MAX_WEIGHTS_BYTES};
 use std::net::SocketAddr;
@@ -499,10 +499,84 @@ fn info_now(state: &State) -> LearnerInfo {
 struct PolicyGrpc(Arc<State>);
 
 type WeightStream = Pin<Box<dyn Stream<Item = Result<PolicyWeights, Status>> + Send>>;
+type ActAnswers = Pin<Box<dyn Stream<Item = Result<ActStreamResponse, Status>> + Send>>;
+
+/// Requests one `ActStream` may have in flight at once; past it the server reads no more of
+/// that stream's requests until answers have gone out (HTTP/2 flow control then holds the
+/// client back).
+pub const ACT_STREAM_IN_FLIGHT: usize = 1024;
+
+/// One stream request's answer: the response, or Act's status for it in `code`/`message`.
+fn stream_answer(id: u64, r: Result<ActResponse, Status>) -> ActStreamResponse {
+    match r {
+        Ok(response) => ActStreamResponse {
+            id,
+            response: Some(response),
+            code: 0,
+            message: String::new(),
+        },
+        Err(s) => ActStreamResponse {
+            id,
+            response: None,
+            code: s.code() as u32,
+            message: s.message().to_string(),
+        },
+    }
+}
 
 #[tonic::async_trait]
 impl PolicyService for PolicyGrpc {
     type StreamWeightsStream = WeightStream;
+    type ActStreamStream = ActAnswers;
+
+    async fn act_stream(
+        &self,
+        req: Request<tonic::Streaming<ActStreamRequest>>,
+    ) -> Result<Response<ActAnswers>, Status> {
+        self.0.security.check(&req)?;
+        if let Some(why) = &self.0.no_act {
+            return Err(Status::failed_precondition(why.clone()));
+        }
+        let mut inbound = req.into_inner();
+        let state = Arc::clone(&self.0);
+        let (tx, rx) = tokio::sync::mpsc::channel(ACT_STREAM_IN_FLIGHT);
+        let slots = Arc::new(tokio::sync::Semaphore::new(ACT_STREAM_IN_FLIGHT));
+        let mut closed = self.0.weights.subscribe();
+        tokio::spawn(async move {
+            loop {
+                // A slot first: at most ACT_STREAM_IN_FLIGHT requests of this stream in flight.
+                let Ok(slot) = Arc::clone(&slots).acquire_owned().await else {
+                    return;
+                };
+                let m = tokio::select! {
+                    m = inbound.next() => match m {
+                        Some(Ok(m)) => m,
+                        // The client closed its side (the answers in flight still go out) or
+                        // the connection broke.
+                        Some(Err(_)) | None => return,
+                    },
+                    // The server is shutting down: end the stream (after what is in flight).
+                    _ = closed.wait_for(|p| p.closed) => return,
+                };
+                let (state, tx) = (Arc::clone(&state), tx.clone());
+                // Each request joins the engine's queue on its own, so one stream's requests
+                // in flight batch with each other and with every other caller's.
+                tokio::spawn(async move {
+                    let r = match m.request {
+                        Some(r) => state.engine.act(r).await,
+                        None => Err(Status::invalid_argument(
+                            "an ActStreamRequest without its request",
+                        )),
+                    };
+                    let _ = tx.send(Ok(stream_answer(m.id, r))).await;
+                    drop(slot);
+                });
+            }
+        });
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(rx),
+        )))
+    }
 
     async fn act(&self, req: Request<ActRequest>) -> Result<Response<ActResponse>, Status> {
         self.0.security.check(&req)?;

@@ -8,7 +8,9 @@ replay service, in batches on one Insert stream (each batch acknowledged once du
     python examples/gym_actor.py --replay ... --policy http://127.0.0.1:50061   # the policy's
 
 Actions are random (the action space's own sampler, seeded) unless --policy names a
-PolicyService, whose stochastic policy then acts (--deterministic for its mode). terminated and
+PolicyService, whose stochastic policy then acts (--deterministic for its mode), one request
+per step over one ActStream (the PolicyClient default; unary Act calls to a server without
+it). terminated and
 truncated are shipped separately, so a time-limit end still bootstraps in the learner. Each
 transition carries the actor id, an episode id unique to this actor ((actor_id << 32) + the
 episode's index) and the policy version that acted (0 for random actions). Observations are

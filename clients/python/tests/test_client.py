@@ -9,7 +9,9 @@ import os
 import struct
 import subprocess
 import sys
+import queue
 import threading
+import time
 import unittest
 from concurrent import futures
 
@@ -132,9 +134,63 @@ class ChannelTest(unittest.TestCase):
             target_of("shm://replay")
 
 
+class StreamingFakePolicy(FakePolicy):
+    """FakePolicy with ActStream: each request answered in-band (errors too), out of order."""
+
+    def __init__(self):
+        super().__init__()
+        self.lock = threading.Lock()
+        self.streams = 0
+        self.stream_auth = []
+
+    def ActStream(self, request_iterator, context):
+        self.streams += 1
+        self.stream_auth.append(dict(context.invocation_metadata()).get("authorization"))
+        answers = queue.Queue()
+        rng = np.random.default_rng(self.streams)
+
+        def answer(m, delay):
+            time.sleep(delay)  # a random delay per request: answers come back out of order
+            r = m.request
+            obs = np.asarray(r.observations, dtype=np.float32)
+            if r.batch_size == 0 or obs.size != 3 * r.batch_size:
+                answers.put(policy_pb2.ActStreamResponse(
+                    id=m.id, code=grpc.StatusCode.INVALID_ARGUMENT.value[0],
+                    message=f"{obs.size} floats for {r.batch_size} rows of 3"))
+                return
+            with self.lock:
+                self.rows += r.batch_size
+            a = np.clip(-0.5 * obs.reshape(-1, 3)[:, 2], -2, 2)
+            answers.put(policy_pb2.ActStreamResponse(id=m.id, response=policy_pb2.ActResponse(
+                actions=a.tolist(), log_probs=[0.0] * len(a), policy_version=7, action_dim=1)))
+
+        def read():
+            n = 0
+            try:
+                for m in request_iterator:
+                    n += 1
+                    threading.Thread(target=answer, args=(m, float(rng.uniform(0, 0.003)))).start()
+            except grpc.RpcError:
+                pass  # the client cancelled the stream
+            finally:
+                answers.put(("end", n))
+
+        threading.Thread(target=read, daemon=True).start()
+        sent, total = 0, None
+        while total is None or sent < total:
+            a = answers.get()
+            if isinstance(a, tuple):
+                total = a[1]
+                continue
+            sent += 1
+            yield a
+
+
 class PolicyClientTest(unittest.TestCase):
+    fake_class = FakePolicy
+
     def setUp(self):
-        self.fake = FakePolicy()
+        self.fake = self.fake_class()
         self.server, self.url = serve(self.fake, policy_pb2_grpc.add_PolicyServiceServicer_to_server)
 
     def tearDown(self):
@@ -173,6 +229,9 @@ class PolicyClientTest(unittest.TestCase):
             with self.assertRaises(grpc.RpcError) as e:
                 pi.act(np.zeros((2, 2), np.float32))
             self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+            self.assertIn("4 floats for 2 rows of 3", e.exception.details())
+            np.testing.assert_allclose(pi.act([0, 1, -2]).actions[:, 0], [1.0])  # and acts on
+        self.assertEqual(self.fake.calls, 3, "no ActStream on this server: unary Act calls")
 
     def test_rollout_example_drives_gymnasium(self):
         out = subprocess.run(
@@ -200,6 +259,48 @@ class PolicyClientTest(unittest.TestCase):
             want.append(ret)
         np.testing.assert_allclose(r["returns"], want, rtol=1e-9)
         self.assertAlmostEqual(r["mean_return"], sum(want) / 3, places=6)
+
+
+class StreamingPolicyClientTest(PolicyClientTest):
+    """The same client against a server with ActStream: every act goes over one stream."""
+
+    fake_class = StreamingFakePolicy
+
+    def test_spec_and_act(self):
+        with PolicyClient(self.url, token="tok") as pi:
+            pi.spec()
+            r = pi.act(np.array([[1, 0, 2], [0, 1, -8]], np.float32))
+            np.testing.assert_allclose(r.actions[:, 0], [-1.0, 2.0])
+            self.assertEqual(r.policy_version, 7)
+            with self.assertRaises(grpc.RpcError) as e:
+                pi.act(np.zeros((2, 2), np.float32))
+            self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
+            self.assertIn("4 floats for 2 rows of 3", e.exception.details())
+            np.testing.assert_allclose(pi.act([0, 1, -2]).actions[:, 0], [1.0])  # the stream goes on
+        self.assertEqual((self.fake.calls, self.fake.streams), (0, 1))
+        self.assertEqual(self.fake.stream_auth, ["Bearer tok"])
+
+    def test_threads_share_one_stream_and_get_their_own_answers(self):
+        errors = []
+        with PolicyClient(self.url) as pi:
+            def worker(w):
+                for j in range(40):
+                    v = float((w * 40 + j) % 7 - 3)
+                    got = float(pi.act(np.array([[0, 0, v]], np.float32)).actions[0, 0])
+                    if got != float(np.clip(-0.5 * v, -2, 2)):
+                        errors.append((w, j, v, got))
+            threads = [threading.Thread(target=worker, args=(w,)) for w in range(6)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+        self.assertEqual(errors, [])
+        self.assertEqual((self.fake.calls, self.fake.streams, self.fake.rows), (0, 1, 240))
+
+    def test_unary_when_asked(self):
+        with PolicyClient(self.url, stream=False) as pi:
+            pi.act([1, 0, 2])
+        self.assertEqual((self.fake.calls, self.fake.streams), (1, 0))
 
 
 class ReplayWriterTest(unittest.TestCase):

@@ -15,25 +15,29 @@ _sym_db = _symbol_database.Default()
 from maxent_client._proto.maxent.v1 import common_pb2 as maxent_dot_v1_dot_common__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16maxent/v1/policy.proto\x12\tmaxent.v1\x1a\x16maxent/v1/common.proto\"M\n\nActRequest\x12\x14\n\x0cobservations\x18\x01 \x03(\x02\x12\x12\n\nbatch_size\x18\x02 \x01(\r\x12\x15\n\rdeterministic\x18\x03 \x01(\x08\"]\n\x0b\x41\x63tResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x02\x12\x11\n\tlog_probs\x18\x02 \x03(\x02\x12\x16\n\x0epolicy_version\x18\x03 \x01(\x04\x12\x12\n\naction_dim\x18\x04 \x01(\r\"\x10\n\x0eGetSpecRequest\"\x89\x01\n\nPolicySpec\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12+\n\x11observation_space\x18\x02 \x01(\x0b\x32\x10.maxent.v1.Space\x12&\n\x0c\x61\x63tion_space\x18\x03 \x01(\x0b\x32\x10.maxent.v1.Space\x12\x16\n\x0epolicy_version\x18\x04 \x01(\x04\"@\n\x14StreamWeightsRequest\x12\x14\n\x0c\x66rom_version\x18\x01 \x01(\x04\x12\x12\n\nfrom_epoch\x18\x02 \x01(\x04\"D\n\rPolicyWeights\x12\x0f\n\x07version\x18\x01 \x01(\x04\x12\x13\n\x0bsafetensors\x18\x02 \x01(\x0c\x12\r\n\x05\x65poch\x18\x03 \x01(\x04\x32\xd0\x01\n\rPolicyService\x12;\n\x07GetSpec\x12\x19.maxent.v1.GetSpecRequest\x1a\x15.maxent.v1.PolicySpec\x12L\n\rStreamWeights\x12\x1f.maxent.v1.StreamWeightsRequest\x1a\x18.maxent.v1.PolicyWeights0\x01\x12\x34\n\x03\x41\x63t\x12\x15.maxent.v1.ActRequest\x1a\x16.maxent.v1.ActResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16maxent/v1/policy.proto\x12\tmaxent.v1\x1a\x16maxent/v1/common.proto\"F\n\x10\x41\x63tStreamRequest\x12\n\n\x02id\x18\x01 \x01(\x04\x12&\n\x07request\x18\x02 \x01(\x0b\x32\x15.maxent.v1.ActRequest\"h\n\x11\x41\x63tStreamResponse\x12\n\n\x02id\x18\x01 \x01(\x04\x12(\n\x08response\x18\x02 \x01(\x0b\x32\x16.maxent.v1.ActResponse\x12\x0c\n\x04\x63ode\x18\x03 \x01(\r\x12\x0f\n\x07message\x18\x04 \x01(\t\"M\n\nActRequest\x12\x14\n\x0cobservations\x18\x01 \x03(\x02\x12\x12\n\nbatch_size\x18\x02 \x01(\r\x12\x15\n\rdeterministic\x18\x03 \x01(\x08\"]\n\x0b\x41\x63tResponse\x12\x0f\n\x07\x61\x63tions\x18\x01 \x03(\x02\x12\x11\n\tlog_probs\x18\x02 \x03(\x02\x12\x16\n\x0epolicy_version\x18\x03 \x01(\x04\x12\x12\n\naction_dim\x18\x04 \x01(\r\"\x10\n\x0eGetSpecRequest\"\x89\x01\n\nPolicySpec\x12\x0e\n\x06\x65nv_id\x18\x01 \x01(\t\x12+\n\x11observation_space\x18\x02 \x01(\x0b\x32\x10.maxent.v1.Space\x12&\n\x0c\x61\x63tion_space\x18\x03 \x01(\x0b\x32\x10.maxent.v1.Space\x12\x16\n\x0epolicy_version\x18\x04 \x01(\x04\"@\n\x14StreamWeightsRequest\x12\x14\n\x0c\x66rom_version\x18\x01 \x01(\x04\x12\x12\n\nfrom_epoch\x18\x02 \x01(\x04\"D\n\rPolicyWeights\x12\x0f\n\x07version\x18\x01 \x01(\x04\x12\x13\n\x0bsafetensors\x18\x02 \x01(\x0c\x12\r\n\x05\x65poch\x18\x03 \x01(\x04\x32\x9c\x02\n\rPolicyService\x12;\n\x07GetSpec\x12\x19.maxent.v1.GetSpecRequest\x1a\x15.maxent.v1.PolicySpec\x12L\n\rStreamWeights\x12\x1f.maxent.v1.StreamWeightsRequest\x1a\x18.maxent.v1.PolicyWeights0\x01\x12\x34\n\x03\x41\x63t\x12\x15.maxent.v1.ActRequest\x1a\x16.maxent.v1.ActResponse\x12J\n\tActStream\x12\x1b.maxent.v1.ActStreamRequest\x1a\x1c.maxent.v1.ActStreamResponse(\x01\x30\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'maxent.v1.policy_pb2', _globals)
 if _descriptor._USE_C_DESCRIPTORS == False:
   DESCRIPTOR._options = None
-  _globals['_ACTREQUEST']._serialized_start=61
-  _globals['_ACTREQUEST']._serialized_end=138
-  _globals['_ACTRESPONSE']._serialized_start=140
-  _globals['_ACTRESPONSE']._serialized_end=233
-  _globals['_GETSPECREQUEST']._serialized_start=235
-  _globals['_GETSPECREQUEST']._serialized_end=251
-  _globals['_POLICYSPEC']._serialized_start=254
-  _globals['_POLICYSPEC']._serialized_end=391
-  _globals['_STREAMWEIGHTSREQUEST']._serialized_start=393
-  _globals['_STREAMWEIGHTSREQUEST']._serialized_end=457
-  _globals['_POLICYWEIGHTS']._serialized_start=459
-  _globals['_POLICYWEIGHTS']._serialized_end=527
-  _globals['_POLICYSERVICE']._serialized_start=530
-  _globals['_POLICYSERVICE']._serialized_end=738
+  _globals['_ACTSTREAMREQUEST']._serialized_start=61
+  _globals['_ACTSTREAMREQUEST']._serialized_end=131
+  _globals['_ACTSTREAMRESPONSE']._serialized_start=133
+  _globals['_ACTSTREAMRESPONSE']._serialized_end=237
+  _globals['_ACTREQUEST']._serialized_start=239
+  _globals['_ACTREQUEST']._serialized_end=316
+  _globals['_ACTRESPONSE']._serialized_start=318
+  _globals['_ACTRESPONSE']._serialized_end=411
+  _globals['_GETSPECREQUEST']._serialized_start=413
+  _globals['_GETSPECREQUEST']._serialized_end=429
+  _globals['_POLICYSPEC']._serialized_start=432
+  _globals['_POLICYSPEC']._serialized_end=569
+  _globals['_STREAMWEIGHTSREQUEST']._serialized_start=571
+  _globals['_STREAMWEIGHTSREQUEST']._serialized_end=635
+  _globals['_POLICYWEIGHTS']._serialized_start=637
+  _globals['_POLICYWEIGHTS']._serialized_end=705
+  _globals['_POLICYSERVICE']._serialized_start=708
+  _globals['_POLICYSERVICE']._serialized_end=992
 # @@protoc_insertion_point(module_scope)

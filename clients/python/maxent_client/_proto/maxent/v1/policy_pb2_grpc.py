@@ -29,6 +29,11 @@ class PolicyServiceStub(object):
                 request_serializer=maxent_dot_v1_dot_policy__pb2.ActRequest.SerializeToString,
                 response_deserializer=maxent_dot_v1_dot_policy__pb2.ActResponse.FromString,
                 )
+        self.ActStream = channel.stream_stream(
+                '/maxent.v1.PolicyService/ActStream',
+                request_serializer=maxent_dot_v1_dot_policy__pb2.ActStreamRequest.SerializeToString,
+                response_deserializer=maxent_dot_v1_dot_policy__pb2.ActStreamResponse.FromString,
+                )
 
 
 class PolicyServiceServicer(object):
@@ -60,6 +65,21 @@ class PolicyServiceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ActStream(self, request_iterator, context):
+        """Act over one long-lived stream: every ActStreamRequest is answered by one ActStreamResponse
+        with the same `id`, batched with concurrent Act calls and other streams' requests exactly as
+        an Act call is. A client may have many requests in flight; answers can come out of order,
+        so match them by id. A request's error (the statuses Act returns) travels in its answer's
+        `code` and `message`, and the stream goes on. It exists for speed: a stream message costs
+        both sides far less than a call (no per-call headers and trailers; measured in `maxent
+        bench act`). The token, when the server has one, is checked once, when the stream opens.
+        The stream ends when the client closes its side (after the last answer) or the server
+        shuts down.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_PolicyServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -77,6 +97,11 @@ def add_PolicyServiceServicer_to_server(servicer, server):
                     servicer.Act,
                     request_deserializer=maxent_dot_v1_dot_policy__pb2.ActRequest.FromString,
                     response_serializer=maxent_dot_v1_dot_policy__pb2.ActResponse.SerializeToString,
+            ),
+            'ActStream': grpc.stream_stream_rpc_method_handler(
+                    servicer.ActStream,
+                    request_deserializer=maxent_dot_v1_dot_policy__pb2.ActStreamRequest.FromString,
+                    response_serializer=maxent_dot_v1_dot_policy__pb2.ActStreamResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -136,5 +161,22 @@ class PolicyService(object):
         return grpc.experimental.unary_unary(request, target, '/maxent.v1.PolicyService/Act',
             maxent_dot_v1_dot_policy__pb2.ActRequest.SerializeToString,
             maxent_dot_v1_dot_policy__pb2.ActResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def ActStream(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(request_iterator, target, '/maxent.v1.PolicyService/ActStream',
+            maxent_dot_v1_dot_policy__pb2.ActStreamRequest.SerializeToString,
+            maxent_dot_v1_dot_policy__pb2.ActStreamResponse.FromString,
             options, channel_credentials,
             insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
