@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use maxent_proto::shm::{ShmClient, ShmError, ShmOptions, ShmServer};
+use maxent_proto::shm::{RoundHandler, ShmClient, ShmError, ShmOptions, ShmServer};
 
 const TIMEOUT: Duration = Duration::from_secs(5);
 
@@ -414,6 +414,67 @@ fn sixteen_clients_two_hundred_calls_each() {
         elapsed.as_secs_f64() * 1e3,
         answered as f64 / elapsed.as_secs_f64()
     );
+}
+
+/// Group commit's mechanism: requests that are waiting when the server looks form one round;
+/// the handler settles the round (here: rewrites every answer) before any answer is sent.
+#[test]
+fn a_round_is_settled_before_any_of_its_answers_is_sent() {
+    let _turn = serial();
+    let name = unique_name("rounds");
+    let server = ShmServer::bind(&name, ShmOptions::default()).expect("bind");
+    const CLIENTS: usize = 6;
+    let callers: Vec<_> = (0..CLIENTS)
+        .map(|i| {
+            let name = name.clone();
+            std::thread::spawn(move || {
+                let client = ShmClient::connect(&name, ShmOptions::default()).expect("connect");
+                client.call(format!("req {i}").as_bytes(), TIMEOUT)
+            })
+        })
+        .collect();
+    // Every request is queued before the server looks.
+    std::thread::sleep(Duration::from_millis(500));
+
+    struct Rounds {
+        handled: usize,
+        rounds: Vec<usize>,
+        stop: Arc<AtomicBool>,
+    }
+    impl RoundHandler for Rounds {
+        fn handle(&mut self, request: &[u8]) -> Vec<u8> {
+            self.handled += 1;
+            request.to_vec()
+        }
+        fn settle(&mut self, answers: &mut [Vec<u8>]) {
+            for a in answers.iter_mut() {
+                a.splice(0..0, format!("round {}: ", self.rounds.len()).bytes());
+            }
+            self.rounds.push(std::mem::take(&mut self.handled));
+            if self.rounds.iter().sum::<usize>() == CLIENTS {
+                self.stop.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut h = Rounds {
+        handled: 0,
+        rounds: Vec::new(),
+        stop: Arc::clone(&stop),
+    };
+    server.serve_rounds(&mut h, &stop).expect("serve");
+    assert_eq!(
+        h.rounds,
+        vec![CLIENTS],
+        "one round of all the waiting requests"
+    );
+    for (i, c) in callers.into_iter().enumerate() {
+        let answer = c.join().unwrap().expect("call");
+        assert_eq!(
+            String::from_utf8(answer).unwrap(),
+            format!("round 0: req {i}")
+        );
+    }
 }
 
 #[test]

@@ -163,6 +163,19 @@ pub(crate) fn insert(
     r: &InsertRequest,
     timeout: Option<Duration>,
 ) -> Result<InsertResponse, ReplayError> {
+    let (response, wait_for) = insert_staged(replay, r, timeout)?;
+    replay.wait_durable(wait_for)?;
+    crash_after_durable_if_asked();
+    Ok(response)
+}
+
+/// [`insert`] without waiting for the log: the answer, and the log seq that must be durable
+/// ([`Replay::wait_durable`], then [`crash_after_durable_if_asked`]) before it is sent.
+pub(crate) fn insert_staged(
+    replay: &Replay,
+    r: &InsertRequest,
+    timeout: Option<Duration>,
+) -> Result<(InsertResponse, u64), ReplayError> {
     let batch = request_batch(r.batch.as_ref())?;
     let tag = (!r.producer.is_empty()).then(|| ProducerTag {
         id: r.producer.clone(),
@@ -174,24 +187,27 @@ pub(crate) fn insert(
             "epoch and producer_seq given without a producer".into(),
         ));
     }
-    let done = replay.insert_tagged(&r.table, &batch, tag.as_ref(), timeout)?;
-    crash_after_durable_if_asked();
-    Ok(InsertResponse {
-        request_id: r.request_id,
-        seq: done.seq,
-        inserted: if done.duplicate {
-            0
-        } else {
-            batch.len() as u32
+    let staged = replay.insert_tagged_staged(&r.table, &batch, tag.as_ref(), timeout)?;
+    let done = staged.inserted;
+    Ok((
+        InsertResponse {
+            request_id: r.request_id,
+            seq: done.seq,
+            inserted: if done.duplicate {
+                0
+            } else {
+                batch.len() as u32
+            },
+            duplicate: done.duplicate,
         },
-        duplicate: done.duplicate,
-    })
+        staged.wait_for,
+    ))
 }
 
 /// Fault injection for the delivery tests: with `MAXENT_FAULT_ABORT_AFTER_DURABLE=N` in its
 /// environment the process aborts right after its Nth insert is durable and before that insert
 /// is acknowledged: the one crash that makes an at-least-once producer store a batch twice.
-fn crash_after_durable_if_asked() {
+pub(crate) fn crash_after_durable_if_asked() {
     use std::sync::atomic::{AtomicU64, Ordering};
     use std::sync::OnceLock;
     static AT: OnceLock<Option<u64>> = OnceLock::new();

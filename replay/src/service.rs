@@ -45,6 +45,15 @@ pub struct Inserted {
     pub duplicate: bool,
 }
 
+/// An insert that is in the table and queued for the log, not yet durable
+/// ([`Replay::insert_tagged_staged`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Staged {
+    pub inserted: Inserted,
+    /// The log seq to wait for ([`Replay::wait_durable`]) before acknowledging it.
+    pub wait_for: u64,
+}
+
 /// One sampled batch with its keys and probabilities.
 #[derive(Clone, Debug, Default)]
 pub struct Sampled {
@@ -254,6 +263,30 @@ impl Replay {
         producer: Option<&ProducerTag>,
         timeout: Option<Duration>,
     ) -> Result<Inserted, ReplayError> {
+        let staged = self.insert_tagged_staged(table, batch, producer, timeout)?;
+        self.wait_durable(staged.wait_for)?;
+        Ok(staged.inserted)
+    }
+
+    /// Blocks until the log holds everything up to `seq` durably (0: nothing to wait for),
+    /// leading a group commit if none is in flight.
+    pub fn wait_durable(&self, seq: u64) -> Result<(), ReplayError> {
+        if seq == 0 {
+            return Ok(());
+        }
+        self.wal.wait_durable(seq).map_err(internal)
+    }
+
+    /// [`Replay::insert_tagged`] without the wait: the batch is in the table and queued for
+    /// the log, and may be acknowledged once [`Replay::wait_durable`] of `wait_for` returned.
+    /// For a server that answers many inserts with one wait (the shm server's group commit).
+    pub fn insert_tagged_staged(
+        &self,
+        table: &str,
+        batch: &Batch,
+        producer: Option<&ProducerTag>,
+        timeout: Option<Duration>,
+    ) -> Result<Staged, ReplayError> {
         let e = self.table(table)?;
         if batch.is_empty() {
             return Err(ReplayError::InvalidArgument("empty batch".into()));
@@ -290,21 +323,23 @@ impl Replay {
         match outcome {
             Ok(seq) => {
                 let seq = seq.map_err(internal)?;
-                self.wal.wait_durable(seq).map_err(internal)?;
-                Ok(Inserted {
-                    seq,
-                    duplicate: false,
+                Ok(Staged {
+                    inserted: Inserted {
+                        seq,
+                        duplicate: false,
+                    },
+                    wait_for: seq,
                 })
             }
             Err(Admit::Duplicate { wal_seq }) => {
                 self.duplicates.fetch_add(1, Ordering::Relaxed);
-                // The first copy may still be on its way to the disk.
-                if wal_seq > 0 {
-                    self.wal.wait_durable(wal_seq).map_err(internal)?;
-                }
-                Ok(Inserted {
-                    seq: wal_seq,
-                    duplicate: true,
+                // The first copy may still be on its way to the disk (0: from before a restart).
+                Ok(Staged {
+                    inserted: Inserted {
+                        seq: wal_seq,
+                        duplicate: true,
+                    },
+                    wait_for: wal_seq,
                 })
             }
             Err(Admit::Fenced { current_epoch }) => {

@@ -3,13 +3,17 @@
 //!
 //! One thread answers every shm client, so a handler must never block on the rate limiter: a
 //! call the limiter would hold is answered at once with DEADLINE_EXCEEDED ("would block"), and
-//! the client retries with backoff until its own deadline. An insert does wait for its log
-//! record to be durable before it is acknowledged.
+//! the client retries with backoff until its own deadline. An insert is acknowledged only once
+//! its log record is durable, with group commit: the server takes the requests waiting as one
+//! round ([`maxent_proto::shm::RoundHandler`]), stages every insert of the round in its table
+//! and the log's queue, waits once for the last of them to be durable (one fsync for all), and
+//! only then sends the round's answers. If that wait fails, each of the round's inserts is
+//! answered with the error instead.
 
 use crate::error::ReplayError;
 use crate::grpc::{info_response, limits_from, sample_response};
 use crate::service::Replay;
-use maxent_proto::shm::{ShmOptions, ShmServer};
+use maxent_proto::shm::{RoundHandler, ShmOptions, ShmServer};
 use maxent_proto::v1::{shm_request, shm_response, *};
 use prost::Message;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -44,7 +48,12 @@ pub fn spawn(
     let thread = std::thread::Builder::new()
         .name("replay-shm".into())
         .spawn(move || {
-            if let Err(e) = server.serve(|req| handle(&replay, req), &s2) {
+            let mut rounds = Rounds {
+                replay: &replay,
+                staged: Vec::new(),
+                calls: 0,
+            };
+            if let Err(e) = server.serve_rounds(&mut rounds, &s2) {
                 tracing::error!("shm server stopped: {e}");
             }
         })?;
@@ -61,23 +70,90 @@ fn error(e: ReplayError) -> shm_response::Result {
     })
 }
 
-/// Answers one encoded `ShmRequest` with an encoded `ShmResponse`.
-pub fn handle(replay: &Replay, req: &[u8]) -> Vec<u8> {
-    let result = match ShmRequest::decode(req) {
-        Err(e) => error(ReplayError::InvalidArgument(format!(
-            "request is not a ShmRequest: {e}"
-        ))),
-        Ok(r) => match r.op {
-            None => error(ReplayError::InvalidArgument(
-                "request names no operation".into(),
-            )),
-            Some(op) => dispatch(replay, op).unwrap_or_else(error),
-        },
-    };
+/// The shm server's handler: answers each request of a round, staging inserts, and settles
+/// the round with one wait for the log.
+struct Rounds<'a> {
+    replay: &'a Replay,
+    /// The round's staged inserts: (answer index, log seq to wait for).
+    staged: Vec<(usize, u64)>,
+    /// `handle` calls this round (the index of the next answer).
+    calls: usize,
+}
+
+impl RoundHandler for Rounds<'_> {
+    fn handle(&mut self, request: &[u8]) -> Vec<u8> {
+        let index = self.calls;
+        self.calls += 1;
+        let (response, wait_for) = answer(self.replay, request, true);
+        if let Some(seq) = wait_for {
+            self.staged.push((index, seq));
+        }
+        response
+    }
+
+    fn settle(&mut self, answers: &mut [Vec<u8>]) {
+        self.calls = 0;
+        let staged = std::mem::take(&mut self.staged);
+        let Some(last) = staged.iter().map(|&(_, seq)| seq).max() else {
+            return;
+        };
+        match self.replay.wait_durable(last) {
+            Ok(()) => {
+                for _ in &staged {
+                    crate::grpc::crash_after_durable_if_asked();
+                }
+            }
+            Err(e) => {
+                let failed = encode(error(e));
+                for (i, _) in staged {
+                    answers[i] = failed.clone();
+                }
+            }
+        }
+    }
+}
+
+fn encode(result: shm_response::Result) -> Vec<u8> {
     ShmResponse {
         result: Some(result),
     }
     .encode_to_vec()
+}
+
+/// Answers one encoded `ShmRequest` with an encoded `ShmResponse` (an insert durable before
+/// it returns).
+pub fn handle(replay: &Replay, req: &[u8]) -> Vec<u8> {
+    answer(replay, req, false).0
+}
+
+/// The answer to one request; with `stage`, an insert is not waited for: the log seq that must
+/// be durable before the answer is sent comes back beside it.
+fn answer(replay: &Replay, req: &[u8], stage: bool) -> (Vec<u8>, Option<u64>) {
+    let (result, wait_for) = match ShmRequest::decode(req) {
+        Err(e) => (
+            error(ReplayError::InvalidArgument(format!(
+                "request is not a ShmRequest: {e}"
+            ))),
+            None,
+        ),
+        Ok(r) => match r.op {
+            None => (
+                error(ReplayError::InvalidArgument(
+                    "request names no operation".into(),
+                )),
+                None,
+            ),
+            Some(shm_request::Op::Insert(r)) if stage => {
+                // Never wait for the limiter on the shared thread (see the module doc).
+                match crate::grpc::insert_staged(replay, &r, Some(Duration::ZERO)) {
+                    Ok((response, seq)) => (shm_response::Result::Insert(response), Some(seq)),
+                    Err(e) => (error(e), None),
+                }
+            }
+            Some(op) => (dispatch(replay, op).unwrap_or_else(error), None),
+        },
+    };
+    (encode(result), wait_for)
 }
 
 fn dispatch(replay: &Replay, op: shm_request::Op) -> Result<shm_response::Result, ReplayError> {

@@ -96,7 +96,7 @@ pub use client::ShmClient;
 pub use error::ShmError;
 pub use names::{ServiceNames, MAX_NAME_LEN, SERVICE_PREFIX};
 pub use options::ShmOptions;
-pub use server::ShmServer;
+pub use server::{RoundHandler, ShmServer};
 
 pub(crate) use error::event_open_error;
 pub(crate) use services::{new_node, service_name};

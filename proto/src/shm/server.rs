@@ -30,6 +30,40 @@ const MAX_DRAIN: usize = 1024;
 /// all iceoryx2 nodes, well under a millisecond).
 const HOUSEKEEPING_PERIOD: Duration = Duration::from_secs(2);
 
+/// A handler whose answers may wait for one step shared by a round of requests (the replay
+/// service's group commit: one fsync for every insert that arrived together).
+///
+/// The server hands each complete request of a round (the requests waiting when it looked,
+/// at most 1024) to [`RoundHandler::handle`] in order, then calls [`RoundHandler::settle`] once
+/// with their answers, which it may rewrite, and only then sends them.
+pub trait RoundHandler {
+    /// The answer to one complete request.
+    fn handle(&mut self, request: &[u8]) -> Vec<u8>;
+    /// After the round's last `handle` and before any of its answers is sent; `answers[i]`
+    /// is the answer of the round's i-th `handle` call.
+    fn settle(&mut self, answers: &mut [Vec<u8>]) {
+        let _ = answers;
+    }
+}
+
+/// A plain function as a [`RoundHandler`] that settles nothing.
+struct EachRequest<F>(F);
+
+impl<F: FnMut(&[u8]) -> Vec<u8>> RoundHandler for EachRequest<F> {
+    fn handle(&mut self, request: &[u8]) -> Vec<u8> {
+        (self.0)(request)
+    }
+}
+
+/// A call whose answer waits for the end of its round.
+struct Deferred {
+    active: Active,
+    header: FrameRequest,
+    client: u128,
+    /// Its answer's index in the round.
+    index: usize,
+}
+
 /// The server end of an endpoint. Bind once per name and host; call [`ShmServer::serve`] (or
 /// [`ShmServer::serve_once`] from an event loop of your own) on one thread.
 pub struct ShmServer {
@@ -164,12 +198,22 @@ impl ShmServer {
     /// Returns [`ShmError::Busy`] if another thread is serving this server.
     pub fn serve(
         &self,
-        mut handler: impl FnMut(&[u8]) -> Vec<u8>,
+        handler: impl FnMut(&[u8]) -> Vec<u8>,
+        stop: &AtomicBool,
+    ) -> Result<(), ShmError> {
+        self.serve_rounds(&mut EachRequest(handler), stop)
+    }
+
+    /// [`ShmServer::serve`] with a [`RoundHandler`]: the answers of each round of requests
+    /// are settled together before they are sent.
+    pub fn serve_rounds(
+        &self,
+        handler: &mut dyn RoundHandler,
         stop: &AtomicBool,
     ) -> Result<(), ShmError> {
         let mut inner = self.try_lock()?;
         while !stop.load(Ordering::Relaxed) {
-            self.step(&mut inner, &mut handler, self.opts.tick)?;
+            self.step(&mut inner, handler, self.opts.tick)?;
         }
         Ok(())
     }
@@ -179,11 +223,11 @@ impl ShmServer {
     /// [`ShmError::Busy`] while another thread is in [`ShmServer::serve`].
     pub fn serve_once(
         &self,
-        mut handler: impl FnMut(&[u8]) -> Vec<u8>,
+        handler: impl FnMut(&[u8]) -> Vec<u8>,
         max_wait: Duration,
     ) -> Result<usize, ShmError> {
         let mut inner = self.try_lock()?;
-        self.step(&mut inner, &mut handler, max_wait)
+        self.step(&mut inner, &mut EachRequest(handler), max_wait)
     }
 
     fn try_lock(&self) -> Result<MutexGuard<'_, Box<ServerInner>>, ShmError> {
@@ -201,7 +245,7 @@ impl ShmServer {
     fn step(
         &self,
         inner: &mut ServerInner,
-        handler: &mut dyn FnMut(&[u8]) -> Vec<u8>,
+        handler: &mut dyn RoundHandler,
         max_wait: Duration,
     ) -> Result<usize, ShmError> {
         let started = Instant::now();
@@ -233,9 +277,12 @@ impl ShmServer {
         Ok(answered)
     }
 
-    /// Handles queued requests, at most `MAX_DRAIN` of them.
-    fn drain(&self, inner: &mut ServerInner, handler: &mut dyn FnMut(&[u8]) -> Vec<u8>) -> usize {
+    /// Handles queued requests, at most `MAX_DRAIN` of them, as one round: frames that need
+    /// no handler are answered at once, the calls' answers after the handler settled them.
+    fn drain(&self, inner: &mut ServerInner, handler: &mut dyn RoundHandler) -> usize {
         let mut answered = 0;
+        let mut deferred: Vec<Deferred> = Vec::new();
+        let mut answers: Vec<Vec<u8>> = Vec::new();
         while answered < MAX_DRAIN {
             let active = match inner.server.receive() {
                 Ok(Some(active)) => active,
@@ -250,13 +297,55 @@ impl ShmServer {
                 continue;
             }
             let header = *active.user_header();
-            self.handle(inner, &active, &header, handler);
-            drop(active);
-            let listener = (u128::from(header.listener_hi) << 64) | u128::from(header.listener_lo);
-            self.wake(inner, listener);
             answered += 1;
+            match self.handle(inner, &active, &header, handler, &mut answers) {
+                Some((client, index)) => deferred.push(Deferred {
+                    active,
+                    header,
+                    client,
+                    index,
+                }),
+                None => {
+                    drop(active);
+                    self.wake(inner, listener_of(&header));
+                }
+            }
+        }
+        if !answers.is_empty() {
+            handler.settle(&mut answers);
+        }
+        for d in deferred {
+            let response = std::mem::take(&mut answers[d.index]);
+            let reply = |status, total: u64, offset: u64, bytes: &[u8]| {
+                self.send(&d.active, &d.header, status, total, offset, bytes)
+            };
+            self.respond(inner, d.client, d.header.call_id, response, &reply);
+            drop(d.active);
+            self.wake(inner, listener_of(&d.header));
         }
         answered
+    }
+
+    /// Sends one response frame for the request with header `h`.
+    fn send(
+        &self,
+        active: &Active,
+        h: &FrameRequest,
+        status: u32,
+        total: u64,
+        offset: u64,
+        bytes: &[u8],
+    ) {
+        let header = FrameResponse {
+            call_id: h.call_id,
+            total_len: total,
+            offset,
+            status,
+            reserved: 0,
+        };
+        if let Err(e) = send_response(active, header, bytes) {
+            tracing::warn!(endpoint = %self.name, error = ?e, "shm server could not send a response");
+        }
     }
 
     fn handle(
@@ -264,21 +353,14 @@ impl ShmServer {
         inner: &mut ServerInner,
         active: &Active,
         h: &FrameRequest,
-        handler: &mut dyn FnMut(&[u8]) -> Vec<u8>,
-    ) {
+        handler: &mut dyn RoundHandler,
+        answers: &mut Vec<Vec<u8>>,
+    ) -> Option<(u128, usize)> {
         let client = active.origin().value();
         let payload: &[u8] = active.payload();
         let reply = |status, total: u64, offset: u64, bytes: &[u8]| {
-            let header = FrameResponse {
-                call_id: h.call_id,
-                total_len: total,
-                offset,
-                status,
-                reserved: 0,
-            };
-            if let Err(e) = send_response(active, header, bytes) {
-                tracing::warn!(endpoint = %self.name, error = ?e, "shm server could not send a response");
-            }
+            self.send(active, h, status, total, offset, bytes);
+            None
         };
         let max = self.opts.max_payload as u64;
         match h.kind {
@@ -293,8 +375,8 @@ impl ShmServer {
                     if !inner.partials.is_empty() {
                         inner.partials.remove(&client);
                     }
-                    let response = handler(payload);
-                    return self.respond(inner, client, h.call_id, response, &reply);
+                    answers.push(handler.handle(payload));
+                    return Some((client, answers.len() - 1));
                 }
                 if h.offset == 0 {
                     let mut request = Vec::new();
@@ -331,9 +413,8 @@ impl ShmServer {
                     return reply(status::CONTINUE, h.total_len, 0, &[]);
                 }
                 let request = std::mem::take(&mut partial.request);
-                let response = handler(&request);
-                drop(request);
-                self.respond(inner, client, h.call_id, response, &reply);
+                answers.push(handler.handle(&request));
+                Some((client, answers.len() - 1))
             }
             kind::FETCH => {
                 let Some(partial) = inner
@@ -363,6 +444,7 @@ impl ShmServer {
                 } else {
                     partial.touched = Instant::now();
                 }
+                None
             }
             _ => reply(status::BAD_FRAME, 0, 0, &[]),
         }
@@ -449,6 +531,11 @@ impl ShmServer {
         // Frees the slots of clients that were killed, so restarted ones find room.
         inner.node.try_cleanup_dead_nodes();
     }
+}
+
+/// The wake-up listener id a request names.
+fn listener_of(h: &FrameRequest) -> u128 {
+    (u128::from(h.listener_hi) << 64) | u128::from(h.listener_lo)
 }
 
 fn send_response(active: &Active, header: FrameResponse, bytes: &[u8]) -> Result<(), String> {
