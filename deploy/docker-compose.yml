@@ -37,7 +37,8 @@
 #     docker compose -f deploy/docker-compose.yml --profile gym up -d --scale actor=2
 #
 # (The learner picks the preset by the id inside the URL.) Services that start before the host
-# serves exit and are restarted (restart: unless-stopped).
+# serves wait for it (up to MAXENT_ENV_TIMEOUT, default 30 s). deploy/check-envhost.sh builds the
+# env-host image without a registry and runs this profile.
 
 x-maxent: &maxent
   image: ${MAXENT_IMAGE:-maxent:latest}

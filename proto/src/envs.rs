@@ -9,8 +9,10 @@
 //! `ID` is what `gymnasium.make` takes, `module:EnvId` included. A `gym:` host runs
 //! `python -m maxent_client.env_host` under the interpreter [`python`] picks (`--python`,
 //! `MAXENT_PYTHON`, else the venv `clients/python/setup-venv.sh` makes), dies with the thread that
-//! started it, and is started again when it dies. A remote env that loses its host reports a
-//! transient [`EnvError::Remote`]; its next `reset` reconnects (see [`VecEnv`]).
+//! started it, and is started again when it dies. Opening a `grpc://` env waits up to the call
+//! deadline for a host that is not up yet (services of a deployment start in any order). A
+//! remote env that loses its host reports a transient [`EnvError::Remote`]; its next `reset`
+//! reconnects (see [`VecEnv`]).
 
 use crate::env_client::{EnvClientError, EnvSession, EnvSpec, EnvUrl, DEFAULT_TIMEOUT};
 use maxent_core::env::{EnvError, Frame, Local, VecEnv, VecStep};
@@ -168,7 +170,33 @@ impl Remote {
         if k == 0 {
             return Err(EnvError::NoCopies);
         }
-        let session = connect(&mut target, k, opts, 0)?;
+        let session = match target {
+            // A host someone else runs may not be up yet (services of a deployment start in
+            // any order): wait for it, up to the call deadline, before giving up.
+            Target::Url(_) => {
+                let started = std::time::Instant::now();
+                let mut waited = false;
+                loop {
+                    match connect(&mut target, k, opts, 0) {
+                        Err(EnvError::Remote {
+                            transient: true,
+                            message,
+                        }) if started.elapsed() < opts.timeout => {
+                            if !waited {
+                                tracing::warn!(
+                                    "{name}: waiting up to {:?} for its env host ({message})",
+                                    opts.timeout
+                                );
+                                waited = true;
+                            }
+                            std::thread::sleep(Duration::from_millis(500));
+                        }
+                        r => break r?,
+                    }
+                }
+            }
+            Target::Gym { .. } => connect(&mut target, k, opts, 0)?,
+        };
         Ok(Self {
             name: name.to_string(),
             spec: session.spec().clone(),
