@@ -177,7 +177,7 @@ fn spin_until_readable(conn: &std::os::unix::net::UnixStream, spin: Duration) {
     let start = std::time::Instant::now();
     let mut b = 0u8;
     loop {
-        // SAFETY: a one-byte peek into a local on a socket this struct owns.
+        // SAFETY: a one-byte peek into a local buffer, on an open socket borrowed for the call.
         let n = unsafe {
             libc::recv(
                 conn.as_raw_fd(),
