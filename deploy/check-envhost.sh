@@ -53,8 +53,10 @@ docker build -f deploy/Dockerfile.envhost -t maxent-envhost:latest . >&2
 export MAXENT_PYTHON="${MAXENT_PYTHON:-$PWD/clients/python/.venv/bin/python}"
 [ -x "$MAXENT_PYTHON" ] || bash clients/python/setup-venv.sh >&2
 
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+
 # 1. The image alone, published on a loopback port, against a host outside any container.
-port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+port=$(free_port)
 docker run -d --name "$project-host" -p "127.0.0.1:$port:50061" maxent-envhost:latest >/dev/null
 PYTHONPATH=clients/python "$MAXENT_PYTHON" -m maxent_client.env_host --listen 127.0.0.1:0 \
   --log-level WARNING > "$work/local.ready" 2>/dev/null &
@@ -76,7 +78,6 @@ docker rm -f "$project-host" >/dev/null
 
 # 2. The compose gym profile, on Pendulum-v1 from the env host.
 MAXENT="$bin" deploy/build-image.sh maxent:latest >&2
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 replay_port=$(free_port)
 learner_port=$(free_port)
 export MAXENT_ENV=grpc://envhost:50061/Pendulum-v1 MAXENT_UPDATES=100000

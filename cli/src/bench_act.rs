@@ -248,19 +248,10 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
         let tasks: Vec<_> = (0..n)
             .map(|_| {
                 let obs = rng.normal_vec_f32(obs_dim * a.batch as usize);
-                let args = (
-                    url.clone(),
-                    obs,
-                    a.batch,
-                    a.deterministic,
-                    measure_from,
-                    end,
-                );
+                let (u, b, det) = (url.clone(), a.batch, a.deterministic);
                 match mode {
-                    Mode::Unary => rt.spawn(client(args.0, args.1, args.2, args.3, args.4, args.5)),
-                    Mode::Stream => rt.spawn(stream_client(
-                        args.0, args.1, args.2, args.3, args.4, args.5,
-                    )),
+                    Mode::Unary => rt.spawn(client(u, obs, b, det, measure_from, end)),
+                    Mode::Stream => rt.spawn(stream_client(u, obs, b, det, measure_from, end)),
                 }
             })
             .collect();

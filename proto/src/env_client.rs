@@ -165,9 +165,9 @@ pub fn spin_us() -> u64 {
 }
 
 /// Waits until `conn` has something to read (or an error or EOF to report), polling without
-/// blocking and yielding the core between polls for up to `spin`. On a virtual machine a
-/// blocked thread that is woken costs 100–200 µs on each side, more than a step of 8 MuJoCo
-/// copies; a yielding one costs nothing when another process needs the core. After `spin` the
+/// blocking and yielding the core between polls for up to `spin`. Waking a blocked thread
+/// costs more than a step of a few MuJoCo copies here (docs/ARCHITECTURE.md has the numbers);
+/// a yielding one gives the core away when another process needs it. After `spin` the
 /// caller's blocking read takes over.
 fn spin_until_readable(conn: &std::os::unix::net::UnixStream, spin: Duration) {
     use std::os::fd::AsRawFd;
@@ -342,14 +342,18 @@ impl EnvSession {
         } else if self.unary_only {
             self.step_unary(req)?
         } else {
-            match self.step_streamed(req.clone()) {
+            match self.step_streamed(req) {
                 Err(EnvClientError::Status {
                     code: tonic::Code::Unimplemented,
                     ..
                 }) => {
                     tracing::debug!(url = %self.url, "the env host has no StepStream: unary Step");
                     self.unary_only = true;
-                    self.step_unary(req)?
+                    // Made again only here, once per session: the stream took the request.
+                    self.step_unary(EnvStepRequest {
+                        session_id: self.id.clone(),
+                        actions: f32_bytes(actions),
+                    })?
                 }
                 r => r?,
             }

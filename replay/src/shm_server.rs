@@ -50,8 +50,7 @@ pub fn spawn(
         .spawn(move || {
             let mut rounds = Rounds {
                 replay: &replay,
-                staged: Vec::new(),
-                calls: 0,
+                waits: Vec::new(),
             };
             if let Err(e) = server.serve_rounds(&mut rounds, &s2) {
                 tracing::error!("shm server stopped: {e}");
@@ -74,38 +73,33 @@ fn error(e: ReplayError) -> shm_response::Result {
 /// the round with one wait for the log.
 struct Rounds<'a> {
     replay: &'a Replay,
-    /// The round's staged inserts: (answer index, log seq to wait for).
-    staged: Vec<(usize, u64)>,
-    /// `handle` calls this round (the index of the next answer).
-    calls: usize,
+    /// Per `handle` call this round, in order: the log seq its answer waits for, if any.
+    waits: Vec<Option<u64>>,
 }
 
 impl RoundHandler for Rounds<'_> {
     fn handle(&mut self, request: &[u8]) -> Vec<u8> {
-        let index = self.calls;
-        self.calls += 1;
-        let (response, wait_for) = answer(self.replay, request, true);
-        if let Some(seq) = wait_for {
-            self.staged.push((index, seq));
-        }
+        let (response, wait_for) = answer(self.replay, request);
+        self.waits.push(wait_for);
         response
     }
 
     fn settle(&mut self, answers: &mut [Vec<u8>]) {
-        self.calls = 0;
-        let staged = std::mem::take(&mut self.staged);
-        let Some(last) = staged.iter().map(|&(_, seq)| seq).max() else {
+        let waits = std::mem::take(&mut self.waits);
+        let Some(last) = waits.iter().flatten().max() else {
             return;
         };
+        let last = *last;
+        let staged = waits.iter().enumerate().filter_map(|(i, w)| w.map(|_| i));
         match self.replay.wait_durable(last) {
             Ok(()) => {
-                for _ in &staged {
+                for _ in staged {
                     crate::grpc::crash_after_durable_if_asked();
                 }
             }
             Err(e) => {
                 let failed = encode(error(e));
-                for (i, _) in staged {
+                for i in staged {
                     answers[i] = failed.clone();
                 }
             }
@@ -120,49 +114,38 @@ fn encode(result: shm_response::Result) -> Vec<u8> {
     .encode_to_vec()
 }
 
-/// Answers one encoded `ShmRequest` with an encoded `ShmResponse` (an insert durable before
-/// it returns).
-pub fn handle(replay: &Replay, req: &[u8]) -> Vec<u8> {
-    answer(replay, req, false).0
-}
-
-/// The answer to one request; with `stage`, an insert is not waited for: the log seq that must
-/// be durable before the answer is sent comes back beside it.
-fn answer(replay: &Replay, req: &[u8], stage: bool) -> (Vec<u8>, Option<u64>) {
-    let (result, wait_for) = match ShmRequest::decode(req) {
-        Err(e) => (
-            error(ReplayError::InvalidArgument(format!(
-                "request is not a ShmRequest: {e}"
-            ))),
-            None,
-        ),
+/// The answer to one encoded `ShmRequest`, encoded, and for an insert the log seq that must be
+/// durable before it is sent (the insert is staged, not waited for).
+fn answer(replay: &Replay, req: &[u8]) -> (Vec<u8>, Option<u64>) {
+    let r = match ShmRequest::decode(req) {
+        Err(e) => Err(ReplayError::InvalidArgument(format!(
+            "request is not a ShmRequest: {e}"
+        ))),
         Ok(r) => match r.op {
-            None => (
-                error(ReplayError::InvalidArgument(
-                    "request names no operation".into(),
-                )),
-                None,
-            ),
-            Some(shm_request::Op::Insert(r)) if stage => {
-                // Never wait for the limiter on the shared thread (see the module doc).
-                match crate::grpc::insert_staged(replay, &r, Some(Duration::ZERO)) {
-                    Ok((response, seq)) => (shm_response::Result::Insert(response), Some(seq)),
-                    Err(e) => (error(e), None),
-                }
-            }
-            Some(op) => (dispatch(replay, op).unwrap_or_else(error), None),
+            None => Err(ReplayError::InvalidArgument(
+                "request names no operation".into(),
+            )),
+            Some(op) => dispatch(replay, op),
         },
     };
+    let (result, wait_for) = r.unwrap_or_else(|e| (error(e), None));
     (encode(result), wait_for)
 }
 
-fn dispatch(replay: &Replay, op: shm_request::Op) -> Result<shm_response::Result, ReplayError> {
+/// One operation; an insert is staged, and its answer comes with the log seq to wait for.
+fn dispatch(
+    replay: &Replay,
+    op: shm_request::Op,
+) -> Result<(shm_response::Result, Option<u64>), ReplayError> {
     use shm_request::Op;
     use shm_response::Result as R;
     // Never wait for the limiter on the shared thread (see the module doc).
     let now = Some(Duration::ZERO);
-    Ok(match op {
-        Op::Insert(r) => R::Insert(crate::grpc::insert(replay, &r, now)?),
+    let result = match op {
+        Op::Insert(r) => {
+            let (response, seq) = crate::grpc::insert_staged(replay, &r, now)?;
+            return Ok((R::Insert(response), Some(seq)));
+        }
         Op::Sample(r) => R::Sample(sample_response(replay.sample_newest(
             &r.table,
             r.batch_size as usize,
@@ -189,5 +172,6 @@ fn dispatch(replay: &Replay, op: shm_request::Op) -> Result<shm_response::Result
             replay.set_limits(&r.table, limits_from(&r)?)?;
             R::SetLimits(SetLimitsResponse {})
         }
-    })
+    };
+    Ok((result, None))
 }

@@ -20,8 +20,8 @@ environments without maxent knowing it. See ``proto/proto/maxent/v1/env.proto`` 
 and the error codes; the host keeps serving its other sessions through every error.
 
 Steps come as unary ``Step`` calls or over one ``StepStream`` per client (a response per
-request, in order; a Python gRPC server spends about half the CPU on a stream message that it
-spends on a call). With ``--step-socket PATH`` the host also steps sessions over a Unix socket,
+request, in order; a Python gRPC server spent about half the CPU on a stream message that it
+spent on a call, in an echo test). With ``--step-socket PATH`` the host also steps sessions over a Unix socket,
 env.proto's local step channel: one ``EnvStepRequest`` frame in, one ``EnvStepReply`` frame
 out, no gRPC at all. ``maxent --env gym:ID`` starts its hosts that way, in a private
 directory. The socket thread polls for the next request for ``--spin-us`` (yielding the core)
@@ -559,9 +559,8 @@ def _read_exact(conn, n: int, spin_s: float = 0.0) -> Optional[bytes]:
     """``n`` bytes from ``conn``, or None if it closed before the first of them.
 
     With ``spin_s`` it first polls without blocking (yielding the core between polls) for up to
-    that long: on a virtual machine, a thread that blocks and is woken costs 100-200 us of
-    wake-up on each side, more than the step it waits for; one that yields costs nothing when
-    another process needs the core.
+    that long: waking a blocked thread costs more than a step of a few MuJoCo copies (numbers in
+    docs/ARCHITECTURE.md); one that yields gives the core away when another process needs it.
     """
     buf = bytearray()
     if spin_s > 0:
