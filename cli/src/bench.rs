@@ -3,7 +3,8 @@
 //! `sac`: SAC updates per second at Pendulum's dimensions (obs 3, action 1), batch 256,
 //! 256-256 networks, from a replay table of random transitions; the GFLOP/s those updates
 //! achieve (matmul FLOPs counted from the layer shapes) and, for reference, the GFLOP/s of a
-//! plain 256×256×256 candle matmul on the same thread.
+//! plain 256×256×256 candle matmul on the same thread. `--autograd` adds the same update with
+//! candle's autograd computing the gradients, the evidence for the hand-written backward passes.
 
 use anyhow::Result;
 use candle_core::{Device, Tensor};
@@ -50,6 +51,10 @@ pub struct SacBenchArgs {
     /// Skip the comparison run with the twin critics on two threads.
     #[arg(long)]
     one_thread: bool,
+    /// Also time the same update with candle's autograd computing the gradients instead of
+    /// the hand-written backward passes (one thread; windows alternate with the others).
+    #[arg(long)]
+    autograd: bool,
 }
 
 pub fn run(cmd: BenchCmd) -> Result<()> {
@@ -141,24 +146,45 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
     }
     // Windows alternate between twin critics on two threads and everything on one thread, so
     // both see the same machine state.
-    let parallel = !a.one_thread;
+    #[derive(Clone, Copy, PartialEq)]
+    enum Mode {
+        TwoThreads,
+        OneThread,
+        Autograd,
+    }
+    let mut modes = vec![Mode::OneThread];
+    if !a.one_thread {
+        modes.insert(0, Mode::TwoThreads);
+    }
+    if a.autograd {
+        modes.push(Mode::Autograd);
+    }
     let mut rates = Vec::new();
     let mut rates_1t = Vec::new();
+    let mut rates_ag = Vec::new();
     for _ in 0..a.windows.max(1) {
-        let modes: &[bool] = if parallel { &[true, false] } else { &[false] };
-        for &mode in modes {
-            let out = if mode { &mut rates } else { &mut rates_1t };
-            sac.set_parallel(mode);
+        for &mode in &modes {
+            let out = match mode {
+                Mode::TwoThreads => &mut rates,
+                Mode::OneThread => &mut rates_1t,
+                Mode::Autograd => &mut rates_ag,
+            };
+            sac.set_parallel(mode == Mode::TwoThreads);
             let t = Instant::now();
             for _ in 0..a.updates {
                 table.sample_uniform(a.batch, &mut rng, &mut sample)?;
-                sac.update(&sample, &mut rng)?;
+                if mode == Mode::Autograd {
+                    sac.update_autograd(&sample, &mut rng)?;
+                } else {
+                    sac.update(&sample, &mut rng)?;
+                }
             }
             out.push(a.updates as f64 / t.elapsed().as_secs_f64());
         }
     }
     let ups_1t = median(rates_1t.clone());
-    let ups_2t = parallel.then(|| median(rates.clone()));
+    let ups_2t = (!a.one_thread).then(|| median(rates.clone()));
+    let ups_ag = a.autograd.then(|| median(rates_ag.clone()));
     // The headline number is the default schedule: one thread.
     let ups = ups_1t;
     let flops = sac_update_flops(3, 1, a.hidden, a.batch);
@@ -184,6 +210,9 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
                 "bench": "sac", "batch": a.batch, "hidden": a.hidden,
                 "updates_per_s": ups, "gflops": gflops, "matmul_gflops": mm,
                 "updates_per_s_2critic_threads": ups_2t,
+                "updates_per_s_autograd": ups_ag,
+                "gflops_autograd": ups_ag.map(|u| u * flops / 1e9),
+                "windows_updates_per_s_autograd": rates_ag,
                 "mflop_per_update": flops / 1e6,
                 "windows_updates_per_s": rates_1t, "windows_updates_per_s_2critic_threads": rates,
                 "rayon_num_threads": threads,
@@ -193,13 +222,17 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
         println!(
             "SAC update: {ups:.1} updates/s on one thread = {gflops:.1} GFLOP/s (batch {}, {}-{} nets, \
              {:.0} MFLOP/update, median of {} windows); with the twin critics on two threads: {}; \
-             plain 256³ matmul: {mm:.1} GFLOP/s on one thread",
+             through candle's autograd: {}; plain 256³ matmul: {mm:.1} GFLOP/s on one thread",
             a.batch,
             a.hidden,
             a.hidden,
             flops / 1e6,
             rates_1t.len(),
             ups_2t.map_or("not measured".to_string(), |u| format!("{u:.1} updates/s")),
+            ups_ag.map_or("not measured (--autograd)".to_string(), |u| format!(
+                "{u:.1} updates/s = {:.1} GFLOP/s",
+                u * flops / 1e9
+            )),
         );
     }
     Ok(())

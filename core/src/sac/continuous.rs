@@ -24,6 +24,8 @@ use crate::rng::Rng;
 use candle_core::{Device, Tensor};
 use std::collections::HashMap;
 
+mod autograd;
+
 /// The continuous-action agent.
 #[derive(Debug)]
 pub struct ContinuousSac {
@@ -290,8 +292,10 @@ impl ContinuousSac {
         Ok(Tensor::cat(&[obs, &a], 1)?)
     }
 
-    /// One SAC update on `batch` (see the module doc for the steps).
-    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateStats> {
+    /// The batch's observations and next observations as tensors and its actions scaled to
+    /// [−1, 1]; `None` when something in it is not finite (the update is skipped before it
+    /// changes a weight). A batch of other dimensions is an error.
+    fn batch_inputs(&self, batch: &Batch) -> Result<Option<(Tensor, Tensor, Vec<f32>)>> {
         let n = batch.len();
         let (od, ad) = (self.obs_dim, self.act_dim);
         if n == 0 || batch.obs_dim != od || batch.act_dim != ad {
@@ -300,9 +304,8 @@ impl ContinuousSac {
                 batch.obs_dim, batch.act_dim
             )));
         }
-        // Non-finite guard: anything not finite skips the update before it changes a weight.
         if batch.validate().is_err() {
-            return Ok(UpdateStats::skipped("batch", self.temperature.alpha()));
+            return Ok(None);
         }
         let dev = &self.device;
         let obs = Tensor::from_slice(&batch.obs, (n, od), dev)?;
@@ -313,6 +316,44 @@ impl ContinuousSac {
             .enumerate()
             .map(|(k, &a)| self.scale(a, k % ad))
             .collect();
+        Ok(Some((obs, next_obs, act)))
+    }
+
+    /// Step 2 of the update: y = r + γ(1 − terminated)·(min_i Q_targ,i(s′, a′) − α·log π(a′|s′))
+    /// with a′ ~ π(·|s′), no gradients.
+    fn soft_target(
+        &self,
+        batch: &Batch,
+        next_obs: &Tensor,
+        alpha: f64,
+        rng: &mut Rng,
+    ) -> Result<Vec<f32>> {
+        let n = batch.len();
+        let next_pi = self.sample_head(&host(&self.actor.forward(next_obs)?)?, rng);
+        let x_next = self.critic_input(next_obs, &next_pi.action, n)?;
+        let [t0, t1] = &self.q_target;
+        let (qt0, qt1) = join(
+            self.parallel,
+            || host(&t0.forward(&x_next)?),
+            || host(&t1.forward(&x_next)?),
+        );
+        let (qt0, qt1) = (qt0?, qt1?);
+        let gamma = self.cfg.gamma as f32;
+        Ok((0..n)
+            .map(|i| {
+                let soft_v = qt0[i].min(qt1[i]) - alpha as f32 * next_pi.log_prob[i];
+                let not_done = if batch.terminated[i] { 0.0 } else { 1.0 };
+                batch.reward[i] + gamma * not_done * soft_v
+            })
+            .collect())
+    }
+
+    /// One SAC update on `batch` (see the module doc for the steps).
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateStats> {
+        let n = batch.len();
+        let Some((obs, next_obs, act)) = self.batch_inputs(batch)? else {
+            return Ok(UpdateStats::skipped("batch", self.temperature.alpha()));
+        };
 
         // 1. a ~ π(·|s), kept for the policy step; then α.
         let (head, actor_cache) = self.actor.forward_cached(&obs)?;
@@ -326,23 +367,7 @@ impl ContinuousSac {
         let alpha = self.temperature.step(&self.cfg.adam(), entropy);
 
         // 2. The soft target y, without gradients.
-        let next_pi = self.sample_head(&host(&self.actor.forward(&next_obs)?)?, rng);
-        let x_next = self.critic_input(&next_obs, &next_pi.action, n)?;
-        let [t0, t1] = &self.q_target;
-        let (qt0, qt1) = join(
-            self.parallel,
-            || host(&t0.forward(&x_next)?),
-            || host(&t1.forward(&x_next)?),
-        );
-        let (qt0, qt1) = (qt0?, qt1?);
-        let gamma = self.cfg.gamma as f32;
-        let y: Vec<f32> = (0..n)
-            .map(|i| {
-                let soft_v = qt0[i].min(qt1[i]) - alpha as f32 * next_pi.log_prob[i];
-                let not_done = if batch.terminated[i] { 0.0 } else { 1.0 };
-                batch.reward[i] + gamma * not_done * soft_v
-            })
-            .collect();
+        let y = self.soft_target(batch, &next_obs, alpha, rng)?;
         if y.iter().any(|v| !v.is_finite()) {
             self.temperature = temperature;
             return Ok(UpdateStats::skipped("target", alpha));

@@ -268,6 +268,17 @@ impl Sac {
         }
     }
 
+    /// The same update with candle's autograd computing the gradients (continuous actions
+    /// only; `maxent bench sac --autograd` times it against [`Sac::update`]).
+    pub fn update_autograd(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateStats> {
+        match self {
+            Sac::Continuous(s) => s.update_autograd(batch, rng),
+            Sac::Discrete(_) => Err(SacError::Config(
+                "the autograd update is written for continuous actions only".into(),
+            )),
+        }
+    }
+
     /// Run the twin critics' work on two threads (same results, about twice the matmul rate
     /// when a second core is free).
     pub fn set_parallel(&mut self, parallel: bool) {
