@@ -7,8 +7,9 @@
 use candle_core::{Device, Tensor};
 use maxent_actor::{Collector, EpisodeStat};
 use maxent_core::batch::Batch;
+use maxent_core::irl::adversarial::RewardNet;
 use maxent_core::rng::Rng;
-use maxent_core::sac::{checkpoint, EntCoef, Sac, SacConfig};
+use maxent_core::sac::{checkpoint, EntCoef, Sac, SacConfig, UpdateStats};
 use maxent_learner::tensorboard::EventWriter;
 use maxent_learner::LearningCurve;
 use maxent_learner::{preset, run_dir, Evaluator, RunDir};
@@ -85,9 +86,15 @@ pub struct TrainArgs {
     #[arg(long)]
     pub prioritized: bool,
     /// Run the twin critics' work on two threads (identical results; faster only with a
-    /// second physical core free).
+    /// second physical core free). Turns the overlap of collection and updates off.
     #[arg(long)]
     pub parallel_critics: bool,
+    /// Collect and update one after the other on one thread. By default the env step (and
+    /// the action it needs) runs while the updates the previous step triggered run on a
+    /// second thread, acting with the weights from before those updates: one update of
+    /// policy lag, the same data and update-to-data ratio.
+    #[arg(long)]
+    pub sequential: bool,
 }
 
 /// Everything a run was started with, written to config.json (and read back by --resume).
@@ -103,6 +110,10 @@ pub struct TrainConfig {
     pub sac: SacConfig,
     #[serde(default)]
     pub parallel_critics: bool,
+    /// Collect on one thread and update on another (see `--sequential`); runs from before
+    /// it read as sequential.
+    #[serde(default)]
+    pub overlap: bool,
     /// The exploration spec's text (`policy` in runs from before it was recorded).
     #[serde(default = "policy_text")]
     pub explore: String,
@@ -230,6 +241,7 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
         envs: a.envs,
         sac,
         parallel_critics: a.parallel_critics,
+        overlap: !a.sequential && !a.parallel_critics,
         explore: explore.to_string(),
         prioritized: a.prioritized,
         reward: match &a.reward {
@@ -348,7 +360,6 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     } else {
         Table::new("replay", spec, cfg.sac.buffer_size)
     };
-    let mut priorities: Vec<f64> = Vec::new();
     let mut progress = Progress::default();
     if resume {
         let (tensors, meta) =
@@ -381,6 +392,29 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             steps: progress.env_steps,
         });
     }
+    // Updates (and their replay draws) take their own stream, so the two threads of an
+    // overlapped run draw in a fixed order.
+    let mut update_rng = rng.fork(3);
+    // Overlapped: the policy the env steps with (refreshed after each round of updates) and
+    // the thread the updates run on (one for the run: gemm keeps per-thread buffers).
+    let mut acting = if cfg.overlap {
+        Some(Sac::from_policy_bytes(&sac.policy_bytes()?, &device)?)
+    } else {
+        None
+    };
+    let pool = if cfg.overlap {
+        Some(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .thread_name(|_| "train-update".into())
+                .build()
+                .map_err(|e| TrainError::Invalid(format!("starting the update thread: {e}")))?,
+        )
+    } else {
+        None
+    };
+    // The gradient steps the last env step triggered and that have not run yet.
+    let mut pending = false;
     let mut collector = Collector::new(env, 0, &mut collector_rng)?;
     // `policy` draws exactly what `sac.act(obs, false, rng)` does, and leaves `rng` untouched
     // here; a bandit or colored noise forks its own stream off it.
@@ -390,7 +424,13 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     // Every process run writes its own event file; TensorBoard reads them all from `dir`.
     let mut tb = EventWriter::create(dir)?;
     let mut step_batch = Batch::with_capacity(collector.spec(), cfg.envs);
-    let mut sample = Batch::with_capacity(collector.spec(), cfg.sac.batch_size);
+    let mut learn = Learn {
+        cfg,
+        reward: reward.as_ref(),
+        sample: Batch::with_capacity(collector.spec(), cfg.sac.batch_size),
+        priorities: Vec::new(),
+        beta: PER_BETA0,
+    };
     let mut finished: Vec<EpisodeStat> = Vec::new();
     // The last 10 training episodes' (return, length).
     let mut recent: std::collections::VecDeque<(f64, usize)> = Default::default();
@@ -399,13 +439,17 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     let mut last_report = Instant::now();
     let start_steps = progress.env_steps;
     let start_time = Instant::now();
-    let mut stats = Default::default();
+    let mut stats = UpdateStats::default();
     let learning_starts = cfg.sac.learning_starts as u64;
     let mut next_eval = (progress.env_steps / cfg.eval_every + 1) * cfg.eval_every;
     let mut next_ckpt = (progress.env_steps / cfg.checkpoint_every + 1) * cfg.checkpoint_every;
 
     while progress.env_steps < cfg.steps {
         if stop.requested() {
+            if std::mem::take(&mut pending) {
+                let u = gradient_steps(&mut learn, &mut sac, &mut table, &mut update_rng)?;
+                merge(&mut progress, &mut stats, u);
+            }
             save_all(&run, &sac, &table, &progress, cfg)?;
             return Err(TrainError::Stopped {
                 steps: progress.env_steps,
@@ -413,19 +457,46 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             });
         }
         let warmup = progress.env_steps < learning_starts;
-        let version = sac.updates();
-        collector.step(
-            |obs| -> Result<Vec<f32>> {
-                if warmup {
-                    Ok(exploration.warmup_actions(&act_space, &mut rng))
-                } else {
-                    Ok(exploration.actions(obs, &sac, &act_space, &mut rng)?)
-                }
-            },
-            version,
-            &mut step_batch,
-            &mut finished,
-        )?;
+        // The updates the last step triggered run meanwhile on the update thread; the env
+        // steps with the policy from before them.
+        let mut collect = |policy: &Sac| -> Result<()> {
+            collector.step(
+                |obs| -> Result<Vec<f32>> {
+                    if warmup {
+                        Ok(exploration.warmup_actions(&act_space, &mut rng))
+                    } else {
+                        Ok(exploration.actions(obs, policy, &act_space, &mut rng)?)
+                    }
+                },
+                policy.updates(),
+                &mut step_batch,
+                &mut finished,
+            )?;
+            Ok(())
+        };
+        match (&pool, acting.as_mut()) {
+            (Some(pool), Some(policy)) if std::mem::take(&mut pending) => {
+                let mut learned = None;
+                let mut collected = None;
+                pool.in_place_scope(|scope| {
+                    let (sac, table, rng, learn) =
+                        (&mut sac, &mut table, &mut update_rng, &mut learn);
+                    let learned = &mut learned;
+                    scope.spawn(move |_| {
+                        *learned = Some(gradient_steps(learn, sac, table, rng));
+                    });
+                    collected = Some(collect(policy));
+                });
+                let u = learned.expect("the update job ran")?;
+                collected.expect("collected")?;
+                merge(&mut progress, &mut stats, u);
+                policy.copy_policy_from(&sac)?;
+            }
+            (_, Some(policy)) => {
+                collect(policy)?;
+            }
+            _ => collect(&sac)?,
+        }
         if !step_batch.is_empty() {
             table.insert(&step_batch)?;
             let ids = &step_batch.episode_id[step_batch.len().saturating_sub(cfg.envs)..];
@@ -445,50 +516,23 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         if progress.env_steps > learning_starts
             && progress.env_steps / cfg.sac.train_freq as u64 > before / cfg.sac.train_freq as u64
         {
-            let tu = Instant::now();
-            for _ in 0..cfg.sac.gradient_steps {
-                let keys = if cfg.prioritized {
-                    // β from 0.4 to 1 over the run (the PER paper's linear annealing).
-                    let frac = progress.env_steps as f64 / cfg.steps as f64;
-                    table.set_beta(PER_BETA0 + (1.0 - PER_BETA0) * frac.min(1.0))?;
-                    Some(
-                        table
-                            .sample(cfg.sac.batch_size, &mut rng, &mut sample)?
-                            .keys,
-                    )
-                } else {
-                    table.sample_uniform(cfg.sac.batch_size, &mut rng, &mut sample)?;
-                    None
-                };
-                if let Some(net) = &reward {
-                    net.relabel(&mut sample).map_err(|e| {
-                        TrainError::Invalid(format!("relabeling with --reward: {e}"))
-                    })?;
-                }
-                let s = sac.update(&sample, &mut rng)?;
-                match s.skipped {
-                    None => {
-                        stats = s;
-                        if let Some(keys) = keys {
-                            priorities.clear();
-                            priorities.extend(sac.td_errors().iter().map(|&d| d as f64));
-                            table.update_priorities(&keys, &priorities)?;
-                        }
-                    }
-                    Some(stage) => {
-                        progress.skipped_updates += 1;
-                        if progress.skipped_updates.is_power_of_two() {
-                            tracing::warn!(
-                                skipped = progress.skipped_updates,
-                                "update skipped: a non-finite {stage} (the weights are unchanged)"
-                            );
-                        }
-                    }
-                }
-            }
-            progress.update_seconds += tu.elapsed().as_secs_f64();
+            // β from 0.4 to 1 over the run (the PER paper's linear annealing).
+            learn.beta = PER_BETA0
+                + (1.0 - PER_BETA0) * (progress.env_steps as f64 / cfg.steps as f64).min(1.0);
+            pending = true;
         }
         let done = progress.env_steps >= cfg.steps;
+        // Evaluations, checkpoints and the end see every update the steps so far triggered;
+        // a sequential run updates here, after every step that triggers.
+        let due = done || progress.env_steps >= next_eval || progress.env_steps >= next_ckpt;
+        if pending && (due || acting.is_none()) {
+            pending = false;
+            let u = gradient_steps(&mut learn, &mut sac, &mut table, &mut update_rng)?;
+            merge(&mut progress, &mut stats, u);
+            if let Some(policy) = acting.as_mut() {
+                policy.copy_policy_from(&sac)?;
+            }
+        }
         if progress.env_steps >= next_eval && !done {
             next_eval += cfg.eval_every;
             let r = evaluator.evaluate(&sac, maxent_learner::eval::eval_seed(cfg.seed))?;
@@ -593,6 +637,94 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         skipped_updates: progress.skipped_updates,
         run_dir: dir.display().to_string(),
     })
+}
+
+/// What the gradient steps need besides the agent, the table and their stream.
+struct Learn<'a> {
+    cfg: &'a TrainConfig,
+    /// The frozen reward every sample is relabeled with (`--reward`).
+    reward: Option<&'a RewardNet>,
+    sample: Batch,
+    priorities: Vec<f64>,
+    /// Prioritized replay's β for the next round.
+    beta: f64,
+}
+
+/// What one round of gradient steps did.
+struct Learned {
+    /// The stats of its last update that was not skipped.
+    last: Option<UpdateStats>,
+    /// Updates skipped for a non-finite value, and the stage of the last one.
+    skipped: u64,
+    stage: &'static str,
+    seconds: f64,
+}
+
+/// The `gradient_steps` updates one env step triggers (SB3's schedule), each on a fresh
+/// sample of `table`; prioritized replay gets every update's |TD errors| back.
+fn gradient_steps(
+    l: &mut Learn,
+    sac: &mut Sac,
+    table: &mut Table,
+    rng: &mut Rng,
+) -> Result<Learned> {
+    let t = Instant::now();
+    let mut out = Learned {
+        last: None,
+        skipped: 0,
+        stage: "",
+        seconds: 0.0,
+    };
+    let (cfg, n) = (l.cfg, l.cfg.sac.batch_size);
+    for _ in 0..cfg.sac.gradient_steps {
+        let keys = if cfg.prioritized {
+            table.set_beta(l.beta)?;
+            Some(table.sample(n, rng, &mut l.sample)?.keys)
+        } else {
+            table.sample_uniform(n, rng, &mut l.sample)?;
+            None
+        };
+        if let Some(net) = l.reward {
+            net.relabel(&mut l.sample)
+                .map_err(|e| TrainError::Invalid(format!("relabeling with --reward: {e}")))?;
+        }
+        let s = sac.update(&l.sample, rng)?;
+        match s.skipped {
+            None => {
+                if let Some(keys) = keys {
+                    l.priorities.clear();
+                    l.priorities
+                        .extend(sac.td_errors().iter().map(|&d| d as f64));
+                    table.update_priorities(&keys, &l.priorities)?;
+                }
+                out.last = Some(s);
+            }
+            Some(stage) => {
+                out.skipped += 1;
+                out.stage = stage;
+            }
+        }
+    }
+    out.seconds = t.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+/// Adds a round of gradient steps to the run's progress and last stats.
+fn merge(progress: &mut Progress, stats: &mut UpdateStats, u: Learned) {
+    progress.update_seconds += u.seconds;
+    if let Some(s) = u.last {
+        *stats = s;
+    }
+    for _ in 0..u.skipped {
+        progress.skipped_updates += 1;
+        if progress.skipped_updates.is_power_of_two() {
+            tracing::warn!(
+                skipped = progress.skipped_updates,
+                "update skipped: a non-finite {} (the weights are unchanged)",
+                u.stage
+            );
+        }
+    }
 }
 
 /// Writes TensorBoard scalars at env step `step` and flushes them, so a running TensorBoard

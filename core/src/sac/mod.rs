@@ -346,6 +346,35 @@ impl Sac {
         safetensors::serialize(tensors, Some(meta)).map_err(|e| SacError::Checkpoint(e.to_string()))
     }
 
+    /// Copies `src`'s policy network into this agent's in place, and its update count: how
+    /// `maxent train` refreshes the copy it acts with while `src` is updated on another
+    /// thread. Both must have the same kind and shapes (this one made by
+    /// [`Sac::from_policy_bytes`] of `src`'s, say).
+    pub fn copy_policy_from(&mut self, src: &Sac) -> Result<()> {
+        let (dst_actor, src_actor, updates) = match (&mut *self, src) {
+            (Sac::Continuous(d), Sac::Continuous(s)) => (&mut d.actor, &s.actor, &mut d.updates),
+            (Sac::Discrete(d), Sac::Discrete(s)) => (&mut d.actor, &s.actor, &mut d.updates),
+            _ => {
+                return Err(SacError::Config(
+                    "copying a policy between a box and a discrete agent".into(),
+                ))
+            }
+        };
+        let shapes = |m: &crate::nn::Mlp| -> Vec<Vec<usize>> {
+            m.params().iter().map(|t| t.dims().to_vec()).collect()
+        };
+        if shapes(dst_actor) != shapes(src_actor) {
+            return Err(SacError::Config(
+                "copying a policy between networks of other shapes".into(),
+            ));
+        }
+        // τ = 1: target ← 0·target + source, in place (both finite: update() never leaves a
+        // non-finite weight).
+        crate::nn::polyak_update(dst_actor.params_mut(), src_actor.params(), 1.0)?;
+        *updates = src.updates();
+        Ok(())
+    }
+
     /// Replaces the policy network with one from [`Sac::policy_bytes`] (dims must match).
     pub fn load_policy_bytes(&mut self, bytes: &[u8]) -> Result<()> {
         let device = match self {
