@@ -113,6 +113,8 @@ services:
       - --env=${MAXENT_ENV:-Pendulum-v1}
       # Each replica's id comes from its container's host name.
       - --actor-id=auto
+      # A restarted container gets the same arguments: the clock tells its starts apart.
+      - --incarnation=auto
       - --seed=${MAXENT_SEED:-0}
       - --explore=${MAXENT_EXPLORE:-policy}
       - --ship-every=1

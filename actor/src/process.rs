@@ -59,8 +59,10 @@ pub struct ActorConfig {
     pub seed: u64,
     /// Which start of this actor this is (0: the first). A restart with the next number draws
     /// new env and action streams and numbers its episodes from N·2^32, so it does not step
-    /// its predecessor's episodes again; `maxent up` passes its restart count.
-    #[arg(long, default_value_t = 0)]
+    /// its predecessor's episodes again; `maxent up` passes its restart count. `auto` takes N
+    /// from the clock (milliseconds, in 1..2^32), for a supervisor that restarts with the
+    /// same arguments (compose, Kubernetes): every start differs, a first one included.
+    #[arg(long, default_value = "0", value_parser = parse_incarnation)]
     pub incarnation: u64,
     /// Stop after this many env steps (all envs together); 0 = run until stopped.
     #[arg(long, default_value_t = 0)]
@@ -138,6 +140,26 @@ fn parse_actor_id(s: &str) -> Result<ActorId, String> {
     s.parse()
         .map(ActorId::Fixed)
         .map_err(|_| format!("{s:?} is neither a non-negative integer nor `auto`"))
+}
+
+fn parse_incarnation(s: &str) -> Result<u64, String> {
+    if s == "auto" {
+        let ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_err(|e| format!("the clock is before 1970: {e}"))?
+            .as_millis() as u64;
+        return Ok(clock_incarnation(ms));
+    }
+    match s.parse::<u64>() {
+        Ok(n) if n < 1 << 32 => Ok(n),
+        _ => Err(format!("{s:?} is neither an integer in 0..2^32 nor `auto`")),
+    }
+}
+
+/// The incarnation of `--incarnation auto` at `ms` milliseconds since 1970: in 1..2^32 (its
+/// episodes, from N·2^32, stay in u64), distinct for starts less than ~49 days apart.
+fn clock_incarnation(ms: u64) -> u64 {
+    ms % ((1 << 32) - 1) + 1
 }
 
 fn host_name() -> String {
@@ -442,4 +464,33 @@ pub fn monotonic_ns() -> u64 {
         libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
     }
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn incarnations_parse_and_auto_ones_differ_by_start() {
+        assert_eq!(parse_incarnation("0"), Ok(0));
+        assert_eq!(parse_incarnation("7"), Ok(7));
+        assert!(
+            parse_incarnation("4294967296").is_err(),
+            "2^32 would overflow its episodes"
+        );
+        assert!(parse_incarnation("-1").is_err());
+        assert!(parse_incarnation("soon").is_err());
+        let a = parse_incarnation("auto").unwrap();
+        assert!((1..1 << 32).contains(&a));
+        std::thread::sleep(std::time::Duration::from_millis(3));
+        let b = parse_incarnation("auto").unwrap();
+        assert_ne!(a, b, "two starts a few ms apart get other numbers");
+        // Never 0 (the seeded first start), never 2^32 or more, and distinct across the range.
+        assert_eq!(clock_incarnation(0), 1);
+        assert_eq!(clock_incarnation((1 << 32) - 2), (1 << 32) - 1);
+        assert_eq!(clock_incarnation((1 << 32) - 1), 1);
+        let day = 86_400_000u64;
+        let t = 1_797_000_000_000u64;
+        assert_ne!(clock_incarnation(t), clock_incarnation(t + 40 * day));
+    }
 }

@@ -38,6 +38,8 @@ spec:
             - --weights=http://learner:7071
             - --env=Pendulum-v1
             - --actor-id=auto
+            # A restarted container gets the same arguments: the clock tells its starts apart.
+            - --incarnation=auto
             - --ship-every=1
             - --metrics-listen=0.0.0.0:9100
           ports:
