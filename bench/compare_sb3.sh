@@ -11,7 +11,8 @@
 #
 # Run from the repository root:
 #   bash bench/compare_sb3.sh            # > results.jsonl to keep the JSON lines
-# Knobs (environment): ROUNDS (5), SB3_STEPS (200 gradient steps per SB3 window),
+# Knobs (environment): ROUNDS (5), HIDDEN (256: the width of both hidden layers, for both
+#   systems), SB3_STEPS (200 gradient steps per SB3 window),
 #   MAXENT_UPDATES (200 updates per maxent window), MAXENT (path of the maxent binary).
 #
 # stdout: one JSON line per system ("system": "sb3", "maxent", then the 2-thread references),
@@ -29,6 +30,7 @@ cd "$(dirname "$0")/.."
 ROUNDS="${ROUNDS:-5}"
 SB3_STEPS="${SB3_STEPS:-200}"
 MAXENT_UPDATES="${MAXENT_UPDATES:-200}"
+HIDDEN="${HIDDEN:-256}"
 MAXENT="${MAXENT:-target/release/maxent}"
 
 log() { echo "[compare_sb3] $*" >&2; }
@@ -43,8 +45,8 @@ if [ ! -x "$MAXENT" ]; then
 fi
 
 # --- 3. Interleaved one-thread windows -------------------------------------------------------
-sb3_window() { OMP_NUM_THREADS="$1" MKL_NUM_THREADS="$1" "$PY" bench/sb3_updates.py --threads "$1" "${@:2}"; }
-maxent_window() { RAYON_NUM_THREADS=1 "$MAXENT" bench sac --json "$@"; }
+sb3_window() { OMP_NUM_THREADS="$1" MKL_NUM_THREADS="$1" "$PY" bench/sb3_updates.py --threads "$1" --hidden "$HIDDEN" "${@:2}"; }
+maxent_window() { RAYON_NUM_THREADS=1 "$MAXENT" bench sac --json --hidden "$HIDDEN" "$@"; }
 rate() { "$PY" -c 'import json,sys; print(json.loads(sys.stdin.readline())["updates_per_s"])'; }
 
 SB3_LINES=()
@@ -100,6 +102,6 @@ print(json.dumps({"system": "maxent_2critic_threads", "reference": True, "thread
                   "windows_updates_per_s": m2["windows_updates_per_s_2critic_threads"],
                   "updates_per_s": m2["updates_per_s_2critic_threads"]}))
 sb3_med, mx_med = statistics.median(sb3), statistics.median(mx)
-print(json.dumps({"sb3_updates_per_s": sb3_med, "maxent_updates_per_s": mx_med,
-                  "ratio": mx_med / sb3_med}))
+print(json.dumps({"hidden": first["hidden"], "sb3_updates_per_s": sb3_med,
+                  "maxent_updates_per_s": mx_med, "ratio": mx_med / sb3_med}))
 '

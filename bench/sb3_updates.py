@@ -1,6 +1,6 @@
 """Stable-Baselines3 SAC gradient steps per second, at the shapes `maxent bench sac` uses.
 
-Builds an SB3 SAC model for Pendulum-v1 (obs 3, action 1) with 256-256 actor and twin-critic
+Builds an SB3 SAC model for Pendulum-v1 (obs 3, action 1) with 256-256 (--hidden) actor and twin-critic
 networks, fills its replay buffer with 10,000 random Pendulum transitions, runs a short warm-up,
 then times `model.train(gradient_steps=STEPS, batch_size=256)` over one or more windows.
 Each window's rate counts everything inside `train`: replay sampling, entropy-coefficient,
@@ -26,7 +26,6 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.logger import Logger
 
 BATCH = 256
-HIDDEN = 256
 BUFFER_TRANSITIONS = 10_000
 
 
@@ -62,6 +61,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=200, help="gradient steps per window (default 200)")
     p.add_argument("--warmup", type=int, default=20, help="untimed gradient steps first (default 20)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hidden", type=int, default=256, help="width of both hidden layers (default 256)")
     a = p.parse_args()
 
     torch.set_num_threads(a.threads)
@@ -71,7 +71,7 @@ def main() -> None:
         batch_size=BATCH,
         buffer_size=BUFFER_TRANSITIONS,
         learning_starts=0,
-        policy_kwargs=dict(net_arch=[HIDDEN, HIDDEN]),
+        policy_kwargs=dict(net_arch=[a.hidden, a.hidden]),
         device="cpu",
         seed=a.seed,
         verbose=0,
@@ -94,7 +94,7 @@ def main() -> None:
                 "system": "sb3",
                 "torch_threads": torch.get_num_threads(),
                 "batch": BATCH,
-                "hidden": HIDDEN,
+                "hidden": a.hidden,
                 "steps_per_window": a.steps,
                 "windows_updates_per_s": rates,
                 "updates_per_s": statistics.median(rates),
