@@ -179,6 +179,12 @@ fn gymnasium_rollout_matches_in_process_eval() {
             "4000",
             "--seed",
             "0",
+            // The old one-thread order gives this seed a policy that holds its swing-up from
+            // these starts. The overlapped run's 4000-step policy is marginal there: it fails
+            // 7 of the 10 episodes of `maxent eval --seed 0`. Rounding differences between
+            // Gymnasium's float64 Pendulum and the built-in one then flip whole episodes, so
+            // the comparison would measure that chaos and not the service.
+            "--sequential",
             "--out",
             run_s,
             "--json",
