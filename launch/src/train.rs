@@ -395,21 +395,15 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     // Updates (and their replay draws) take their own stream, so the two threads of an
     // overlapped run draw in a fixed order.
     let mut update_rng = rng.fork(3);
-    // Overlapped: the policy the env steps with (refreshed after each round of updates) and
-    // the thread the updates run on (one for the run: gemm keeps per-thread buffers).
-    let mut acting = if cfg.overlap {
-        Some(Sac::from_policy_bytes(&sac.policy_bytes()?, &device)?)
-    } else {
-        None
-    };
-    let pool = if cfg.overlap {
-        Some(
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(1)
-                .thread_name(|_| "train-update".into())
-                .build()
-                .map_err(|e| TrainError::Invalid(format!("starting the update thread: {e}")))?,
-        )
+    // Overlapped: the thread the updates run on (one for the run: gemm keeps per-thread
+    // buffers) and the policy the env steps with (refreshed after each round of updates).
+    let mut overlap = if cfg.overlap {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(|_| "train-update".into())
+            .build()
+            .map_err(|e| TrainError::Invalid(format!("starting the update thread: {e}")))?;
+        Some((pool, Sac::from_policy_bytes(&sac.policy_bytes()?, &device)?))
     } else {
         None
     };
@@ -474,28 +468,28 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             )?;
             Ok(())
         };
-        match (&pool, acting.as_mut()) {
-            (Some(pool), Some(policy)) if std::mem::take(&mut pending) => {
+        // Only an overlapped run has updates pending here: a sequential one ran them at the
+        // end of the step that triggered them.
+        let round = std::mem::take(&mut pending);
+        match overlap.as_mut() {
+            Some((pool, policy)) if round => {
                 let mut learned = None;
-                let mut collected = None;
-                pool.in_place_scope(|scope| {
+                let collected = pool.in_place_scope(|scope| {
                     let (sac, table, rng, learn) =
                         (&mut sac, &mut table, &mut update_rng, &mut learn);
                     let learned = &mut learned;
                     scope.spawn(move |_| {
                         *learned = Some(gradient_steps(learn, sac, table, rng));
                     });
-                    collected = Some(collect(policy));
+                    collect(policy)
                 });
                 let u = learned.expect("the update job ran")?;
-                collected.expect("collected")?;
+                collected?;
                 merge(&mut progress, &mut stats, u);
                 policy.copy_policy_from(&sac)?;
             }
-            (_, Some(policy)) => {
-                collect(policy)?;
-            }
-            _ => collect(&sac)?,
+            Some((_, policy)) => collect(policy)?,
+            None => collect(&sac)?,
         }
         if !step_batch.is_empty() {
             table.insert(&step_batch)?;
@@ -525,11 +519,11 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         // Evaluations, checkpoints and the end see every update the steps so far triggered;
         // a sequential run updates here, after every step that triggers.
         let due = done || progress.env_steps >= next_eval || progress.env_steps >= next_ckpt;
-        if pending && (due || acting.is_none()) {
+        if pending && (due || overlap.is_none()) {
             pending = false;
             let u = gradient_steps(&mut learn, &mut sac, &mut table, &mut update_rng)?;
             merge(&mut progress, &mut stats, u);
-            if let Some(policy) = acting.as_mut() {
+            if let Some((_, policy)) = overlap.as_mut() {
                 policy.copy_policy_from(&sac)?;
             }
         }

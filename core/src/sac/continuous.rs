@@ -26,6 +26,18 @@ use std::collections::HashMap;
 
 mod autograd;
 
+/// What steps 1–2 of an update leave for the rest: the sample a ~ π(·|s), the batch entropy,
+/// the α of this update's losses and its loss, α before its step (restored if a later stage
+/// skips), and the soft target y.
+struct Sampled {
+    pi: SquashedSample,
+    entropy: f64,
+    alpha: f64,
+    alpha_loss: f64,
+    before: Temperature,
+    y: Vec<f32>,
+}
+
 /// The continuous-action agent.
 #[derive(Debug)]
 pub struct ContinuousSac {
@@ -355,23 +367,13 @@ impl ContinuousSac {
             return Ok(UpdateStats::skipped("batch", self.temperature.alpha()));
         };
 
-        // 1. a ~ π(·|s), kept for the policy step; then α.
+        // 1–2. a ~ π(·|s), kept for the policy step; α; the soft target.
         let (head, actor_cache) = self.actor.forward_cached(&obs)?;
-        let pi = self.sample_head(&host(&head)?, rng);
-        let entropy = -mean(&pi.log_prob);
-        if !entropy.is_finite() {
-            return Ok(UpdateStats::skipped("entropy", self.temperature.alpha()));
-        }
-        let temperature = self.temperature.clone();
-        let alpha_loss = self.temperature.loss(entropy);
-        let alpha = self.temperature.step(&self.cfg.adam(), entropy);
-
-        // 2. The soft target y, without gradients.
-        let y = self.soft_target(batch, &next_obs, alpha, rng)?;
-        if y.iter().any(|v| !v.is_finite()) {
-            self.temperature = temperature;
-            return Ok(UpdateStats::skipped("target", alpha));
-        }
+        let p = match self.sample_and_target(&head, batch, &next_obs, rng)? {
+            Ok(p) => p,
+            Err(skipped) => return Ok(skipped),
+        };
+        let (y, alpha) = (&p.y, p.alpha);
 
         // 3. Critics: ∂/∂Q_i of ½·mean (Q_i − y)² is (Q_i − y)/B; with importance weights w
         // (prioritized replay) the loss is ½·mean w·(Q_i − y)² and the gradient w·(Q_i − y)/B.
@@ -379,54 +381,106 @@ impl ContinuousSac {
         // both as they were.
         let x = self.critic_input(&obs, &act, n)?;
         let w = &batch.weights;
-        let critic_grads = |q: &Mlp| -> Result<(f64, f64, Vec<Tensor>, Vec<f32>)> {
+        let critic_grads = |q: &Mlp| -> Result<(f64, Vec<Tensor>, Vec<f32>)> {
             let (qk, cache) = q.forward_cached(&x)?;
             let qk = host(&qk)?;
             let (dq, loss): (Vec<f32>, f64) = if w.is_empty() {
-                let dq = qk.iter().zip(&y).map(|(q, y)| (q - y) / n as f32).collect();
-                let sq = qk.iter().zip(&y).map(|(q, y)| ((q - y) as f64).powi(2));
+                let dq = qk.iter().zip(y).map(|(q, y)| (q - y) / n as f32).collect();
+                let sq = qk.iter().zip(y).map(|(q, y)| ((q - y) as f64).powi(2));
                 (dq, 0.5 * sq.sum::<f64>() / n as f64)
             } else {
                 let dq = (0..n).map(|i| w[i] * (qk[i] - y[i]) / n as f32).collect();
                 let sq = (0..n).map(|i| w[i] as f64 * ((qk[i] - y[i]) as f64).powi(2));
                 (dq, 0.5 * sq.sum::<f64>() / n as f64)
             };
-            let q_sum = qk.iter().map(|&q| q as f64).sum::<f64>();
             let dq = Tensor::from_vec(dq, (n, 1), &self.device)?;
             let (grads, _) = q.backward(&cache, &dq, true, false)?;
-            Ok((loss, q_sum, flatten_grads(grads), qk))
+            Ok((loss, flatten_grads(grads), qk))
         };
         let [q0, q1] = &self.q;
         let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
-        let ((l0, s0, g0, qv0), (l1, s1, g1, qv1)) = (r0?, r1?);
-        let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
+        let ((l0, g0, qv0), (l1, g1, qv1)) = (r0?, r1?);
+        let critic_loss = l0 + l1;
         if !critic_loss.is_finite() {
-            self.temperature = temperature;
-            return Ok(UpdateStats::skipped("critic loss", alpha));
+            return Ok(self.skip(p, "critic loss"));
         }
         step_critics(&mut self.q, &mut self.q_opt, [&g0, &g1], self.parallel)?;
 
         // 4. Policy: the critic term's gradient reaches a through whichever Q is smaller. (Its
         // inputs were checked above, so a non-finite loss here means the critics' outputs
         // overflowed: the critics have stepped, the policy and the targets do not.)
-        let (grads, actor_loss) = self.policy_grads(&obs, &actor_cache, &pi, alpha)?;
+        let (grads, actor_loss) = self.policy_grads(&obs, &actor_cache, &p.pi, alpha)?;
         if !actor_loss.is_finite() {
-            self.temperature = temperature;
-            return Ok(UpdateStats::skipped("policy loss", alpha));
+            return Ok(self.skip(p, "policy loss"));
         }
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
         // 5. Targets.
-        td_errors(&qv0, &qv1, &y, &mut self.td_errors);
+        self.finish(p, [&qv0, &qv1], critic_loss, actor_loss)
+    }
+
+    /// Steps 1–2 of both updates, from the actor's output `head` on the batch: a ~ π(·|s),
+    /// α's step on its entropy, and the soft target y. `Err` is the skipped update (with α as
+    /// it was) when the entropy or a target is not finite.
+    fn sample_and_target(
+        &mut self,
+        head: &Tensor,
+        batch: &Batch,
+        next_obs: &Tensor,
+        rng: &mut Rng,
+    ) -> Result<std::result::Result<Sampled, UpdateStats>> {
+        let pi = self.sample_head(&host(head)?, rng);
+        let entropy = -mean(&pi.log_prob);
+        if !entropy.is_finite() {
+            return Ok(Err(UpdateStats::skipped(
+                "entropy",
+                self.temperature.alpha(),
+            )));
+        }
+        let before = self.temperature.clone();
+        let alpha_loss = self.temperature.loss(entropy);
+        let alpha = self.temperature.step(&self.cfg.adam(), entropy);
+        let y = self.soft_target(batch, next_obs, alpha, rng)?;
+        let p = Sampled {
+            pi,
+            entropy,
+            alpha,
+            alpha_loss,
+            before,
+            y,
+        };
+        if p.y.iter().any(|v| !v.is_finite()) {
+            return Ok(Err(self.skip(p, "target")));
+        }
+        Ok(Ok(p))
+    }
+
+    /// A skipped update after α stepped: α goes back to what it was.
+    fn skip(&mut self, p: Sampled, stage: &'static str) -> UpdateStats {
+        self.temperature = p.before;
+        UpdateStats::skipped(stage, p.alpha)
+    }
+
+    /// Step 5 of both updates and their stats: the |TD errors| for prioritized replay (from
+    /// the critics' values `q` before their step), the count, and the Polyak step.
+    fn finish(
+        &mut self,
+        p: Sampled,
+        q: [&[f32]; 2],
+        critic_loss: f64,
+        actor_loss: f64,
+    ) -> Result<UpdateStats> {
+        td_errors(q[0], q[1], &p.y, &mut self.td_errors);
         self.updates += 1;
         update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
+        let sum = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>();
         Ok(UpdateStats {
             critic_loss,
             actor_loss,
-            alpha,
-            alpha_loss,
-            entropy,
-            q_mean: q_sum / (2 * n) as f64,
+            alpha: p.alpha,
+            alpha_loss: p.alpha_loss,
+            entropy: p.entropy,
+            q_mean: (sum(q[0]) + sum(q[1])) / (2 * p.y.len()) as f64,
             skipped: None,
         })
     }

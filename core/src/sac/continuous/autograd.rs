@@ -9,8 +9,8 @@
 //! variable by copying a tensor), so each call copies the actor and both critics once; that
 //! copy is part of what the benchmark times.
 
-use super::super::{host, step_critics, td_errors, update_targets, Result, UpdateStats};
-use super::{mean, ContinuousSac};
+use super::super::{host, step_critics, Result, UpdateStats};
+use super::ContinuousSac;
 use crate::batch::Batch;
 use crate::nn::{Activation, Mlp};
 use crate::rng::Rng;
@@ -71,29 +71,20 @@ impl ContinuousSac {
         };
         let dev = self.device.clone();
 
-        // 1. a ~ π(·|s) as a graph over the actor's variables; α from the same sample.
+        // 1–2. a ~ π(·|s) as a graph over the actor's variables; α from the same sample; the
+        // soft target (no gradients: no backward pass to replace).
         let actor_vars = vars(&self.actor)?;
         let actor_params: Vec<&Tensor> = actor_vars.iter().map(|v| v.as_tensor()).collect();
         let head = forward(&self.actor, &actor_params, &obs)?;
-        let pi = self.sample_head(&host(&head)?, rng);
-        let entropy = -mean(&pi.log_prob);
-        if !entropy.is_finite() {
-            return Ok(UpdateStats::skipped("entropy", self.temperature.alpha()));
-        }
-        let temperature = self.temperature.clone();
-        let alpha_loss = self.temperature.loss(entropy);
-        let alpha = self.temperature.step(&self.cfg.adam(), entropy);
-
-        // 2. The soft target, without gradients (no backward pass to replace).
-        let y = self.soft_target(batch, &next_obs, alpha, rng)?;
-        if y.iter().any(|v| !v.is_finite()) {
-            self.temperature = temperature;
-            return Ok(UpdateStats::skipped("target", alpha));
-        }
+        let p = match self.sample_and_target(&head, batch, &next_obs, rng)? {
+            Ok(p) => p,
+            Err(skipped) => return Ok(skipped),
+        };
+        let alpha = p.alpha;
 
         // 3. Critics: ½·mean w·(Q_i − y)² each, one backward pass per critic.
         let x = self.critic_input(&obs, &act, n)?;
-        let y_t = Tensor::from_slice(&y, (n, 1), &dev)?;
+        let y_t = Tensor::from_slice(&p.y, (n, 1), &dev)?;
         let w = (!batch.weights.is_empty())
             .then(|| Tensor::from_slice(&batch.weights, (n, 1), &dev))
             .transpose()?;
@@ -116,8 +107,7 @@ impl ContinuousSac {
         }
         let critic_loss = losses[0] + losses[1];
         if !critic_loss.is_finite() {
-            self.temperature = temperature;
-            return Ok(UpdateStats::skipped("critic loss", alpha));
+            return Ok(self.skip(p, "critic loss"));
         }
         step_critics(&mut self.q, &mut self.q_opt, [&grads[0], &grads[1]], false)?;
 
@@ -126,7 +116,7 @@ impl ContinuousSac {
         let (lo, hi) = (self.cfg.log_std_min as f64, self.cfg.log_std_max as f64);
         let mu = head.narrow(1, 0, ad)?;
         let log_std = head.narrow(1, ad, ad)?.clamp(lo, hi)?;
-        let eps = Tensor::from_slice(&pi.eps, (n, ad), &dev)?;
+        let eps = Tensor::from_slice(&p.pi.eps, (n, ad), &dev)?;
         let u = (&mu + (log_std.exp()? * &eps)?)?;
         let a = u.tanh()?;
         // log(1 − tanh² u) = 2·(log 2 − u − softplus(−2u)).
@@ -144,26 +134,13 @@ impl ContinuousSac {
         let policy_loss = ((log_pi * alpha)? - q_min)?.mean_all()?;
         let actor_loss = policy_loss.to_scalar::<f32>()? as f64;
         if !actor_loss.is_finite() {
-            self.temperature = temperature;
-            return Ok(UpdateStats::skipped("policy loss", alpha));
+            return Ok(self.skip(p, "policy loss"));
         }
         let actor_grads = grads_of(&policy_loss, &actor_vars)?;
         self.actor_opt.step(self.actor.params_mut(), &actor_grads)?;
 
         // 5. Targets.
-        td_errors(&q_values[0], &q_values[1], &y, &mut self.td_errors);
-        self.updates += 1;
-        update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
-        let q_sum: f64 = q_values.iter().flatten().map(|&q| q as f64).sum();
-        Ok(UpdateStats {
-            critic_loss,
-            actor_loss,
-            alpha,
-            alpha_loss,
-            entropy,
-            q_mean: q_sum / (2 * n) as f64,
-            skipped: None,
-        })
+        self.finish(p, [&q_values[0], &q_values[1]], critic_loss, actor_loss)
     }
 }
 
