@@ -172,12 +172,29 @@ enum Cmd {
     },
 }
 
+/// glibc's malloc serves blocks from 128 KiB up with fresh `mmap`s and gives freed memory at
+/// the top of the heap back to the kernel. A SAC update allocates and frees dozens of
+/// activation-sized tensors (256 KiB for a 256-wide layer at batch 256), so every one of them
+/// was page-faulted in and zeroed by the kernel again: about a fifth of `bench sac`'s time.
+/// Serving blocks up to 32 MiB (glibc's maximum) from the heap and trimming only above 512 MiB
+/// keeps those pages mapped; the process holds on to what it has freed, up to that much.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; it is called before any other thread
+    // exists.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+    }
+}
+
 fn main() {
     // candle's CPU matmul is several times faster on one thread for these network sizes; the
     // default run must be the fast one. An explicit RAYON_NUM_THREADS wins.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
+    keep_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

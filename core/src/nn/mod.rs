@@ -108,14 +108,14 @@ impl Linear {
             );
         }
         Ok(Self {
-            w: ops::transpose(weight)?,
+            w: weight.t()?.contiguous()?,
             b: bias.copy()?,
         })
     }
 
     /// The weight in PyTorch's layout, `(out, in)`.
     pub fn torch_weight(&self) -> Result<Tensor> {
-        ops::transpose(&self.w)
+        self.w.t()?.contiguous()
     }
 
     pub fn in_dim(&self) -> usize {
@@ -128,7 +128,7 @@ impl Linear {
 
     /// `x·W + b`, then `act` (none for an output layer).
     fn forward(&self, x: &Tensor, act: Option<Activation>) -> Result<Tensor> {
-        ops::bias_act(&x.matmul(&self.w)?, &self.b, act)
+        ops::bias_act(ops::matmul(x, &self.w)?, &self.b, act)
     }
 
     /// A deep copy (fresh storage), e.g. for a target network.
@@ -304,16 +304,18 @@ impl Mlp {
             let a = &cache.inputs[i];
             let layer = &self.layers[i];
             if param_grads {
-                let gw = ops::transpose(a)?.matmul(&dz)?;
+                // The transposes are strided views: gemm packs its operands either way, and
+                // a copy first costs more than it saves.
+                let gw = ops::matmul(&a.t()?, &dz)?;
                 // Column sums as a (1,B)·(B,out) matmul: one fast kernel on every device.
-                let gb = ones.matmul(&dz)?.squeeze(0)?;
+                let gb = ops::matmul(&ones, &dz)?.squeeze(0)?;
                 grads.push(LinearGrad { w: gw, b: gb });
             }
             if i > 0 || input_grad {
-                let da = dz.matmul(&ops::transpose(&layer.w)?)?;
+                let da = ops::matmul(&dz, &layer.w.t()?)?;
                 if i > 0 {
                     // a = act(z) of the layer below: back through the activation, from its output.
-                    dz = ops::activation_backward(&da, a, self.activation)?;
+                    dz = ops::activation_backward(da, a, self.activation)?;
                 } else {
                     dx = Some(da);
                 }

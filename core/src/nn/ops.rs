@@ -8,8 +8,7 @@
 use super::adam::{adam_param, first_moment, second_moment, AdamStep};
 use super::Activation;
 use candle_core::{
-    bail, CpuStorage, CustomOp1, CustomOp2, DType, InplaceOp2, InplaceOp3, Layout, Result, Shape,
-    Tensor,
+    bail, CpuStorage, DType, Device, InplaceOp2, InplaceOp3, Layout, Result, Storage, Tensor,
 };
 
 fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
@@ -28,96 +27,132 @@ fn f32_slice_mut<'a>(s: &'a mut CpuStorage, l: &Layout) -> Result<&'a mut [f32]>
     }
 }
 
-struct Transpose;
-
-impl CustomOp1 for Transpose {
-    fn name(&self) -> &'static str {
-        "transpose-2d"
+/// `a · b` for 2-D tensors. On the CPU in f32 it calls gemm directly on the operands' strides
+/// (a transposed view costs no copy) and writes into fresh, unfilled memory: candle's matmul
+/// zero-fills its output first, a pass over every output element that the gemm then
+/// overwrites (3% of a SAC update). Otherwise it is candle's matmul.
+pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let direct = a.device().is_cpu()
+        && b.device().is_cpu()
+        && a.dtype() == DType::F32
+        && b.dtype() == DType::F32
+        && a.rank() == 2
+        && b.rank() == 2;
+    if !direct {
+        return a.matmul(b);
     }
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = f32_slice(s, l)?;
-        let (r, c) = l.shape().dims2()?;
-        let mut out = vec![0f32; r * c];
-        // Blocks of 16 rows × 16 columns keep both the reads and the writes within cache lines.
-        const B: usize = 16;
-        for i0 in (0..r).step_by(B) {
-            let i1 = (i0 + B).min(r);
-            for j0 in (0..c).step_by(B) {
-                let j1 = (j0 + B).min(c);
-                for i in i0..i1 {
-                    let row = &x[i * c + j0..i * c + j1];
-                    for (dj, &v) in row.iter().enumerate() {
-                        out[(j0 + dj) * r + i] = v;
-                    }
-                }
-            }
-        }
-        Ok((CpuStorage::F32(out), Shape::from((c, r))))
+    let ((m, k), (k2, n)) = (a.dims2()?, b.dims2()?);
+    if k != k2 {
+        bail!("matmul: ({m}, {k}) · ({k2}, {n})");
     }
-}
-
-/// A contiguous transpose of a 2-D tensor. gemm runs several times slower on a transposed
-/// (strided) operand than a blocked copy followed by a contiguous matmul.
-pub fn transpose(t: &Tensor) -> Result<Tensor> {
-    if t.device().is_cpu() && t.is_contiguous() && t.dtype() == DType::F32 {
-        t.apply_op1_no_bwd(&Transpose)
+    if k == 0 || m == 0 || n == 0 {
+        return Tensor::zeros((m, n), DType::F32, &Device::Cpu);
+    }
+    let (sa, la) = a.storage_and_layout();
+    let (sb, lb) = b.storage_and_layout();
+    let (Storage::Cpu(CpuStorage::F32(va)), Storage::Cpu(CpuStorage::F32(vb))) = (&*sa, &*sb)
+    else {
+        bail!("matmul: f32 CPU storage expected");
+    };
+    let (ra, ca) = (la.stride()[0], la.stride()[1]);
+    let (rb, cb) = (lb.stride()[0], lb.stride()[1]);
+    // The last element each operand's strides reach must lie inside its storage.
+    let reach = |start: usize, rows: usize, cols: usize, rs: usize, cs: usize| {
+        start + (rows - 1) * rs + (cols - 1) * cs
+    };
+    if reach(la.start_offset(), m, k, ra, ca) >= va.len()
+        || reach(lb.start_offset(), k, n, rb, cb) >= vb.len()
+    {
+        bail!("matmul: a layout that reaches past its storage");
+    }
+    let threads = candle_core::utils::get_num_threads();
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
     } else {
-        t.t()?.contiguous()
+        gemm::Parallelism::None
+    };
+    let mut dst: Vec<f32> = Vec::with_capacity(m * n);
+    // SAFETY: both operands lie inside their storage (checked above, strides non-negative as
+    // candle's layouts are), `dst` has room for m·n elements in row-major order, and with
+    // `read_dst = false` and k > 0 gemm writes every one of them (dst = 1·a·b) without reading
+    // it, so `set_len` afterwards exposes only written memory.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            va.as_ptr().add(la.start_offset()),
+            ca as isize,
+            ra as isize,
+            vb.as_ptr().add(lb.start_offset()),
+            cb as isize,
+            rb as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+        dst.set_len(m * n);
     }
+    drop((sa, sb));
+    Tensor::from_vec(dst, (m, n), &Device::Cpu)
 }
 
 struct BiasAct {
     act: Option<Activation>,
 }
 
-/// `f(x + b)` on every row of `x` (rows of `b.len()`), `f` inlined so the loop vectorizes.
-fn rows_plus_bias(x: &[f32], b: &[f32], f: impl Fn(f32) -> f32) -> Vec<f32> {
-    let mut out = Vec::with_capacity(x.len());
+/// `x ← f(x + b)` on every row of `x` (rows of `b.len()`), `f` inlined so the loop vectorizes.
+fn rows_plus_bias(x: &mut [f32], b: &[f32], f: impl Fn(f32) -> f32) {
     if b.is_empty() {
-        return out; // rows of width 0
+        return; // rows of width 0
     }
-    for row in x.chunks_exact(b.len()) {
-        out.extend(row.iter().zip(b).map(|(v, b)| f(v + b)));
+    for row in x.chunks_exact_mut(b.len()) {
+        for (v, b) in row.iter_mut().zip(b) {
+            *v = f(*v + b);
+        }
     }
-    out
 }
 
-impl CustomOp2 for BiasAct {
+impl InplaceOp2 for BiasAct {
     fn name(&self) -> &'static str {
         "bias-act"
     }
     fn cpu_fwd(
         &self,
-        s1: &CpuStorage,
+        s1: &mut CpuStorage,
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (x, b) = (f32_slice(s1, l1)?, f32_slice(s2, l2)?);
+    ) -> Result<()> {
         let (_, n) = l1.shape().dims2()?;
+        let b = f32_slice(s2, l2)?;
         if b.len() != n {
             bail!("bias-act: bias of {} for rows of {n}", b.len());
         }
-        let out = match self.act {
+        let x = f32_slice_mut(s1, l1)?;
+        match self.act {
             None => rows_plus_bias(x, b, |v| v),
             Some(Activation::Relu) => rows_plus_bias(x, b, |v| v.max(0.0)),
             Some(Activation::Tanh) => rows_plus_bias(x, b, f32::tanh),
-        };
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
+        }
+        Ok(())
     }
 }
 
 /// `x + b` on every row, then the activation `act` (none for an output layer): a layer's
-/// epilogue in one pass.
-pub fn bias_act(x: &Tensor, b: &Tensor, act: Option<Activation>) -> Result<Tensor> {
-    if x.device().is_cpu()
-        && x.dtype() == DType::F32
-        && b.dtype() == DType::F32
-        && x.is_contiguous()
-        && b.is_contiguous()
-        && x.rank() == 2
-    {
-        x.apply_op2_no_bwd(b, &BiasAct { act })
+/// epilogue in one pass. On the CPU in f32 it overwrites `x`'s storage and returns `x`, so pass
+/// a tensor nothing else holds (a matmul's fresh output); otherwise it returns a new tensor.
+pub fn bias_act(x: Tensor, b: &Tensor, act: Option<Activation>) -> Result<Tensor> {
+    if fused(&x, b) && x.rank() == 2 {
+        x.inplace_op2(b, &BiasAct { act })?;
+        Ok(x)
     } else {
         let y = x.broadcast_add(b)?;
         match act {
@@ -128,77 +163,54 @@ pub fn bias_act(x: &Tensor, b: &Tensor, act: Option<Activation>) -> Result<Tenso
     }
 }
 
-struct ReluBackward;
+/// `da ← da ⊙ act′`, from the activation's output `a`.
+struct ActBackward {
+    act: Activation,
+}
 
-impl CustomOp2 for ReluBackward {
+impl InplaceOp2 for ActBackward {
     fn name(&self) -> &'static str {
-        "relu-backward"
+        "activation-backward"
     }
     fn cpu_fwd(
         &self,
-        s1: &CpuStorage,
+        s1: &mut CpuStorage,
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (da, a) = (f32_slice(s1, l1)?, f32_slice(s2, l2)?);
+    ) -> Result<()> {
+        let a = f32_slice(s2, l2)?;
+        let da = f32_slice_mut(s1, l1)?;
         if da.len() != a.len() {
-            bail!("relu-backward: {} vs {} elements", da.len(), a.len());
+            bail!("activation-backward: {} vs {} elements", da.len(), a.len());
         }
-        let out: Vec<f32> = da
-            .iter()
-            .zip(a)
-            .map(|(&g, &x)| if x > 0.0 { g } else { 0.0 })
-            .collect();
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
-    }
-}
-
-/// `da ⊙ [a > 0]`: the gradient through a ReLU whose output was `a`.
-pub fn relu_backward(da: &Tensor, a: &Tensor) -> Result<Tensor> {
-    if fused(da, a) {
-        da.apply_op2_no_bwd(a, &ReluBackward)
-    } else {
-        da * a.gt(&a.zeros_like()?)?.to_dtype(da.dtype())?
-    }
-}
-
-struct TanhBackward;
-
-impl CustomOp2 for TanhBackward {
-    fn name(&self) -> &'static str {
-        "tanh-backward"
-    }
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (da, a) = (f32_slice(s1, l1)?, f32_slice(s2, l2)?);
-        if da.len() != a.len() {
-            bail!("tanh-backward: {} vs {} elements", da.len(), a.len());
+        match self.act {
+            Activation::Relu => {
+                for (g, &x) in da.iter_mut().zip(a) {
+                    *g = if x > 0.0 { *g } else { 0.0 };
+                }
+            }
+            Activation::Tanh => {
+                for (g, &y) in da.iter_mut().zip(a) {
+                    *g *= 1.0 - y * y;
+                }
+            }
         }
-        let out: Vec<f32> = da.iter().zip(a).map(|(&g, &y)| g * (1.0 - y * y)).collect();
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
+        Ok(())
     }
 }
 
-/// `da ⊙ (1 − a²)`: the gradient through a tanh whose output was `a`.
-pub fn tanh_backward(da: &Tensor, a: &Tensor) -> Result<Tensor> {
-    if fused(da, a) {
-        da.apply_op2_no_bwd(a, &TanhBackward)
-    } else {
-        da * a.sqr()?.affine(-1.0, 1.0)?
+/// The gradient through the activation `act` whose output was `a`: `da ⊙ [a > 0]` for a ReLU,
+/// `da ⊙ (1 − a²)` for a tanh. On the CPU in f32 it overwrites `da`'s storage and returns
+/// `da` (pass a tensor nothing else holds); otherwise it returns a new tensor.
+pub fn activation_backward(da: Tensor, a: &Tensor, act: Activation) -> Result<Tensor> {
+    if fused(&da, a) && da.shape() == a.shape() {
+        da.inplace_op2(a, &ActBackward { act })?;
+        return Ok(da);
     }
-}
-
-/// The gradient through the activation `act` whose output was `a`.
-pub fn activation_backward(da: &Tensor, a: &Tensor, act: Activation) -> Result<Tensor> {
     match act {
-        Activation::Relu => relu_backward(da, a),
-        Activation::Tanh => tanh_backward(da, a),
+        Activation::Relu => &da * a.gt(&a.zeros_like()?)?.to_dtype(da.dtype())?,
+        Activation::Tanh => &da * a.sqr()?.affine(-1.0, 1.0)?,
     }
 }
 
@@ -389,8 +401,12 @@ mod tests {
         let d = Device::Cpu;
         let da = Tensor::new(&[[1f32, 2.0, 3.0]], &d).unwrap();
         let a = Tensor::new(&[[0.5f32, 0.0, -1.0]], &d).unwrap();
-        let out = relu_backward(&da, &a).unwrap().to_vec2::<f32>().unwrap();
-        assert_eq!(out, vec![vec![1.0, 0.0, 0.0]]);
+        let out = activation_backward(da.copy().unwrap(), &a, Activation::Relu).unwrap();
+        assert_eq!(out.to_vec2::<f32>().unwrap(), vec![vec![1.0, 0.0, 0.0]]);
+        // The tensor-op path (f64) agrees.
+        let f64 = |t: &Tensor| t.to_dtype(DType::F64).unwrap();
+        let out = activation_backward(f64(&da), &f64(&a), Activation::Relu).unwrap();
+        assert_eq!(out.to_vec2::<f64>().unwrap(), vec![vec![1.0, 0.0, 0.0]]);
     }
 
     #[test]
@@ -398,17 +414,50 @@ mod tests {
         let d = Device::Cpu;
         let da = Tensor::new(&[[1f32, 2.0, 3.0]], &d).unwrap();
         let a = Tensor::new(&[[0.5f32, 0.0, -1.0]], &d).unwrap();
-        let out = tanh_backward(&da, &a).unwrap().to_vec2::<f32>().unwrap();
-        assert_eq!(out, vec![vec![0.75, 2.0, 0.0]]);
-        // The tensor-op path (f64) agrees.
-        let out = tanh_backward(
-            &da.to_dtype(DType::F64).unwrap(),
-            &a.to_dtype(DType::F64).unwrap(),
-        )
-        .unwrap()
-        .to_vec2::<f64>()
-        .unwrap();
-        assert_eq!(out, vec![vec![0.75, 2.0, 0.0]]);
+        let out = activation_backward(da.copy().unwrap(), &a, Activation::Tanh).unwrap();
+        assert_eq!(out.to_vec2::<f32>().unwrap(), vec![vec![0.75, 2.0, 0.0]]);
+        let f64 = |t: &Tensor| t.to_dtype(DType::F64).unwrap();
+        let out = activation_backward(f64(&da), &f64(&a), Activation::Tanh).unwrap();
+        assert_eq!(out.to_vec2::<f64>().unwrap(), vec![vec![0.75, 2.0, 0.0]]);
+    }
+
+    /// The direct gemm equals candle's matmul on contiguous operands, transposed views, a view
+    /// that starts inside its storage, f64 (candle's path) and an empty inner dimension.
+    #[test]
+    fn matmul_matches_candle_on_every_layout() {
+        let d = Device::Cpu;
+        let t = |r: usize, c: usize, seed: f32| {
+            let v: Vec<f32> = (0..r * c)
+                .map(|i| ((i as f32 + seed) * 0.37).sin())
+                .collect();
+            Tensor::from_vec(v, (r, c), &d).unwrap()
+        };
+        let close = |got: &Tensor, want: &Tensor| {
+            let (g, w) = (
+                got.to_vec2::<f32>().unwrap(),
+                want.to_vec2::<f32>().unwrap(),
+            );
+            assert_eq!((g.len(), g[0].len()), (w.len(), w[0].len()));
+            for (x, y) in g.iter().flatten().zip(w.iter().flatten()) {
+                assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()), "{x} vs {y}");
+            }
+        };
+        let (a, b) = (t(37, 19, 0.0), t(19, 23, 1.0));
+        close(&matmul(&a, &b).unwrap(), &a.matmul(&b).unwrap());
+        let (at, bt) = (t(19, 37, 2.0), t(23, 19, 3.0));
+        let (at, bt) = (at.t().unwrap(), bt.t().unwrap());
+        assert!(!at.is_contiguous() && !bt.is_contiguous());
+        close(&matmul(&at, &b).unwrap(), &at.matmul(&b).unwrap());
+        close(&matmul(&a, &bt).unwrap(), &a.matmul(&bt).unwrap());
+        close(&matmul(&at, &bt).unwrap(), &at.matmul(&bt).unwrap());
+        let inner = t(40, 19, 4.0).narrow(0, 3, 37).unwrap();
+        close(&matmul(&inner, &b).unwrap(), &inner.matmul(&b).unwrap());
+        let f64 = |x: &Tensor| x.to_dtype(DType::F64).unwrap();
+        let got = matmul(&f64(&a), &f64(&b)).unwrap();
+        close(&got.to_dtype(DType::F32).unwrap(), &a.matmul(&b).unwrap());
+        let empty = matmul(&t(4, 0, 0.0), &t(0, 3, 0.0)).unwrap();
+        assert_eq!(empty.to_vec2::<f32>().unwrap(), vec![vec![0.0; 3]; 4]);
+        assert!(matmul(&a, &a).is_err());
     }
 
     /// The fused epilogue equals candle's ops for every activation, and f64 (the tensor-op
@@ -425,34 +474,18 @@ mod tests {
             (Some(Activation::Tanh), y.tanh().unwrap()),
         ] {
             let want = want.to_vec2::<f32>().unwrap();
-            let got = bias_act(&x, &b, act).unwrap().to_vec2::<f32>().unwrap();
+            let x_copy = x.copy().unwrap();
+            let got = bias_act(x_copy, &b, act).unwrap().to_vec2::<f32>().unwrap();
             for (g, w) in got.iter().flatten().zip(want.iter().flatten()) {
                 assert!((g - w).abs() <= 1e-6, "{act:?}: {got:?} vs {want:?}");
             }
             let x64 = x.to_dtype(DType::F64).unwrap();
             let b64 = b.to_dtype(DType::F64).unwrap();
-            let got = bias_act(&x64, &b64, act).unwrap().to_vec2::<f64>().unwrap();
+            let got = bias_act(x64, &b64, act).unwrap().to_vec2::<f64>().unwrap();
             for (g, w) in got.iter().flatten().zip(want.iter().flatten()) {
                 assert!((g - *w as f64).abs() <= 1e-6, "{act:?} f64: {got:?}");
             }
         }
-    }
-
-    #[test]
-    fn transpose_matches_candle() {
-        let d = Device::Cpu;
-        let x = Tensor::arange(0f32, 70.0 * 45.0, &d)
-            .unwrap()
-            .reshape((70, 45))
-            .unwrap();
-        let want = x
-            .t()
-            .unwrap()
-            .contiguous()
-            .unwrap()
-            .to_vec2::<f32>()
-            .unwrap();
-        assert_eq!(transpose(&x).unwrap().to_vec2::<f32>().unwrap(), want);
     }
 
     #[test]
