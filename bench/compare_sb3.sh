@@ -11,13 +11,20 @@
 #
 # Run from the repository root:
 #   bash bench/compare_sb3.sh            # > results.jsonl to keep the JSON lines
+# Last, what a user gets by default: `maxent train --env Pendulum-v1 --steps TRAIN_STEPS` with
+# nothing set (the binary picks its threads, overlaps collection with updates and runs the twin
+# critics on two threads where it may), its updates/s against SB3's best of 1 and 2 threads.
+#
 # Knobs (environment): ROUNDS (5), HIDDEN (256: the width of both hidden layers, for both
 #   systems), SB3_STEPS (200 gradient steps per SB3 window),
-#   MAXENT_UPDATES (200 updates per maxent window), MAXENT (path of the maxent binary).
+#   MAXENT_UPDATES (200 updates per maxent window), MAXENT (path of the maxent binary),
+#   TRAIN_STEPS (3000; 0 skips the train run; only at HIDDEN=256, the preset's width).
 #
-# stdout: one JSON line per system ("system": "sb3", "maxent", then the 2-thread references),
-# then {"sb3_updates_per_s": .., "maxent_updates_per_s": .., "ratio": ..} with the medians over
-# all one-thread windows; ratio = maxent / sb3. Progress goes to stderr.
+# stdout: one JSON line per system ("system": "sb3", "maxent", then the 2-thread references,
+# then "maxent_train"), then {"sb3_updates_per_s": .., "maxent_updates_per_s": .., "ratio": ..}
+# with the medians over all one-thread windows; ratio = maxent / sb3; and, with the train run,
+# "train_updates_per_s" and "train_vs_sb3_best" (train / the better of SB3's 1- and 2-thread
+# medians). Progress goes to stderr.
 #
 # First run: bench/venv.sh creates bench/.venv (python3 -m venv) and installs
 # bench/requirements-sb3.txt with `pip install --no-deps` (see that file for why: the lightest
@@ -32,6 +39,8 @@ SB3_STEPS="${SB3_STEPS:-200}"
 MAXENT_UPDATES="${MAXENT_UPDATES:-200}"
 HIDDEN="${HIDDEN:-256}"
 MAXENT="${MAXENT:-target/release/maxent}"
+TRAIN_STEPS="${TRAIN_STEPS:-3000}"
+[ "$HIDDEN" = 256 ] || TRAIN_STEPS=0
 
 log() { echo "[compare_sb3] $*" >&2; }
 
@@ -66,12 +75,24 @@ SB3_2T=$(sb3_window 2 --windows 3 --steps "$SB3_STEPS")
 log "reference: maxent with the twin critics on 2 threads"
 MAXENT_2T=$(maxent_window --windows 3 --updates "$MAXENT_UPDATES")
 
-# --- 5. Summary ------------------------------------------------------------------------------
+# --- 5. What `train` gives by default ------------------------------------------------------
+TRAIN='{}'
+if [ "$TRAIN_STEPS" -gt 0 ]; then
+  log "maxent train --env Pendulum-v1 --steps $TRAIN_STEPS (defaults)"
+  TRAIN_DIR=$(mktemp -d)
+  trap 'rm -rf "$TRAIN_DIR"' EXIT
+  TRAIN=$(env -u RAYON_NUM_THREADS "$MAXENT" train --env Pendulum-v1 --steps "$TRAIN_STEPS" \
+    --seed 0 --eval-every "$TRAIN_STEPS" --eval-episodes 1 --out "$TRAIN_DIR/run" --json \
+    2>/dev/null | tail -n 1)
+fi
+
+# --- 6. Summary ------------------------------------------------------------------------------
 {
   printf 'SB3\t%s\n' "${SB3_LINES[@]}"
   printf 'MAXENT\t%s\n' "${MAXENT_LINES[@]}"
   printf 'SB3_2T\t%s\n' "$SB3_2T"
   printf 'MAXENT_2T\t%s\n' "$MAXENT_2T"
+  printf 'TRAIN\t%s\n' "$TRAIN"
 } | "$PY" -c '
 import json, statistics, sys
 
@@ -102,6 +123,15 @@ print(json.dumps({"system": "maxent_2critic_threads", "reference": True, "thread
                   "windows_updates_per_s": m2["windows_updates_per_s_2critic_threads"],
                   "updates_per_s": m2["updates_per_s_2critic_threads"]}))
 sb3_med, mx_med = statistics.median(sb3), statistics.median(mx)
-print(json.dumps({"hidden": first["hidden"], "sb3_updates_per_s": sb3_med,
-                  "maxent_updates_per_s": mx_med, "ratio": mx_med / sb3_med}))
+summary = {"hidden": first["hidden"], "sb3_updates_per_s": sb3_med,
+           "maxent_updates_per_s": mx_med, "ratio": mx_med / sb3_med}
+train = runs["TRAIN"][0]
+if train:
+    print(json.dumps({"system": "maxent_train", "steps": train["steps"],
+                      "updates": train["updates"], "updates_per_s": train["updates_per_s"],
+                      "wall_s": train["wall_s"]}))
+    best = max(sb3_med, s2["updates_per_s"])
+    summary.update(train_updates_per_s=train["updates_per_s"], sb3_best_updates_per_s=best,
+                   train_vs_sb3_best=train["updates_per_s"] / best)
+print(json.dumps(summary))
 '

@@ -85,16 +85,46 @@ pub struct TrainArgs {
     /// |TD errors| written back as the priorities. (A resumed run starts its priorities over.)
     #[arg(long)]
     pub prioritized: bool,
-    /// Run the twin critics' work on two threads (identical results; faster only with a
-    /// second physical core free). Turns the overlap of collection and updates off.
-    #[arg(long)]
-    pub parallel_critics: bool,
+    /// Run the twin critics' work on two threads: `auto` (the default) does when the machine
+    /// lets this process use two or more CPUs, `on` (also plain `--parallel-critics`) and `off`
+    /// force it. The results are identical either way; only the speed differs.
+    #[arg(
+        long,
+        value_enum,
+        default_value = "auto",
+        num_args = 0..=1,
+        default_missing_value = "on",
+        value_name = "WHEN"
+    )]
+    pub parallel_critics: Toggle,
     /// Collect and update one after the other on one thread. By default the env step (and
     /// the action it needs) runs while the updates the previous step triggered run on a
     /// second thread, acting with the weights from before those updates: one update of
     /// policy lag, the same data and update-to-data ratio.
     #[arg(long)]
     pub sequential: bool,
+}
+
+/// `auto`, `on` or `off` (see `--parallel-critics`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Toggle {
+    /// On where this process may use two or more CPUs.
+    #[default]
+    Auto,
+    On,
+    Off,
+}
+
+impl Toggle {
+    /// What `auto` resolves to here: `std::thread::available_parallelism` (which follows the
+    /// CPU affinity and cgroup quota) of at least 2.
+    pub fn resolve(self) -> bool {
+        match self {
+            Toggle::On => true,
+            Toggle::Off => false,
+            Toggle::Auto => std::thread::available_parallelism().is_ok_and(|n| n.get() >= 2),
+        }
+    }
 }
 
 /// Everything a run was started with, written to config.json (and read back by --resume).
@@ -240,8 +270,8 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
         checkpoint_every: a.checkpoint_every.max(1),
         envs: a.envs,
         sac,
-        parallel_critics: a.parallel_critics,
-        overlap: !a.sequential && !a.parallel_critics,
+        parallel_critics: a.parallel_critics.resolve(),
+        overlap: !a.sequential,
         explore: explore.to_string(),
         prioritized: a.prioritized,
         reward: match &a.reward {
