@@ -12,7 +12,7 @@
 //! candle-nn's `AdamW` decays weights by 0.01 by default; SAC as Stable-Baselines3 runs it uses
 //! plain Adam, so the default here is `weight_decay = 0`, plain Adam.
 
-use super::ops::{adam_apply, adam_moments};
+use super::ops::adam_step;
 use candle_core::{bail, Result, Tensor};
 use serde::{Deserialize, Serialize};
 use std::ops::{Add, Div, Mul, Sub};
@@ -196,14 +196,13 @@ impl Adam {
         let c = self.config;
         let step = c.step_scalars(self.t);
         for (i, p) in params.into_iter().enumerate() {
-            let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            adam_moments(m, v, &grads[i], c.beta1, c.beta2)?;
             let s = if self.decays[i] {
                 step
             } else {
                 step.without_decay()
             };
-            adam_apply(p, m, v, s)?;
+            let (m, v) = (&mut self.m[i], &mut self.v[i]);
+            adam_step(p, m, v, &grads[i], (c.beta1, c.beta2), s)?;
         }
         Ok(())
     }

@@ -8,8 +8,9 @@
 use super::adam::{adam_param, first_moment, second_moment, AdamStep};
 use super::Activation;
 use candle_core::{
-    bail, CpuStorage, DType, Device, InplaceOp2, InplaceOp3, Layout, Result, Storage, Tensor,
+    bail, CpuStorage, DType, Device, InplaceOp1, InplaceOp2, Layout, Result, Storage, Tensor,
 };
+use std::cell::RefCell;
 
 fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
     match (s, l.contiguous_offsets()) {
@@ -223,50 +224,73 @@ fn fused(x: &Tensor, y: &Tensor) -> bool {
         && y.is_contiguous()
 }
 
-/// `dst ← β·dst + (1 − β)·g` (the first moment) or `… ·g²` (the second), by Adam's rule.
-struct Moment {
-    beta: f32,
-    second: bool,
+/// One whole Adam step of a parameter in one pass over its elements: both moments from `g`,
+/// then the parameter from them. Three tensors change, and a custom op writes only one, so
+/// the op on `m` opens `v` and the op on `v` opens `p` (three distinct storages, each locked
+/// once, in that order), and the innermost loop sees all four as slices.
+struct AdamFusedM<'t> {
+    v: &'t Tensor,
+    p: &'t Tensor,
+    g: &'t Tensor,
+    rule: AdamRule,
 }
 
-impl InplaceOp2 for Moment {
-    fn name(&self) -> &'static str {
-        "adam-moment"
-    }
-    fn cpu_fwd(
-        &self,
-        s1: &mut CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<()> {
-        let src = f32_slice(s2, l2)?;
-        let dst = f32_slice_mut(s1, l1)?;
-        if dst.len() != src.len() {
-            bail!("adam-moment: {} vs {} elements", dst.len(), src.len());
-        }
-        let (b, c) = (self.beta, 1.0 - self.beta);
-        if self.second {
-            for (v, &g) in dst.iter_mut().zip(src) {
-                *v = second_moment(*v, g, b, c);
-            }
-        } else {
-            for (m, &g) in dst.iter_mut().zip(src) {
-                *m = first_moment(*m, g, b, c);
-            }
-        }
-        Ok(())
-    }
+struct AdamFusedV<'t, 's> {
+    m: RefCell<&'s mut [f32]>,
+    p: &'t Tensor,
+    g: &'t Tensor,
+    rule: AdamRule,
 }
 
-/// `θ ← decay·θ − step·m / (sqrt(v)·inv_sqrt_bc2 + eps)`, by Adam's rule.
-struct AdamApply {
+struct AdamFusedP<'s> {
+    m: RefCell<&'s mut [f32]>,
+    v: RefCell<&'s mut [f32]>,
+    rule: AdamRule,
+}
+
+#[derive(Clone, Copy)]
+struct AdamRule {
+    beta1: f32,
+    beta2: f32,
     step: AdamStep<f32>,
 }
 
-impl InplaceOp3 for AdamApply {
+impl InplaceOp1 for AdamFusedM<'_> {
     fn name(&self) -> &'static str {
-        "adam-apply"
+        "adam-fused"
+    }
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> Result<()> {
+        let m = f32_slice_mut(s, l)?;
+        self.v.inplace_op1(&AdamFusedV {
+            m: RefCell::new(m),
+            p: self.p,
+            g: self.g,
+            rule: self.rule,
+        })
+    }
+}
+
+impl InplaceOp1 for AdamFusedV<'_, '_> {
+    fn name(&self) -> &'static str {
+        "adam-fused"
+    }
+    fn cpu_fwd(&self, s: &mut CpuStorage, l: &Layout) -> Result<()> {
+        let v = f32_slice_mut(s, l)?;
+        let mut m = self.m.borrow_mut();
+        self.p.inplace_op2(
+            self.g,
+            &AdamFusedP {
+                m: RefCell::new(&mut m),
+                v: RefCell::new(v),
+                rule: self.rule,
+            },
+        )
+    }
+}
+
+impl InplaceOp2 for AdamFusedP<'_> {
+    fn name(&self) -> &'static str {
+        "adam-fused"
     }
     fn cpu_fwd(
         &self,
@@ -274,74 +298,64 @@ impl InplaceOp3 for AdamApply {
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
     ) -> Result<()> {
-        let m = f32_slice(s2, l2)?;
-        let v = f32_slice(s3, l3)?;
         let p = f32_slice_mut(s1, l1)?;
-        if p.len() != m.len() || p.len() != v.len() {
-            bail!("adam-apply: mismatched lengths");
+        let g = f32_slice(s2, l2)?;
+        let (mut m, mut v) = (self.m.borrow_mut(), self.v.borrow_mut());
+        let n = p.len();
+        if g.len() != n || m.len() != n || v.len() != n {
+            bail!("adam-fused: mismatched lengths");
         }
-        let s = &self.step;
-        for ((p, &m), &v) in p.iter_mut().zip(m).zip(v) {
-            *p = adam_param(*p, m, v, s);
+        let r = self.rule;
+        let (b1, c1, b2, c2) = (r.beta1, 1.0 - r.beta1, r.beta2, 1.0 - r.beta2);
+        for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = first_moment(*m, g, b1, c1);
+            *v = second_moment(*v, g, b2, c2);
+            *p = adam_param(*p, *m, *v, &r.step);
         }
         Ok(())
     }
 }
 
-/// `m ← β1·m + (1−β1)·g` and `v ← β2·v + (1−β2)·g²`, in place on the CPU.
-pub(crate) fn adam_moments(
+/// One Adam step, `m`, `v` and then `p` updated from `g`: fused into one pass on the CPU in
+/// f32 when all four are contiguous and distinct, else as candle tensor ops (f64, other
+/// devices), which replace the tensors.
+pub(crate) fn adam_step(
+    p: &mut Tensor,
     m: &mut Tensor,
     v: &mut Tensor,
     g: &Tensor,
-    b1: f64,
-    b2: f64,
+    (b1, b2): (f64, f64),
+    step: AdamStep<f64>,
 ) -> Result<()> {
-    if fused(m, g) && fused(v, g) {
-        let (beta1, beta2) = (b1 as f32, b2 as f32);
-        m.inplace_op2(
+    if distinct_storages(&[p, m, v, g]) && fused(p, g) && fused(m, g) && fused(v, g) {
+        return m.inplace_op1(&AdamFusedM {
+            v,
+            p,
             g,
-            &Moment {
-                beta: beta1,
-                second: false,
+            rule: AdamRule {
+                beta1: b1 as f32,
+                beta2: b2 as f32,
+                step: step.to_f32(),
             },
-        )?;
-        v.inplace_op2(
-            g,
-            &Moment {
-                beta: beta2,
-                second: true,
-            },
-        )?;
-    } else {
-        *m = ((&*m * b1)? + (g * (1.0 - b1))?)?;
-        *v = ((&*v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+        });
     }
+    *m = ((&*m * b1)? + (g * (1.0 - b1))?)?;
+    *v = ((&*v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+    let denom = ((v.sqrt()? * step.inv_sqrt_bc2)? + step.eps)?;
+    *p = ((&*p * step.decay)? - ((&*m / denom)? * step.step)?)?;
     Ok(())
 }
 
-/// `θ ← decay·θ − step·m / (sqrt(v)·inv_sqrt_bc2 + eps)`, in place on the CPU.
-pub(crate) fn adam_apply(
-    p: &mut Tensor,
-    m: &Tensor,
-    v: &Tensor,
-    step: AdamStep<f64>,
-) -> Result<()> {
-    if fused(p, m) && fused(p, v) {
-        p.inplace_op3(
-            m,
-            v,
-            &AdamApply {
-                step: step.to_f32(),
-            },
-        )
-    } else {
-        let denom = ((v.sqrt()? * step.inv_sqrt_bc2)? + step.eps)?;
-        *p = ((&*p * step.decay)? - ((m / denom)? * step.step)?)?;
-        Ok(())
-    }
+/// Whether no two of `ts` share a storage (the nested locks of the fused step need that).
+fn distinct_storages(ts: &[&Tensor]) -> bool {
+    let keys: Vec<*const Storage> = ts
+        .iter()
+        .map(|t| std::ptr::from_ref(&*t.storage_and_layout().0))
+        .collect();
+    keys.iter()
+        .enumerate()
+        .all(|(i, a)| keys[i + 1..].iter().all(|b| a != b))
 }
 
 struct Polyak {
@@ -486,6 +500,17 @@ mod tests {
                 assert!((g - *w as f64).abs() <= 1e-6, "{act:?} f64: {got:?}");
             }
         }
+    }
+
+    /// The fused Adam step locks four storages one inside the other, so it must see aliasing:
+    /// a clone shares its tensor's storage, a copy does not.
+    #[test]
+    fn distinct_storages_sees_shared_ones() {
+        let a = Tensor::new(&[1f32, 2.0], &Device::Cpu).unwrap();
+        let (clone, copy) = (a.clone(), a.copy().unwrap());
+        assert!(distinct_storages(&[&a, &copy]));
+        assert!(!distinct_storages(&[&a, &copy, &clone]));
+        assert!(!distinct_storages(&[&a, &a.narrow(0, 1, 1).unwrap()]));
     }
 
     #[test]
