@@ -3,7 +3,8 @@
 //! `sac`: SAC updates per second at Pendulum's dimensions (obs 3, action 1), batch 256,
 //! 256-256 networks, from a replay table of random transitions; the GFLOP/s those updates
 //! achieve (matmul FLOPs counted from the layer shapes) and, for reference, the GFLOP/s of a
-//! plain 256×256×256 candle matmul on the same thread. `--autograd` adds the same update with
+//! plain 256×256×256 matmul on the same thread (candle's, and gemm called directly), one window
+//! of each in every round, with the update's fraction of it round by round. `--autograd` adds the same update with
 //! candle's autograd computing the gradients, the evidence for the hand-written backward passes.
 
 use anyhow::Result;
@@ -162,7 +163,28 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
     let mut rates = Vec::new();
     let mut rates_1t = Vec::new();
     let mut rates_ag = Vec::new();
+    // The roofline: a plain 256³ matmul on the same thread, one window of it in every round
+    // beside the update windows (the machine's speed drifts between rounds): candle's
+    // `matmul`, which zero-fills its output first, and `nn::matmul`, gemm called directly
+    // without the fill, the kernel the update's layers run on.
+    let x = Tensor::from_vec(rng.normal_vec_f32(256 * 256), (256, 256), &dev)?;
+    let y = Tensor::from_vec(rng.normal_vec_f32(256 * 256), (256, 256), &dev)?;
+    let mm_window = |direct: bool| -> Result<f64> {
+        let n = 1000;
+        let t = Instant::now();
+        for _ in 0..n {
+            if direct {
+                std::hint::black_box(maxent_core::nn::matmul(&x, &y)?);
+            } else {
+                std::hint::black_box(x.matmul(&y)?);
+            }
+        }
+        Ok(n as f64 * 2.0 * 256f64.powi(3) / t.elapsed().as_secs_f64() / 1e9)
+    };
+    let (mut mm_rates, mut gemm_rates) = (Vec::new(), Vec::new());
     for _ in 0..a.windows.max(1) {
+        mm_rates.push(mm_window(false)?);
+        gemm_rates.push(mm_window(true)?);
         for &mode in &modes {
             let out = match mode {
                 Mode::TwoThreads => &mut rates,
@@ -190,18 +212,20 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
     let flops = sac_update_flops(3, 1, a.hidden, a.batch);
     let gflops = ups * flops / 1e9;
 
-    let x = Tensor::from_vec(rng.normal_vec_f32(256 * 256), (256, 256), &dev)?;
-    let y = Tensor::from_vec(rng.normal_vec_f32(256 * 256), (256, 256), &dev)?;
-    let mut mm_rates = Vec::new();
-    for _ in 0..5 {
-        let n = 200;
-        let t = Instant::now();
-        for _ in 0..n {
-            std::hint::black_box(x.matmul(&y)?);
-        }
-        mm_rates.push(n as f64 * 2.0 * 256f64.powi(3) / t.elapsed().as_secs_f64() / 1e9);
-    }
-    let mm = median(mm_rates);
+    // The fraction of the roofline, round by round (each update window against the matmul
+    // windows of its own round), then the median.
+    let fraction = |reference: &[f64]| {
+        median(
+            rates_1t
+                .iter()
+                .zip(reference)
+                .map(|(u, m)| u * flops / 1e9 / m)
+                .collect(),
+        )
+    };
+    let (roofline, roofline_gemm) = (fraction(&mm_rates), fraction(&gemm_rates));
+    let mm = median(mm_rates.clone());
+    let gemm = median(gemm_rates.clone());
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_default();
     if a.json {
         println!(
@@ -209,6 +233,9 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
             serde_json::json!({
                 "bench": "sac", "batch": a.batch, "hidden": a.hidden,
                 "updates_per_s": ups, "gflops": gflops, "matmul_gflops": mm,
+                "gemm_gflops": gemm, "roofline_fraction": roofline,
+                "roofline_fraction_gemm": roofline_gemm,
+                "windows_matmul_gflops": mm_rates, "windows_gemm_gflops": gemm_rates,
                 "updates_per_s_2critic_threads": ups_2t,
                 "updates_per_s_autograd": ups_ag,
                 "gflops_autograd": ups_ag.map(|u| u * flops / 1e9),
@@ -222,7 +249,9 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
         println!(
             "SAC update: {ups:.1} updates/s on one thread = {gflops:.1} GFLOP/s (batch {}, {}-{} nets, \
              {:.0} MFLOP/update, median of {} windows); with the twin critics on two threads: {}; \
-             through candle's autograd: {}; plain 256³ matmul: {mm:.1} GFLOP/s on one thread",
+             through candle's autograd: {}; plain 256³ matmul: {mm:.1} GFLOP/s on one thread \
+             (gemm without the zero fill: {gemm:.1}), the update at {:.0}% of it ({:.0}% of the \
+             direct gemm; medians of the rounds' ratios)",
             a.batch,
             a.hidden,
             a.hidden,
@@ -233,6 +262,8 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
                 "{u:.1} updates/s = {:.1} GFLOP/s",
                 u * flops / 1e9
             )),
+            100.0 * roofline,
+            100.0 * roofline_gemm,
         );
     }
     Ok(())

@@ -17,7 +17,7 @@ mod adam;
 mod ops;
 
 pub use adam::{Adam, AdamConfig, ScalarAdam};
-pub use ops::polyak_update;
+pub use ops::{matmul, polyak_update};
 
 use crate::rng::Rng;
 use candle_core::{bail, DType, Device, Result, Tensor};
