@@ -7,9 +7,10 @@
 #      scored under the true reward as (eval − random) / (expert − random).
 # Bar: normalized return ≥ 0.8 for at least 2 of the 3 seeds. Prints one JSON line per IRL run
 # and a PASS/FAIL line; exits non-zero on FAIL. About 20 minutes on 2 cores.
-# FORM=logit runs the discriminator without the policy term (default: airl). SHAPING=1 adds
-# AIRL's shaping term (`up --irl-shaping`), RECENT=N the reward learner's recency window
-# (`up --irl-recent N`). TRANSFER=1 then trains a fresh SAC on each run's
+# FORM=logit runs the discriminator without the policy term (default: airl). By default `up`'s
+# own settings run (AIRL's shaping term on, a recency window of 10000); SHAPING=0 or 1 sets
+# `up --irl-shaping false|true`, RECENT=N `up --irl-recent N` (0: the whole history).
+# TRANSFER=1 then trains a fresh SAC on each run's
 # frozen reward (`maxent train --reward`, 20k steps, seed 0) and scores it on the true reward
 # with the same normalization; its bar is 0.8 for 2 of the 3 rewards.
 set -euo pipefail
@@ -23,11 +24,13 @@ steps=${STEPS:-30000}
 form=${FORM:-airl}
 shaping=()
 tag=$form
-if [ "${SHAPING:-0}" = 1 ]; then
-  shaping=(--irl-shaping)
-  tag=$form-shaped
-fi
-if [ "${RECENT:-0}" != 0 ]; then
+case "${SHAPING:-}" in
+  1) shaping=(--irl-shaping true); tag=$form-shaped ;;
+  0) shaping=(--irl-shaping false); tag=$form-unshaped ;;
+  "") ;;
+  *) echo "SHAPING must be 0 or 1" >&2; exit 2 ;;
+esac
+if [ -n "${RECENT:-}" ]; then
   shaping+=(--irl-recent "$RECENT")
   tag=$tag-recent$RECENT
 fi

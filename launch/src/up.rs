@@ -85,14 +85,21 @@ pub struct UpConfig {
     #[arg(long, default_value_t = 4)]
     pub irl_steps_per_update: u64,
     /// AIRL's shaping term in the discriminator, f(s) + γh(s′) − h(s) with γ the learner's
-    /// (`maxent reward --shaping`): the reward given to the learner is still f. Needs
-    /// --irl-inputs state.
-    #[arg(long)]
-    pub irl_shaping: bool,
+    /// (`maxent reward --shaping`): the reward given to the learner is still f. On by default
+    /// with --irl-inputs state (the learned rewards then teach a fresh agent: README, Inverse
+    /// RL); `--irl-shaping false` turns it off. Needs --irl-inputs state.
+    #[arg(long, num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    pub irl_shaping: Option<bool>,
     /// The reward learner draws the agent's transitions from the newest N in replay only
-    /// (`maxent reward --recent`; 0: the whole history).
-    #[arg(long, default_value_t = 0)]
+    /// (`maxent reward --recent`), so the discriminator scores what the current policy does;
+    /// 0: the whole history.
+    #[arg(long, default_value_t = 10_000)]
     pub irl_recent: u64,
+}
+
+/// Whether the discriminator has AIRL's shaping term: as asked, else on for a state-only reward.
+fn irl_shaping(a: &UpConfig) -> bool {
+    a.irl_shaping.unwrap_or(a.irl_inputs == "state")
 }
 
 #[derive(Clone, Copy, PartialEq, Debug)]
@@ -538,7 +545,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
                     .parse::<maxent_core::sac::EntCoef>()
                     .map_err(|e| UpError::Invalid(format!("--irl-ent-coef {e}")))?;
             }
-            if a.irl_shaping && a.irl_inputs != "state" {
+            if a.irl_shaping == Some(true) && a.irl_inputs != "state" {
                 invalid!("--irl-shaping needs --irl-inputs state (a state-only reward)");
             }
             if a.irl_steps_per_update == 0 {
@@ -631,7 +638,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             inputs: a.irl_inputs.clone(),
             steps_per_update: a.irl_steps_per_update,
             ent_coef: a.irl_ent_coef.clone(),
-            shaping_gamma: a.irl_shaping.then_some(sac.gamma),
+            shaping_gamma: irl_shaping(a).then_some(sac.gamma),
             recent: a.irl_recent,
         }),
         reward_file,
@@ -820,11 +827,43 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         let score = learner["eval_return_mean"].as_f64();
         summary["irl"] = serde_json::json!({
             "demos": path.display().to_string(), "form": a.irl_form, "inputs": a.irl_inputs,
-            "shaping": a.irl_shaping, "recent": a.irl_recent,
+            "shaping": irl_shaping(a), "recent": a.irl_recent,
             "expert_return": expert, "random_return": random,
             "normalized_return": score.map(|s| (s - random) / (expert - random)),
             "reward_restarts": by_name("reward"),
         });
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(clap::Parser)]
+    struct Up {
+        #[command(flatten)]
+        up: UpConfig,
+    }
+
+    fn parse(args: &[&str]) -> UpConfig {
+        Up::try_parse_from(std::iter::once("up").chain(args.iter().copied()))
+            .unwrap()
+            .up
+    }
+
+    /// `--irl`'s defaults: shaping for a state-only reward and a 10k recency window; both
+    /// can be turned off.
+    #[test]
+    fn irl_shaping_and_window_are_on_by_default() {
+        let d = parse(&[]);
+        assert!(irl_shaping(&d));
+        assert_eq!(d.irl_recent, 10_000);
+        assert!(!irl_shaping(&parse(&["--irl-inputs", "state-action"])));
+        assert!(!irl_shaping(&parse(&["--irl-shaping", "false"])));
+        assert!(irl_shaping(&parse(&["--irl-shaping"])));
+        assert!(irl_shaping(&parse(&["--irl-shaping", "--irl-recent", "0"])));
+        assert_eq!(parse(&["--irl-recent", "0"]).irl_recent, 0);
+    }
 }
