@@ -328,7 +328,7 @@ pub(crate) fn adam_step(
     (b1, b2): (f64, f64),
     step: AdamStep<f64>,
 ) -> Result<()> {
-    if distinct_storages(&[p, m, v, g]) && fused(p, g) && fused(m, g) && fused(v, g) {
+    if distinct_storages([&*p, &*m, &*v, g]) && fused(p, g) && fused(m, g) && fused(v, g) {
         return m.inplace_op1(&AdamFusedM {
             v,
             p,
@@ -348,14 +348,10 @@ pub(crate) fn adam_step(
 }
 
 /// Whether no two of `ts` share a storage (the nested locks of the fused step need that).
-fn distinct_storages(ts: &[&Tensor]) -> bool {
-    let keys: Vec<*const Storage> = ts
-        .iter()
-        .map(|t| std::ptr::from_ref(&*t.storage_and_layout().0))
-        .collect();
-    keys.iter()
-        .enumerate()
-        .all(|(i, a)| keys[i + 1..].iter().all(|b| a != b))
+/// Runs for every parameter of every update, so it allocates nothing.
+fn distinct_storages<const N: usize>(ts: [&Tensor; N]) -> bool {
+    let keys: [*const Storage; N] = ts.map(|t| std::ptr::from_ref(&*t.storage_and_layout().0));
+    (0..N).all(|i| keys[i + 1..].iter().all(|b| keys[i] != *b))
 }
 
 struct Polyak {
@@ -508,9 +504,9 @@ mod tests {
     fn distinct_storages_sees_shared_ones() {
         let a = Tensor::new(&[1f32, 2.0], &Device::Cpu).unwrap();
         let (clone, copy) = (a.clone(), a.copy().unwrap());
-        assert!(distinct_storages(&[&a, &copy]));
-        assert!(!distinct_storages(&[&a, &copy, &clone]));
-        assert!(!distinct_storages(&[&a, &a.narrow(0, 1, 1).unwrap()]));
+        assert!(distinct_storages([&a, &copy]));
+        assert!(!distinct_storages([&a, &copy, &clone]));
+        assert!(!distinct_storages([&a, &a.narrow(0, 1, 1).unwrap()]));
     }
 
     #[test]
