@@ -86,6 +86,61 @@ fn seeded_runs_are_reproducible() {
     assert_eq!(a["updates"], 300);
 }
 
+/// How often a run evaluates does not change what it learns: an evaluation runs the updates
+/// still pending (so it sees them) but the env keeps stepping with the policy it would have had,
+/// so a run evaluated every 150 steps collects the same transitions and ends with the same
+/// agent as one evaluated only at the end.
+#[test]
+fn evaluations_do_not_change_the_run() {
+    let dir = TempDir::new("evals");
+    let go = |name: &str, every: &str| {
+        let out = dir.path().join(name);
+        let s = train_summary(
+            &out,
+            &[
+                "--env",
+                "Pendulum-v1",
+                "--steps",
+                "1000",
+                "--seed",
+                "5",
+                "--eval-episodes",
+                "2",
+                "--eval-every",
+                every,
+            ],
+        );
+        // The tensors of the final checkpoint (the agent) and of the replay table (every
+        // transition collected): a safetensors file's bytes after its JSON header, which also
+        // holds metadata that differs between any two runs (the seconds spent updating).
+        let tensors = |file: &str| {
+            let b = std::fs::read(out.join(file)).expect("the run's final files");
+            let header = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+            b[8 + header..].to_vec()
+        };
+        (
+            s,
+            tensors("checkpoint.safetensors"),
+            tensors("replay.safetensors"),
+        )
+    };
+    let (often, often_agent, often_replay) = go("often", "150");
+    let (once, once_agent, once_replay) = go("once", "1000");
+    assert_eq!(often["updates"], 900);
+    assert_eq!(often["updates"], once["updates"]);
+    assert!(
+        often_replay == once_replay,
+        "evaluating every 150 steps changed the transitions collected"
+    );
+    assert!(
+        often_agent == once_agent,
+        "evaluating every 150 steps changed the trained agent (final evals {} and {})",
+        often["eval_return_mean"],
+        once["eval_return_mean"]
+    );
+    assert_eq!(often["eval_return_mean"], once["eval_return_mean"]);
+}
+
 /// A checkpoint holds the documented tensors, and `--resume` continues the counters.
 #[test]
 fn checkpoint_and_resume() {

@@ -439,6 +439,10 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     };
     // The gradient steps the last env step triggered and that have not run yet.
     let mut pending = false;
+    // Overlapped: an evaluation or checkpoint ran the pending updates early (to see them);
+    // the env's policy takes them after the next step, as it would have without the early run,
+    // so how often a run evaluates or checkpoints does not change what it collects.
+    let mut refresh_after_step = false;
     let mut collector = Collector::new(env, 0, &mut collector_rng)?;
     // `policy` draws exactly what `sac.act(obs, false, rng)` does, and leaves `rng` untouched
     // here; a bandit or colored noise forks its own stream off it.
@@ -517,8 +521,14 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
                 collected?;
                 merge(&mut progress, &mut stats, u);
                 policy.copy_policy_from(&sac)?;
+                refresh_after_step = false;
             }
-            Some((_, policy)) => collect(policy)?,
+            Some((_, policy)) => {
+                collect(policy)?;
+                if std::mem::take(&mut refresh_after_step) {
+                    policy.copy_policy_from(&sac)?;
+                }
+            }
             None => collect(&sac)?,
         }
         if !step_batch.is_empty() {
@@ -547,15 +557,14 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         }
         let done = progress.env_steps >= cfg.steps;
         // Evaluations, checkpoints and the end see every update the steps so far triggered;
-        // a sequential run updates here, after every step that triggers.
+        // a sequential run updates here, after every step that triggers. An overlapped run's
+        // env policy would have taken these updates only after the next step, and still does.
         let due = done || progress.env_steps >= next_eval || progress.env_steps >= next_ckpt;
         if pending && (due || overlap.is_none()) {
             pending = false;
             let u = gradient_steps(&mut learn, &mut sac, &mut table, &mut update_rng)?;
             merge(&mut progress, &mut stats, u);
-            if let Some((_, policy)) = overlap.as_mut() {
-                policy.copy_policy_from(&sac)?;
-            }
+            refresh_after_step = overlap.is_some();
         }
         if progress.env_steps >= next_eval && !done {
             next_eval += cfg.eval_every;
