@@ -439,10 +439,6 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     };
     // The gradient steps the last env step triggered and that have not run yet.
     let mut pending = false;
-    // Overlapped: an evaluation or checkpoint ran the pending updates early (to see them);
-    // the env's policy takes them after the next step, as it would have without the early run,
-    // so how often a run evaluates or checkpoints does not change what it collects.
-    let mut refresh_after_step = false;
     let mut collector = Collector::new(env, 0, &mut collector_rng)?;
     // `policy` draws exactly what `sac.act(obs, false, rng)` does, and leaves `rng` untouched
     // here; a bandit or colored noise forks its own stream off it.
@@ -521,11 +517,14 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
                 collected?;
                 merge(&mut progress, &mut stats, u);
                 policy.copy_policy_from(&sac)?;
-                refresh_after_step = false;
             }
             Some((_, policy)) => {
                 collect(policy)?;
-                if std::mem::take(&mut refresh_after_step) {
+                // Behind only when an evaluation or checkpoint ran the pending updates early
+                // (to see them): the env's policy takes them now, after this step, as it would
+                // have without the early run, so how often a run evaluates or checkpoints does
+                // not change what it collects.
+                if policy.updates() != sac.updates() {
                     policy.copy_policy_from(&sac)?;
                 }
             }
@@ -564,7 +563,6 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             pending = false;
             let u = gradient_steps(&mut learn, &mut sac, &mut table, &mut update_rng)?;
             merge(&mut progress, &mut stats, u);
-            refresh_after_step = overlap.is_some();
         }
         if progress.env_steps >= next_eval && !done {
             next_eval += cfg.eval_every;
