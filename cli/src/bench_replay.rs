@@ -39,6 +39,8 @@ pub struct ReplayBenchArgs {
     pub sync: bool,
 }
 
+/// `n` Pendulum-shaped transitions of one actor, numbered from `from`, in episodes of 200 steps
+/// (truncated, as Pendulum-v1's time limit ends them), as an actor's insert carries them.
 fn pendulum_batch(from: u64, n: usize) -> Batch {
     let mut b = Batch::with_capacity(
         BatchSpec {
@@ -55,9 +57,9 @@ fn pendulum_batch(from: u64, n: usize) -> Batch {
             reward: -1.0,
             next_obs: vec![x.cos(), x.sin(), 0.2],
             terminated: false,
-            truncated: false,
+            truncated: (from + k) % 200 == 199,
             actor_id: 0,
-            episode_id: 0,
+            episode_id: (from + k) / 200,
             policy_version: 0,
         });
     }

@@ -164,7 +164,7 @@ impl Batch {
         if self.weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
             return Err("importance weights must be finite and >= 0".into());
         }
-        let finite = |xs: &[f32]| xs.iter().all(|x| x.is_finite());
+        let finite = all_finite;
         if !(finite(&self.obs)
             && finite(&self.action)
             && finite(&self.reward)
@@ -174,6 +174,17 @@ impl Batch {
         }
         Ok(())
     }
+}
+
+/// Whether every value is finite. Branch-free within each chunk (a value is not finite when its
+/// exponent bits are all ones) so that it vectorizes: inserts check every value they store.
+fn all_finite(xs: &[f32]) -> bool {
+    const EXP: u32 = 0x7f80_0000;
+    xs.chunks(256).all(|c| {
+        c.iter()
+            .fold(0u32, |bad, x| bad | u32::from(x.to_bits() & EXP == EXP))
+            == 0
+    })
 }
 
 #[cfg(test)]
@@ -214,5 +225,21 @@ mod tests {
         b.reward[1] = 0.0;
         b.obs.pop();
         assert!(b.validate().unwrap_err().0.contains("obs"));
+    }
+
+    #[test]
+    fn all_finite_finds_every_kind_of_non_finite_value_anywhere() {
+        let mut xs: Vec<f32> = (0..1000).map(|i| i as f32 * 1e30 - 3e32).collect();
+        xs.push(f32::MAX);
+        xs.push(f32::MIN_POSITIVE / 2.0); // subnormal: finite
+        assert!(all_finite(&xs));
+        assert!(all_finite(&[]));
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -f32::NAN] {
+            for at in [0, 255, 256, 511, 1001] {
+                let mut ys = xs.clone();
+                ys[at] = bad;
+                assert!(!all_finite(&ys), "{bad} at {at}");
+            }
+        }
     }
 }

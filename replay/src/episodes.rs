@@ -45,33 +45,43 @@ pub struct InsertStats {
 }
 
 impl InsertStats {
-    /// Accounts for the transitions of an accepted insert, in order.
+    /// Accounts for the transitions of an accepted insert, in order. An actor's batch is runs
+    /// of rows of one episode, so the episode's entry is looked up once per run, not per row
+    /// (the sums, and their order, are the same).
     pub fn record(&mut self, batch: &Batch) {
         if let Some(&v) = batch.policy_version.iter().max() {
             self.newest_version = self.newest_version.max(v);
         }
-        for i in 0..batch.len() {
-            let key = (batch.actor_id[i], batch.episode_id[i]);
-            let seen = self.seen;
-            let e = self.open.entry(key).or_insert((0.0, 0, seen));
-            self.seen += 1;
-            e.0 += batch.reward[i] as f64;
-            e.1 += 1;
-            if batch.terminated[i] || batch.truncated[i] {
-                let (ret, len, _) = self.open.remove(&key).unwrap_or_default();
+        let n = batch.len();
+        let key = |i: usize| (batch.actor_id[i], batch.episode_id[i]);
+        let mut i = 0;
+        while i < n {
+            let k = key(i);
+            let e = self.open.entry(k).or_insert((0.0, 0, self.seen));
+            // The run: rows of episode k up to its end, the batch's end or another episode.
+            let mut ended = false;
+            while i < n && key(i) == k && !ended {
+                e.0 += batch.reward[i] as f64;
+                e.1 += 1;
+                self.seen += 1;
+                ended = batch.terminated[i] || batch.truncated[i];
+                let lag = self.newest_version.saturating_sub(batch.policy_version[i]);
+                self.lags.push_back(lag);
+                self.lag_sum += lag;
+                i += 1;
+            }
+            if ended {
+                let (ret, len, _) = self.open.remove(&k).unwrap_or_default();
                 self.episodes += 1;
                 self.finished.push_back((ret, len));
                 if self.finished.len() > EPISODE_WINDOW {
                     self.finished.pop_front();
                 }
             }
-            let lag = self.newest_version.saturating_sub(batch.policy_version[i]);
-            self.lags.push_back(lag);
-            self.lag_sum += lag;
-            if self.lags.len() > LAG_WINDOW {
-                self.lag_sum -= self.lags.pop_front().unwrap_or(0);
-            }
         }
+        // The lag window's oldest go once per insert (integer sums: the same as row by row).
+        let excess = self.lags.len().saturating_sub(LAG_WINDOW);
+        self.lag_sum -= self.lags.drain(..excess).sum::<u64>();
         if self.open.len() > MAX_OPEN {
             // Forget the episodes first seen longest ago.
             let mut order: Vec<_> = self.open.iter().map(|(k, v)| (v.2, *k)).collect();
@@ -133,5 +143,68 @@ mod tests {
         assert!((m.episode_length_mean - 2.5).abs() < 1e-9);
         // Newest version 100: lags 100, 100, 50, 50, 0.
         assert!((m.policy_lag_mean - 60.0).abs() < 1e-9, "{m:?}");
+    }
+
+    /// The per-row bookkeeping `record` replaced (one map lookup per row), as the reference.
+    fn record_per_row(s: &mut InsertStats, batch: &Batch) {
+        if let Some(&v) = batch.policy_version.iter().max() {
+            s.newest_version = s.newest_version.max(v);
+        }
+        for i in 0..batch.len() {
+            let key = (batch.actor_id[i], batch.episode_id[i]);
+            let seen = s.seen;
+            let e = s.open.entry(key).or_insert((0.0, 0, seen));
+            s.seen += 1;
+            e.0 += batch.reward[i] as f64;
+            e.1 += 1;
+            if batch.terminated[i] || batch.truncated[i] {
+                let (ret, len, _) = s.open.remove(&key).unwrap_or_default();
+                s.episodes += 1;
+                s.finished.push_back((ret, len));
+                if s.finished.len() > EPISODE_WINDOW {
+                    s.finished.pop_front();
+                }
+            }
+            let lag = s.newest_version.saturating_sub(batch.policy_version[i]);
+            s.lags.push_back(lag);
+            s.lag_sum += lag;
+            if s.lags.len() > LAG_WINDOW {
+                s.lag_sum -= s.lags.pop_front().unwrap_or(0);
+            }
+        }
+    }
+
+    #[test]
+    fn runs_of_one_episode_give_what_per_row_bookkeeping_gives() {
+        let spec = BatchSpec {
+            obs_dim: 1,
+            act_dim: 1,
+        };
+        let mut rng = maxent_core::rng::Rng::seed(7);
+        let (mut fast, mut slow) = (InsertStats::default(), InsertStats::default());
+        let mut episode = [0u64; 3];
+        for round in 0..200u64 {
+            // Runs of one actor's rows (as actors insert), sometimes interleaved row by row.
+            let mut b = Batch::with_capacity(spec, 64);
+            for _ in 0..1 + rng.below(64) {
+                let actor = rng.below(3);
+                let done = rng.below(20) == 0;
+                let r = rng.below(1000) as f32 * 0.37 - 100.0;
+                push(&mut b, actor as u32, episode[actor], r, done, round);
+                if done {
+                    episode[actor] += 1;
+                }
+            }
+            fast.record(&b);
+            record_per_row(&mut slow, &b);
+            assert_eq!(fast.open, slow.open, "round {round}");
+            assert_eq!(fast.finished, slow.finished, "round {round}");
+            assert_eq!(fast.lags, slow.lags, "round {round}");
+            assert_eq!(
+                (fast.seen, fast.episodes, fast.lag_sum),
+                (slow.seen, slow.episodes, slow.lag_sum)
+            );
+        }
+        assert!(fast.episodes > 100, "the batches ended episodes");
     }
 }
