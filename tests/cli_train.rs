@@ -22,7 +22,9 @@ fn train_summary(out: &std::path::Path, args: &[&str]) -> serde_json::Value {
 /// full bar, −200 at 20k steps for seeds 0–2, is checked by the full runs). Measured on a 2-vCPU
 /// AVX2 EPYC with evaluations every 1000 steps: −154 at 4k and −149 at 5k, then a collapse to
 /// −874 at 6k; on an AVX-512 Xeon the final evaluation was above −300. The kernels differ by
-/// CPU, so the trajectory does too; the collapse is a known open problem, not what this checks.
+/// CPU, so the trajectory does too. Such dips after a first success are SAC's on Pendulum, not
+/// maxent's: SB3's SAC with the same settings fell from −161 at 3k to −1085 at 4k on seed 5
+/// (bench/README.md, 2026-12-22). The best evaluation is what this checks.
 #[test]
 fn sac_learns_pendulum_quickly() {
     let dir = TempDir::new("learn");
