@@ -164,11 +164,10 @@ impl Batch {
         if self.weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
             return Err("importance weights must be finite and >= 0".into());
         }
-        let finite = all_finite;
-        if !(finite(&self.obs)
-            && finite(&self.action)
-            && finite(&self.reward)
-            && finite(&self.next_obs))
+        if !(all_finite(&self.obs)
+            && all_finite(&self.action)
+            && all_finite(&self.reward)
+            && all_finite(&self.next_obs))
         {
             return Err("batch holds NaN or infinite values".into());
         }
@@ -178,7 +177,7 @@ impl Batch {
 
 /// Whether every value is finite. Branch-free within each chunk (a value is not finite when its
 /// exponent bits are all ones) so that it vectorizes: inserts check every value they store.
-fn all_finite(xs: &[f32]) -> bool {
+pub fn all_finite(xs: &[f32]) -> bool {
     const EXP: u32 = 0x7f80_0000;
     xs.chunks(256).all(|c| {
         c.iter()
