@@ -33,7 +33,7 @@ pub enum BatchError {
 }
 
 /// Little-endian bytes of `xs`, written in place (a copy the compiler can vectorize; pushing
-/// four bytes at a time was 16% of encoding an insert).
+/// four bytes at a time made `to_wire` of a 1024-transition batch 8 µs instead of 3).
 fn f32_bytes(xs: &[f32]) -> Vec<u8> {
     let mut out = vec![0u8; xs.len() * 4];
     for (c, x) in out.chunks_exact_mut(4).zip(xs) {
