@@ -236,12 +236,23 @@ fn torn_tail_at_many_offsets_is_cut_reported_and_appended_after() {
     let d = TempDir::new("torn-header");
     fs::write(d.join(&name), &bytes[..10]).unwrap();
     check_recovers(d.path(), &[], 0, None);
-    // Zero-filled space after the last record (as some file systems leave after a crash).
+    // Zero-filled space after the last record (a zero-filled segment's unused end, or what
+    // some file systems leave after a crash): the segment simply ends there, and the next
+    // append overwrites the zeros.
     let d = TempDir::new("torn-zeros");
     let mut z = bytes[..start].to_vec();
     z.extend(std::iter::repeat_n(0u8, 4096));
     fs::write(d.join(&name), &z).unwrap();
-    check_recovers(d.path(), &batches[..4], start, Some(true));
+    let (wal, rec) = Wal::open(d.path(), opts(false)).unwrap();
+    assert!(rec.tail.is_none(), "{:?}", rec.tail);
+    assert_eq!(rec.records.len(), 4);
+    wal.append("t", &batches[4]).unwrap();
+    drop(wal);
+    assert_eq!(fs::read(d.join(&name)).unwrap()[..end], bytes[..end]);
+    let (_, rec) = Wal::open(d.path(), opts(false)).unwrap();
+    assert!(rec.tail.is_none(), "{:?}", rec.tail);
+    let got: Vec<&Batch> = rec.records.iter().map(|r| &r.batch).collect();
+    assert_eq!(got, batches.iter().collect::<Vec<_>>());
 }
 
 #[test]
@@ -319,6 +330,178 @@ fn damage_inside_the_log_sets_later_segments_aside() {
     let (_, rec) = Wal::open(d.path(), o).unwrap();
     assert!(rec.tail.is_none());
     assert_eq!(rec.records.len() as u64, first_bad);
+}
+
+/// Files in `dir` whose names the log gives its zero-filled segments-to-be.
+fn prealloc_files(dir: &Path) -> Vec<PathBuf> {
+    fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            let n = p.file_name().unwrap().to_string_lossy();
+            n.starts_with("wal-prealloc-") && n.ends_with(".tmp")
+        })
+        .collect()
+}
+
+/// Appends 200-transition batches with `sync` until `rolls` segments came zero-filled from the
+/// background thread (bounded in time); returns what was appended.
+fn log_onto_prepared_segments(wal: &Wal, rolls: u64) -> Vec<Batch> {
+    let t0 = Instant::now();
+    let mut out = Vec::new();
+    while wal.stats().segments_preallocated < rolls {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "only {} of {rolls} segments came zero-filled: {:?}",
+            wal.stats().segments_preallocated,
+            wal.stats()
+        );
+        let b = pendulum(out.len() as u64, 200, 0, out.len() as u64);
+        wal.append("t", &b).unwrap();
+        out.push(b);
+    }
+    out
+}
+
+#[test]
+fn zero_filled_segments_are_written_in_place_and_read_back_exactly() {
+    let d = TempDir::new("prealloc");
+    let seg_bytes = 256u64 << 10;
+    let o = WalOptions {
+        segment_bytes: seg_bytes,
+        ..opts(true)
+    };
+    let (wal, _) = Wal::open(d.path(), o.clone()).unwrap();
+    let mut expect = log_onto_prepared_segments(&wal, 3);
+    let segs = segment_files(d.path());
+    assert_eq!(segs, wal.segments());
+    // The first segment grew as it was written; the log moved to a zero-filled one as soon as
+    // one was ready. Those are full size, with zeros after their last record.
+    assert!(fs::metadata(&segs[0]).unwrap().len() < seg_bytes);
+    let full: Vec<&PathBuf> = segs
+        .iter()
+        .filter(|p| fs::metadata(p).unwrap().len() == seg_bytes)
+        .collect();
+    assert!(
+        full.len() >= 3,
+        "{} zero-filled of {}",
+        full.len(),
+        segs.len()
+    );
+    let last = segs.last().unwrap();
+    assert!(full.contains(&last));
+    assert_eq!(*fs::read(last).unwrap().last().unwrap(), 0);
+    drop(wal);
+    assert!(prealloc_files(d.path()).is_empty(), "an unused file stayed");
+
+    // Everything comes back; the zero tails are no damage.
+    let (wal, rec) = Wal::open(d.path(), o.clone()).unwrap();
+    assert!(rec.tail.is_none() && rec.gaps.is_empty(), "{:?}", rec.tail);
+    let got: Vec<&Batch> = rec.records.iter().map(|r| &r.batch).collect();
+    assert_eq!(got, expect.iter().collect::<Vec<_>>());
+    // The next append goes into the reopened zero-filled segment, after its last record.
+    let extra = pendulum(7777, 50, 1, 1);
+    assert_eq!(wal.append("t", &extra).unwrap(), expect.len() as u64 + 1);
+    assert_eq!(wal.segments().last(), Some(last));
+    drop(wal);
+    assert_eq!(fs::metadata(last).unwrap().len(), seg_bytes);
+    expect.push(extra);
+    let (_, rec) = Wal::open(d.path(), o).unwrap();
+    assert!(rec.tail.is_none() && rec.gaps.is_empty(), "{:?}", rec.tail);
+    let got: Vec<&Batch> = rec.records.iter().map(|r| &r.batch).collect();
+    assert_eq!(got, expect.iter().collect::<Vec<_>>());
+}
+
+#[test]
+fn damage_in_a_zero_filled_segment_is_cut_and_the_copy_leaves_out_the_zeros() {
+    let d = TempDir::new("prealloc-damage");
+    let seg_bytes = 256u64 << 10;
+    let o = WalOptions {
+        segment_bytes: seg_bytes,
+        ..opts(true)
+    };
+    let (wal, _) = Wal::open(d.path(), o.clone()).unwrap();
+    let batches = log_onto_prepared_segments(&wal, 3);
+    drop(wal);
+    let segs = segment_files(d.path());
+    let k = segs
+        .iter()
+        .position(|p| fs::metadata(p).unwrap().len() == seg_bytes)
+        .unwrap();
+    assert!(
+        k + 1 < segs.len(),
+        "the damaged segment must not be the last"
+    );
+    let mut bytes = fs::read(&segs[k]).unwrap();
+    let data_end = bytes.iter().rposition(|&b| b != 0).unwrap() + 1;
+    assert!(data_end < bytes.len());
+    bytes[30] ^= 0xff;
+    fs::write(&segs[k], &bytes).unwrap();
+    let first_bad: u64 = segs[k].file_name().unwrap().to_str().unwrap()[4..24]
+        .parse()
+        .unwrap();
+
+    let (wal, rec) = Wal::open(d.path(), o.clone()).unwrap();
+    let tail = rec.tail.clone().expect("damage must be reported");
+    assert_eq!((tail.segment.clone(), tail.offset), (segs[k].clone(), 20));
+    assert!(!tail.reason.is_torn(), "{tail}");
+    assert_eq!(tail.quarantined.len(), segs.len() - k - 1);
+    let saved = fs::read(tail.saved_to.as_ref().unwrap()).unwrap();
+    assert_eq!(saved.len(), data_end - 20);
+    assert_eq!(saved[..], bytes[20..data_end]);
+    assert_eq!(rec.records.len() as u64, first_bad - 1);
+    let got: Vec<&Batch> = rec.records.iter().map(|r| &r.batch).collect();
+    assert_eq!(
+        got,
+        batches[..first_bad as usize - 1].iter().collect::<Vec<_>>()
+    );
+    assert_eq!(wal.append("t", &batches[0]).unwrap(), first_bad);
+    drop(wal);
+    let (_, rec) = Wal::open(d.path(), o).unwrap();
+    assert!(rec.tail.is_none(), "{:?}", rec.tail);
+    assert_eq!(rec.records.len() as u64, first_bad);
+}
+
+#[test]
+fn a_crash_right_after_a_roll_leaves_an_empty_zero_filled_segment_that_is_used() {
+    let src = TempDir::new("prealloc-empty-src");
+    let (batches, seg, _, end) = small_log(src.path(), 4);
+    let d = TempDir::new("prealloc-empty");
+    let name = seg.file_name().unwrap().to_str().unwrap().to_string();
+    fs::copy(&seg, d.join(&name)).unwrap();
+    // The segment the log had just moved to: its header (first seq 5), then only zeros. A
+    // temporary file being filled when the process died lies beside it.
+    let mut next = b"MXWALSG1".to_vec();
+    next.extend_from_slice(&5u64.to_le_bytes());
+    let crc = crc32fast::hash(&next);
+    next.extend_from_slice(&crc.to_le_bytes());
+    next.resize(64 << 10, 0);
+    let next_name = "wal-00000000000000000005.log";
+    fs::write(d.join(next_name), &next).unwrap();
+    fs::write(d.join("wal-prealloc-3.tmp"), vec![0u8; 4096]).unwrap();
+
+    let o = opts(true);
+    let (wal, rec) = Wal::open(d.path(), o.clone()).unwrap();
+    assert!(prealloc_files(d.path()).is_empty(), "the leftover stayed");
+    assert!(rec.tail.is_none() && rec.gaps.is_empty(), "{:?}", rec.tail);
+    assert_eq!(rec.records.len(), 4);
+    assert_eq!(rec.next_seq, 5);
+    let fresh = pendulum(555, 30, 2, 2);
+    assert_eq!(wal.append("t", &fresh).unwrap(), 5);
+    assert_eq!(
+        wal.segments(),
+        vec![d.join(&name), d.join(next_name)],
+        "the empty segment is written, not replaced"
+    );
+    drop(wal);
+    assert_eq!(fs::read(d.join(&name)).unwrap().len(), end);
+    assert_eq!(fs::metadata(d.join(next_name)).unwrap().len(), 64 << 10);
+    let (_, rec) = Wal::open(d.path(), o).unwrap();
+    assert!(rec.tail.is_none(), "{:?}", rec.tail);
+    let got: Vec<&Batch> = rec.records.iter().map(|r| &r.batch).collect();
+    let mut want: Vec<&Batch> = batches.iter().collect();
+    want.push(&fresh);
+    assert_eq!(got, want);
 }
 
 #[test]

@@ -31,6 +31,8 @@
 //! (measured with `bench_append_throughput` in `tests/durability.rs`, 256-transition Pendulum
 //! batches on the 2-vCPU dev machine: 0.54 M transitions/s from 1 thread, 1.5 M from 4, 2.4 M
 //! from 16 at about 8 appends per fsync).
+//! Segments are filled with zeros ahead of use by a background thread (with `sync` only), so a
+//! sync writes data and no new file size; see `prealloc.rs` for what that saves.
 //! If a write or sync ever fails the log stops accepting appends (the file's state is then
 //! unknown) and every waiter gets the error: nothing is acknowledged that might be lost.
 //!
@@ -44,7 +46,9 @@
 //!
 //! **Recovery.** [`Wal::open`] scans every segment, checks each header and record (magic,
 //! length, checksum, consecutive seq, decodable payload) and hands back the records after
-//! `WalOptions::recover_after`. The first bad byte ends the log: the segment is truncated
+//! `WalOptions::recover_after`. Zeros from a record boundary to the end of a file are a
+//! segment's unused zero-filled end: that segment ends there and the next one is read. Any
+//! other bad byte ends the log: the segment is truncated
 //! there (so new appends follow valid data), later segments are renamed aside with a
 //! `.corrupt` suffix, and a [`TailReport`] says which file, at which offset, and why. A torn or
 //! corrupt tail is never an error and never a panic.
@@ -54,6 +58,7 @@
 //! | file | what it holds |
 //! |---|---|
 //! | `format.rs` | the bytes on disk: segment names and headers, record framing, payloads |
+//! | `prealloc.rs` | the background thread filling the next segment with zeros |
 //! | `recovery.rs` | reading the segments back on open and cutting off a torn or corrupt tail |
 //! | `writer.rs` | [`Wal`]: appends with group commit, segment rolling, truncation |
 //!
@@ -65,6 +70,7 @@ use std::io;
 use std::path::{Path, PathBuf};
 
 mod format;
+mod prealloc;
 mod recovery;
 mod writer;
 

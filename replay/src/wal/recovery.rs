@@ -51,7 +51,8 @@ impl WalRecord {
 pub enum TailReason {
     /// The file ends in the middle of a record (a write cut short by a crash).
     Torn { need: usize, have: usize },
-    /// Only zero bytes follow (space the file system allocated but never filled).
+    /// Only zero bytes follow. Recovery takes this as the clean end of a segment (the unused
+    /// end of a zero-filled one, see the module docs of `wal`), so no report carries it.
     ZeroFilled,
     /// A record does not start with the record magic.
     BadMagic { found: u32 },
@@ -256,6 +257,10 @@ pub(super) fn recover(
                     next += 1;
                     count += 1;
                 }
+                // The unused end of a zero-filled segment (see `super::prealloc`): nothing was
+                // ever written there, so the segment simply ends. Later segments still follow:
+                // their headers' first seqs show any gap.
+                Err(TailReason::ZeroFilled) => break,
                 Err(reason) => {
                     valid.push((path.clone(), first, next, pos as u64, count));
                     damage = Some((i, pos as u64, reason, (bytes.len() - pos) as u64));
@@ -288,7 +293,14 @@ pub(super) fn recover(
                 let start = usize::try_from(offset)
                     .unwrap_or(bytes.len())
                     .min(bytes.len());
-                fs::write(&aside, &bytes[start..]).map_err(io_err(&aside))?;
+                // Without the zeros at the very end: a zero-filled segment's unused space
+                // would make the copy as large as the segment.
+                let end = bytes
+                    .iter()
+                    .rposition(|&b| b != 0)
+                    .map_or(start, |i| i + 1)
+                    .max(start);
+                fs::write(&aside, &bytes[start..end]).map_err(io_err(&aside))?;
                 saved_to = Some(aside);
             }
             let f = OpenOptions::new()

@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 use std::fmt;
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Write};
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard};
@@ -16,6 +17,7 @@ use super::format::{
     encode_producer, encoded_producer_len, segment_header, segment_name, RECORD_HEADER_BYTES,
     RECORD_MAGIC, SEGMENT_HEADER_BYTES,
 };
+use super::prealloc::{Preallocator, Prepared};
 use super::recovery::{recover, Recovery, WalRecord};
 use super::{io_err, sync_dir, WalError, WalOptions, MAX_RECORD_BYTES, MAX_TABLE_NAME_BYTES};
 use crate::codec::{encode_batch, encoded_batch_len};
@@ -30,6 +32,8 @@ pub struct WalStats {
     pub syncs: u64,
     pub bytes_written: u64,
     pub segments_created: u64,
+    /// Of `segments_created`, those that were zero-filled ahead of use.
+    pub segments_preallocated: u64,
 }
 
 /// A closed segment: no longer written, deletable once a snapshot covers it.
@@ -46,8 +50,11 @@ struct Active {
     file: File,
     path: PathBuf,
     first_seq: u64,
+    /// Bytes of header and records; writes go at this offset.
     size: u64,
     records: u64,
+    /// The file already extends past `size` with zeros (see [`super::prealloc`]).
+    preallocated: bool,
 }
 
 impl Active {
@@ -70,25 +77,51 @@ impl Active {
             first_seq,
             size: SEGMENT_HEADER_BYTES as u64,
             records: 0,
+            preallocated: false,
+        })
+    }
+
+    /// Makes the zero-filled file `p` the segment starting at `first_seq`: writes and syncs
+    /// the header first, then renames the file to its segment name, so a segment file never
+    /// lacks a valid header.
+    fn from_prepared(dir: &Path, p: Prepared, first_seq: u64) -> Result<Self, WalError> {
+        let Prepared { file, path: tmp } = p;
+        file.write_all_at(&segment_header(first_seq), 0)
+            .map_err(io_err(&tmp))?;
+        file.sync_data().map_err(io_err(&tmp))?;
+        let path = dir.join(segment_name(first_seq));
+        fs::rename(&tmp, &path).map_err(io_err(&tmp))?;
+        sync_dir(dir)?;
+        Ok(Self {
+            file,
+            path,
+            first_seq,
+            size: SEGMENT_HEADER_BYTES as u64,
+            records: 0,
+            preallocated: true,
         })
     }
 
     fn reopen(path: PathBuf, first_seq: u64, size: u64, records: u64) -> Result<Self, WalError> {
         let file = OpenOptions::new()
-            .append(true)
+            .write(true)
             .open(&path)
             .map_err(io_err(&path))?;
+        let len = file.metadata().map_err(io_err(&path))?.len();
         Ok(Self {
             file,
             path,
             first_seq,
             size,
             records,
+            preallocated: len > size,
         })
     }
 
     fn write(&mut self, bytes: &[u8]) -> Result<(), WalError> {
-        self.file.write_all(bytes).map_err(io_err(&self.path))?;
+        self.file
+            .write_all_at(bytes, self.size)
+            .map_err(io_err(&self.path))?;
         self.size += bytes.len() as u64;
         Ok(())
     }
@@ -140,7 +173,15 @@ pub struct Wal {
     syncs: AtomicU64,
     bytes_written: AtomicU64,
     segments_created: AtomicU64,
+    segments_preallocated: AtomicU64,
+    /// Prepares the next segment in the background (only when `opts.sync`).
+    prealloc: Option<Preallocator>,
 }
+
+/// A segment holding at least this many bytes (or a quarter of `segment_bytes`, if smaller)
+/// has the next one prepared: a log that is written at all gets it in time, one that holds a
+/// few records (a test, an idle service) never writes the zeros.
+const PREALLOC_AFTER_BYTES: u64 = 1 << 20;
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
@@ -184,6 +225,12 @@ impl Wal {
                 closed.push(ClosedSegment { path, end_seq: end });
             }
         }
+        super::prealloc::remove_leftovers(&dir).map_err(io_err(&dir))?;
+        let prealloc = if opts.sync {
+            Some(Preallocator::start(&dir, opts.segment_bytes).map_err(io_err(&dir))?)
+        } else {
+            None
+        };
         let mut created = 0;
         let active = match active {
             Some(a) => a,
@@ -212,6 +259,8 @@ impl Wal {
             syncs: AtomicU64::new(0),
             bytes_written: AtomicU64::new(0),
             segments_created: AtomicU64::new(created),
+            segments_preallocated: AtomicU64::new(0),
+            prealloc,
             opts,
         };
         Ok((wal, recovery))
@@ -390,11 +439,20 @@ impl Wal {
 
     /// Writes one group of records (rolling segments as needed) and syncs it.
     fn write_group(&self, group: &[(u64, Vec<u8>)]) -> Result<(), WalError> {
-        if group.is_empty() {
+        let Some((first_seq, _)) = group.first() else {
             return Ok(());
-        }
+        };
         let mut io = lock(&self.io);
         let Io { active, wbuf } = &mut *io;
+        // A segment that grows as it is written (the first one, or one made while no prepared
+        // file was ready) gives way to a prepared one as soon as there is one: everything in
+        // it is already synced.
+        if !active.preallocated
+            && active.records > 0
+            && self.prealloc.as_ref().is_some_and(|p| p.is_ready())
+        {
+            self.roll(active, *first_seq)?;
+        }
         wbuf.clear();
         let mut written = 0u64;
         let mut in_active = active.records;
@@ -408,13 +466,7 @@ impl Wal {
                     active.file.sync_data().map_err(io_err(&active.path))?;
                 }
                 active.records = in_active;
-                let next = Active::create(&self.dir, *seq, self.opts.sync)?;
-                self.segments_created.fetch_add(1, Ordering::Relaxed);
-                let old = std::mem::replace(active, next);
-                lock(&self.closed).push(ClosedSegment {
-                    path: old.path,
-                    end_seq: *seq,
-                });
+                self.roll(active, *seq)?;
                 in_active = 0;
             }
             wbuf.extend_from_slice(rec);
@@ -426,11 +478,36 @@ impl Wal {
         if self.opts.sync {
             active.file.sync_data().map_err(io_err(&active.path))?;
         }
+        if let Some(p) = &self.prealloc {
+            let after = PREALLOC_AFTER_BYTES.min(self.opts.segment_bytes / 4);
+            if active.size >= after {
+                p.request();
+            }
+        }
         if wbuf.capacity() > 4 << 20 {
             *wbuf = Vec::new();
         }
         self.syncs.fetch_add(1, Ordering::Relaxed);
         self.bytes_written.fetch_add(written, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Closes `active` (everything in it written and synced) and starts the segment whose
+    /// first record is `seq`: a prepared one if ready, else a new empty file.
+    fn roll(&self, active: &mut Active, seq: u64) -> Result<(), WalError> {
+        let next = match self.prealloc.as_ref().and_then(|p| p.take()) {
+            Some(p) => {
+                self.segments_preallocated.fetch_add(1, Ordering::Relaxed);
+                Active::from_prepared(&self.dir, p, seq)?
+            }
+            None => Active::create(&self.dir, seq, self.opts.sync)?,
+        };
+        self.segments_created.fetch_add(1, Ordering::Relaxed);
+        let old = std::mem::replace(active, next);
+        lock(&self.closed).push(ClosedSegment {
+            path: old.path,
+            end_seq: seq,
+        });
         Ok(())
     }
 
@@ -503,6 +580,7 @@ impl Wal {
             syncs: self.syncs.load(Ordering::Relaxed),
             bytes_written: self.bytes_written.load(Ordering::Relaxed),
             segments_created: self.segments_created.load(Ordering::Relaxed),
+            segments_preallocated: self.segments_preallocated.load(Ordering::Relaxed),
         }
     }
 }
