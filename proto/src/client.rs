@@ -201,13 +201,23 @@ fn shm_call(
     op: shm_request::Op,
     timeout: Duration,
 ) -> Result<shm_response::Result, ClientError> {
-    let deadline = Instant::now() + timeout;
     let req = ShmRequest { op: Some(op) }.encode_to_vec();
+    shm_call_encoded(url, c, &req, timeout)
+}
+
+/// [`shm_call`] with the request already encoded.
+fn shm_call_encoded(
+    url: &str,
+    c: &ShmClient,
+    req: &[u8],
+    timeout: Duration,
+) -> Result<shm_response::Result, ClientError> {
+    let deadline = Instant::now() + timeout;
     let mut backoff = Duration::from_micros(50);
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
         let bytes = c
-            .call(&req, left.max(Duration::from_millis(1)))
+            .call(req, left.max(Duration::from_millis(1)))
             .map_err(|e| ClientError::Unavailable {
                 url: url.to_string(),
                 reason: e.to_string(),
@@ -277,24 +287,35 @@ impl ReplayClient {
     ) -> Result<InsertResponse, ClientError> {
         let request_id = self.next_request;
         self.next_request += 1;
-        let req = InsertRequest {
-            table: table.into(),
-            batch: Some(to_wire(batch)),
-            request_id,
-            timeout_ms: timeout.as_millis().max(1) as u64,
-            producer: tag.map(|t| t.producer.clone()).unwrap_or_default(),
-            epoch: tag.map_or(0, |t| t.epoch),
-            producer_seq: tag.map_or(0, |t| t.seq),
-        };
+        let timeout_ms = timeout.as_millis().max(1) as u64;
         let url = self.url.clone();
         match &mut self.transport {
-            Transport::Shm(c) => match shm_call(&url, c, shm_request::Op::Insert(req), timeout)? {
-                shm_response::Result::Insert(r) => Ok(r),
-                _ => Err(ClientError::BadResponse(
-                    "expected an insert response".into(),
-                )),
-            },
+            Transport::Shm(c) => {
+                // Encoded straight from the batch (the bytes prost would write; see `wire`).
+                let mut req = Vec::new();
+                let header = crate::wire::InsertHeader {
+                    request_id,
+                    timeout_ms,
+                    producer: tag.map(|t| (t.producer.as_str(), t.epoch, t.seq)),
+                };
+                crate::wire::encode_shm_insert(&mut req, table, batch, &header);
+                match shm_call_encoded(&url, c, &req, timeout)? {
+                    shm_response::Result::Insert(r) => Ok(r),
+                    _ => Err(ClientError::BadResponse(
+                        "expected an insert response".into(),
+                    )),
+                }
+            }
             Transport::Grpc(g) => {
+                let req = InsertRequest {
+                    table: table.into(),
+                    batch: Some(to_wire(batch)),
+                    request_id,
+                    timeout_ms,
+                    producer: tag.map(|t| t.producer.clone()).unwrap_or_default(),
+                    epoch: tag.map_or(0, |t| t.epoch),
+                    producer_seq: tag.map_or(0, |t| t.seq),
+                };
                 let GrpcTransport {
                     rt, client, insert, ..
                 } = &mut **g;

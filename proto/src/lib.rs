@@ -24,6 +24,7 @@ pub mod shm;
 pub mod stop;
 pub mod weights;
 pub mod weights_grpc;
+pub mod wire;
 
 pub mod v1 {
     tonic::include_proto!("maxent.v1");
