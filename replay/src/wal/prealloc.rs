@@ -13,7 +13,9 @@
 //! End to end (`maxent bench replay`, 1024-transition inserts, fsync per ack, same machine,
 //! five rounds interleaved with the binary before this): one shm writer 1.65–2.03 → 1.99–2.76 M
 //! transitions/s (medians 1.89 → 2.27), one gRPC writer 1.34–1.70 → 1.54–2.10 (1.38 → 1.89);
-//! 16 writers, whose group commits already share each sync, within noise. The median latency
+//! 16 writers, whose group commits already share each sync, within noise in that hour but
+//! 6% (shm) and 12% (gRPC) slower at the median of six runs in hours when the disk was slow:
+//! there the zeros cost more disk time than they save (bench/README.md). The median latency
 //! of one writer's insert fell from about 450 to 290 µs; its p99 rose from about 0.8 to
 //! 1.7 ms, the syncs that queue behind a chunk of zeros.
 //!
