@@ -35,11 +35,18 @@ pub enum BatchError {
 /// Little-endian bytes of `xs`, written in place (a copy the compiler can vectorize; pushing
 /// four bytes at a time made `to_wire` of a 1024-transition batch 8 µs instead of 3).
 fn f32_bytes(xs: &[f32]) -> Vec<u8> {
-    let mut out = vec![0u8; xs.len() * 4];
-    for (c, x) in out.chunks_exact_mut(4).zip(xs) {
+    let mut out = Vec::new();
+    append_f32_bytes(&mut out, xs);
+    out
+}
+
+/// Appends the little-endian bytes of `xs` to `out`, written in place as [`f32_bytes`] does.
+pub(crate) fn append_f32_bytes(out: &mut Vec<u8>, xs: &[f32]) {
+    let start = out.len();
+    out.resize(start + xs.len() * 4, 0);
+    for (c, x) in out[start..].chunks_exact_mut(4).zip(xs) {
         c.copy_from_slice(&x.to_le_bytes());
     }
-    out
 }
 
 fn f32s(field: &'static str, b: &[u8], n: usize, dim: usize) -> Result<Vec<f32>, BatchError> {

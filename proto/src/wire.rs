@@ -72,11 +72,7 @@ fn put_f32_field(out: &mut Vec<u8>, tag: u32, xs: &[f32]) {
         return;
     }
     put_len_prefix(out, tag, xs.len() * 4);
-    let start = out.len();
-    out.resize(start + xs.len() * 4, 0);
-    for (c, x) in out[start..].chunks_exact_mut(4).zip(xs) {
-        c.copy_from_slice(&x.to_le_bytes());
-    }
+    crate::convert::append_f32_bytes(out, xs);
 }
 
 fn put_flags_field(out: &mut Vec<u8>, tag: u32, xs: &[bool]) {

@@ -71,14 +71,19 @@ impl Active {
             file.sync_all().map_err(io_err(&path))?;
             sync_dir(dir)?;
         }
-        Ok(Self {
+        Ok(Self::fresh(file, path, first_seq, false))
+    }
+
+    /// A segment holding only its header.
+    fn fresh(file: File, path: PathBuf, first_seq: u64, preallocated: bool) -> Self {
+        Self {
             file,
             path,
             first_seq,
             size: SEGMENT_HEADER_BYTES as u64,
             records: 0,
-            preallocated: false,
-        })
+            preallocated,
+        }
     }
 
     /// Makes the zero-filled file `p` the segment starting at `first_seq`: writes and syncs
@@ -92,14 +97,7 @@ impl Active {
         let path = dir.join(segment_name(first_seq));
         fs::rename(&tmp, &path).map_err(io_err(&tmp))?;
         sync_dir(dir)?;
-        Ok(Self {
-            file,
-            path,
-            first_seq,
-            size: SEGMENT_HEADER_BYTES as u64,
-            records: 0,
-            preallocated: true,
-        })
+        Ok(Self::fresh(file, path, first_seq, true))
     }
 
     fn reopen(path: PathBuf, first_seq: u64, size: u64, records: u64) -> Result<Self, WalError> {
