@@ -413,6 +413,35 @@ fn zero_filled_segments_are_written_in_place_and_read_back_exactly() {
 }
 
 #[test]
+fn large_group_commits_get_no_zero_filled_segments_and_small_ones_get_them_again() {
+    let d = TempDir::new("prealloc-gate");
+    let o = WalOptions {
+        segment_bytes: 4 << 20,
+        ..opts(true)
+    };
+    let (wal, _) = Wal::open(d.path(), o.clone()).unwrap();
+    // One append per group commit, each ~650 kB: over the limit, so no segment is zero-filled
+    // ahead of use although the log rolls several times.
+    let mut expect = Vec::new();
+    for i in 0..24u64 {
+        let b = pendulum(1000 + i, 12_000, 0, i);
+        wal.append("t", &b).unwrap();
+        expect.push(b);
+    }
+    let s = wal.stats();
+    assert!(s.segments_created >= 4, "{s:?}");
+    assert_eq!(s.segments_preallocated, 0, "{s:?}");
+    assert!(prealloc_files(d.path()).is_empty());
+    // Small groups again (200 transitions, ~11 kB): zero-filled segments come back.
+    expect.extend(log_onto_prepared_segments(&wal, 2));
+    drop(wal);
+    let (_, rec) = Wal::open(d.path(), o).unwrap();
+    assert!(rec.tail.is_none() && rec.gaps.is_empty(), "{:?}", rec.tail);
+    let got: Vec<&Batch> = rec.records.iter().map(|r| &r.batch).collect();
+    assert_eq!(got, expect.iter().collect::<Vec<_>>());
+}
+
+#[test]
 fn damage_in_a_zero_filled_segment_is_cut_and_the_copy_leaves_out_the_zeros() {
     let d = TempDir::new("prealloc-damage");
     let seg_bytes = 256u64 << 10;

@@ -17,7 +17,10 @@
 //! 6% (shm) and 12% (gRPC) slower at the median of six runs in hours when the disk was slow:
 //! there the zeros cost more disk time than they save (bench/README.md). The median latency
 //! of one writer's insert fell from about 450 to 290 µs; its p99 rose from about 0.8 to
-//! 1.7 ms, the syncs that queue behind a chunk of zeros.
+//! 1.7 ms, the syncs that queue behind a chunk of zeros. So the log asks for a zero-filled
+//! segment only while its recent group commits are small (`PREALLOC_MAX_GROUP_BYTES` in
+//! `writer.rs`): 16 shm writers, whose groups run to ~890 kB, then got 5.68 M transitions/s
+//! against 4.89 (medians of five interleaved runs).
 //!
 //! [`Preallocator`] runs one background thread that, on request, writes a temporary file
 //! `wal-prealloc-<n>.tmp` of `segment_bytes` zeros, 256 KiB at a time (see `write_out`), and

@@ -128,6 +128,9 @@ impl Active {
 struct Io {
     active: Active,
     wbuf: Vec<u8>,
+    /// Bytes per group commit, a moving average (each new group weighs 1/8, the first sets
+    /// it): whether zero-filled segments pay (see [`PREALLOC_MAX_GROUP_BYTES`]).
+    recent_group_bytes: u64,
 }
 
 struct Shared {
@@ -180,6 +183,15 @@ pub struct Wal {
 /// has the next one prepared: a log that is written at all gets it in time, one that holds a
 /// few records (a test, an idle service) never writes the zeros.
 const PREALLOC_AFTER_BYTES: u64 = 1 << 20;
+
+/// Zero-filled segments are asked for only while recent group commits average at most this
+/// many bytes. A small group's sync is dominated by the journal commit that a growing file
+/// costs, which the zeros save; a large one's by its data, and there the zeros are just more
+/// to write. Measured with `maxent bench replay` (1024-transition inserts, ~55 kB each; see
+/// bench/README.md): groups of 55 kB (one writer) to ~370 kB (16 gRPC writers) gained or
+/// broke even with zero-filled segments; groups of ~890 kB (16 shm writers) ran 16% faster
+/// without them (medians of five interleaved runs).
+const PREALLOC_MAX_GROUP_BYTES: u64 = 512 << 10;
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
@@ -250,6 +262,7 @@ impl Wal {
             io: Mutex::new(Io {
                 active,
                 wbuf: Vec::new(),
+                recent_group_bytes: 0,
             }),
             closed: Mutex::new(closed),
             appends: AtomicU64::new(0),
@@ -441,7 +454,11 @@ impl Wal {
             return Ok(());
         };
         let mut io = lock(&self.io);
-        let Io { active, wbuf } = &mut *io;
+        let Io {
+            active,
+            wbuf,
+            recent_group_bytes,
+        } = &mut *io;
         // A segment that grows as it is written (the first one, or one made while no prepared
         // file was ready) gives way to a prepared one as soon as there is one: everything in
         // it is already synced.
@@ -476,9 +493,13 @@ impl Wal {
         if self.opts.sync {
             active.file.sync_data().map_err(io_err(&active.path))?;
         }
+        *recent_group_bytes = match *recent_group_bytes {
+            0 => written,
+            r => r - r / 8 + written / 8,
+        };
         if let Some(p) = &self.prealloc {
             let after = PREALLOC_AFTER_BYTES.min(self.opts.segment_bytes / 4);
-            if active.size >= after {
+            if active.size >= after && *recent_group_bytes <= PREALLOC_MAX_GROUP_BYTES {
                 p.request();
             }
         }
