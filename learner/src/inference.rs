@@ -89,13 +89,17 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Where a request's answer goes: called once, on the inference thread (or at once, by
+/// [`Engine::submit`], for a request that is never queued).
+pub type Reply = Box<dyn FnOnce(Result<ActResponse, Status>) + Send>;
+
 /// A validated request on its way to the thread.
 struct Job {
     obs: Vec<f32>,
     rows: usize,
     deterministic: bool,
     enqueued: Instant,
-    reply: tokio::sync::oneshot::Sender<Result<ActResponse, Status>>,
+    reply: Reply,
 }
 
 enum Msg {
@@ -240,8 +244,25 @@ impl Engine {
 
     /// Validates `req`, queues it and waits for its batch's answer.
     pub async fn act(&self, req: ActRequest) -> Result<ActResponse, Status> {
-        self.validate(&req)?;
         let (reply, answer) = tokio::sync::oneshot::channel();
+        self.submit(
+            req,
+            Box::new(move |r| {
+                let _ = reply.send(r);
+            }),
+        );
+        answer
+            .await
+            .map_err(|_| Status::unavailable("the policy server is shutting down"))?
+    }
+
+    /// Validates `req` and queues it; `reply` gets its answer from the inference thread, with
+    /// no task in between (`ActStream` sends it straight into the stream's answers). A request
+    /// that fails validation, or comes after shutdown, is answered at once, on this thread.
+    pub fn submit(&self, req: ActRequest, reply: Reply) {
+        if let Err(s) = self.validate(&req) {
+            return reply(Err(s));
+        }
         let job = Job {
             rows: req.batch_size as usize,
             obs: req.observations,
@@ -249,12 +270,11 @@ impl Engine {
             enqueued: Instant::now(),
             reply,
         };
-        self.tx
-            .send(Msg::Job(job))
-            .map_err(|_| Status::unavailable("the policy server is shutting down"))?;
-        answer
-            .await
-            .map_err(|_| Status::unavailable("the policy server is shutting down"))?
+        if let Err(mpsc::SendError(Msg::Job(j))) = self.tx.send(Msg::Job(job)) {
+            (j.reply)(Err(Status::unavailable(
+                "the policy server is shutting down",
+            )));
+        }
     }
 
     /// Stops the thread after the batch in hand; queued requests get UNAVAILABLE. Idempotent.
@@ -359,7 +379,7 @@ impl Worker {
             if stop {
                 for m in rx.try_iter() {
                     if let Msg::Job(j) = m {
-                        let _ = j.reply.send(Err(Status::unavailable(
+                        (j.reply)(Err(Status::unavailable(
                             "the policy server is shutting down",
                         )));
                     }
@@ -410,7 +430,7 @@ impl Worker {
         self.shared.batches.fetch_add(1, Ordering::Relaxed);
         if let Err(s) = self.refresh() {
             for j in batch.drain(..) {
-                let _ = j.reply.send(Err(s.clone()));
+                (j.reply)(Err(s.clone()));
             }
             return;
         }
@@ -437,7 +457,7 @@ impl Worker {
             .into_iter()
             .partition(|j| j.obs.len() == j.rows * obs_dim);
         for j in misfits {
-            let _ = j.reply.send(Err(Status::invalid_argument(format!(
+            (j.reply)(Err(Status::invalid_argument(format!(
                 "observations has {} values, expected batch_size {} × observation dim {obs_dim} \
                  = {} (the policy changed shape)",
                 j.obs.len(),
@@ -464,14 +484,14 @@ impl Worker {
             Ok(_) => {
                 let s = Status::internal("the policy returned actions of the wrong shape");
                 for j in fits {
-                    let _ = j.reply.send(Err(s.clone()));
+                    (j.reply)(Err(s.clone()));
                 }
                 return;
             }
             Err(e) => {
                 let s = Status::internal(format!("policy forward pass failed: {e}"));
                 for j in fits {
-                    let _ = j.reply.send(Err(s.clone()));
+                    (j.reply)(Err(s.clone()));
                 }
                 return;
             }
@@ -489,7 +509,7 @@ impl Worker {
                 action_dim: act_dim as u32,
             };
             at += j.rows;
-            let _ = j.reply.send(Ok(resp));
+            (j.reply)(Ok(resp));
         }
     }
 }

@@ -13,7 +13,7 @@
 //! accepting connections and waits for the server thread (at most [`SHUTDOWN_GRACE`] for
 //! connections to drain), so the port is free when it returns.
 
-use crate::inference::{Engine, InferenceConfig, InferenceStats};
+use crate::inference::{Engine, InferenceConfig, InferenceStats, Reply};
 use maxent_proto::serving::{self, Security};
 use maxent_proto::v1::learner_service_server::{LearnerService, LearnerServiceServer};
 use maxent_proto::v1::policy_service_server::{PolicyService, PolicyServiceServer};
@@ -539,6 +539,10 @@ impl PolicyService for PolicyGrpc {
         }
         let mut inbound = req.into_inner();
         let state = Arc::clone(&self.0);
+        // Each answer goes into the channel with its request's slot, which is freed once the
+        // answer is taken to be sent: requests in flight plus answers waiting to go out never
+        // exceed the channel's capacity, so the inference thread's `try_send` never finds it
+        // full (it fails only once the client has gone).
         let (tx, rx) = tokio::sync::mpsc::channel(ACT_STREAM_IN_FLIGHT);
         let slots = Arc::new(tokio::sync::Semaphore::new(ACT_STREAM_IN_FLIGHT));
         let mut closed = self.0.weights.subscribe();
@@ -558,23 +562,23 @@ impl PolicyService for PolicyGrpc {
                     // The server is shutting down: end the stream (after what is in flight).
                     _ = closed.wait_for(|p| p.closed) => return,
                 };
-                let (state, tx) = (Arc::clone(&state), tx.clone());
-                // Each request joins the engine's queue on its own, so one stream's requests
-                // in flight batch with each other and with every other caller's.
-                tokio::spawn(async move {
-                    let r = match m.request {
-                        Some(r) => state.engine.act(r).await,
-                        None => Err(Status::invalid_argument(
-                            "an ActStreamRequest without its request",
-                        )),
-                    };
-                    let _ = tx.send(Ok(stream_answer(m.id, r))).await;
-                    drop(slot);
+                let (tx, id) = (tx.clone(), m.id);
+                let reply: Reply = Box::new(move |r| {
+                    let _ = tx.try_send((stream_answer(id, r), slot));
                 });
+                // Each request joins the engine's queue on its own, so one stream's requests
+                // in flight batch with each other and with every other caller's; the engine
+                // answers it straight into this stream.
+                match m.request {
+                    Some(r) => state.engine.submit(r, reply),
+                    None => reply(Err(Status::invalid_argument(
+                        "an ActStreamRequest without its request",
+                    ))),
+                }
             }
         });
         Ok(Response::new(Box::pin(
-            tokio_stream::wrappers::ReceiverStream::new(rx),
+            tokio_stream::wrappers::ReceiverStream::new(rx).map(|(answer, _slot)| Ok(answer)),
         )))
     }
 
@@ -689,6 +693,83 @@ mod tests {
                 .unwrap_err();
             assert_eq!(e.code(), tonic::Code::FailedPrecondition);
             assert!(e.message().contains("no policy"), "{}", e.message());
+        });
+        h.shutdown();
+    }
+
+    /// One stream sends three times `ACT_STREAM_IN_FLIGHT` requests (every 97th a bad one)
+    /// before reading any answer: the server stops reading at the bound, the engine answers
+    /// straight into the stream, and each id gets exactly one answer, in time.
+    #[test]
+    fn act_stream_answers_every_request_past_its_in_flight_bound() {
+        use maxent_core::rng::Rng;
+        use maxent_core::sac::{Sac, SacConfig};
+        use maxent_core::space::Space;
+        use maxent_proto::v1::policy_service_client::PolicyServiceClient;
+        let obs = Space::Box {
+            low: vec![-1.0; 3],
+            high: vec![1.0; 3],
+        };
+        let act = Space::Box {
+            low: vec![-2.0],
+            high: vec![2.0],
+        };
+        let cfg = SacConfig::default();
+        let sac = Sac::new(
+            cfg,
+            &obs,
+            &act,
+            &mut Rng::seed(3),
+            &candle_core::Device::Cpu,
+        )
+        .unwrap();
+        let h = LearnerServer::start("127.0.0.1:0".parse().unwrap(), PolicySpec::default())
+            .expect("start");
+        h.publish(1, sac.policy_bytes().unwrap()).unwrap();
+        let (rt, ch) = connect(&h);
+        let n = 3 * ACT_STREAM_IN_FLIGHT as u64;
+        let bad = |id: u64| id.is_multiple_of(97);
+        rt.block_on(async {
+            let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+            for id in 0..n {
+                let width = if bad(id) { 2 } else { 3 };
+                tx.send(ActStreamRequest {
+                    id,
+                    request: Some(ActRequest {
+                        observations: vec![0.25; width],
+                        batch_size: 1,
+                        deterministic: id.is_multiple_of(2),
+                    }),
+                })
+                .unwrap();
+            }
+            drop(tx);
+            let mut answers = PolicyServiceClient::new(ch)
+                .act_stream(tokio_stream::wrappers::UnboundedReceiverStream::new(rx))
+                .await
+                .unwrap()
+                .into_inner();
+            let mut seen = vec![false; n as usize];
+            let read_all = async {
+                while let Some(a) = answers.message().await.unwrap() {
+                    assert!(
+                        !std::mem::replace(&mut seen[a.id as usize], true),
+                        "{}",
+                        a.id
+                    );
+                    if bad(a.id) {
+                        assert_eq!(a.code, tonic::Code::InvalidArgument as u32, "{}", a.id);
+                    } else {
+                        assert_eq!(a.code, 0, "{}: {}", a.id, a.message);
+                        assert_eq!(a.response.unwrap().actions.len(), 1);
+                    }
+                }
+            };
+            tokio::time::timeout(Duration::from_secs(60), read_all)
+                .await
+                .expect("every answer within 60 s");
+            let missing = seen.iter().filter(|s| !**s).count();
+            assert_eq!(missing, 0, "requests never answered");
         });
         h.shutdown();
     }
