@@ -53,9 +53,19 @@ pub struct UpConfig {
     /// Env steps between the learner's evaluations (default: a tenth of the run).
     #[arg(long)]
     pub eval_every: Option<u64>,
-    /// The learner runs its twin critics on two threads (see `maxent learner --help`).
-    #[arg(long)]
-    pub parallel_critics: bool,
+    /// The learner runs its twin critics on two threads: `auto` (the default) does when the
+    /// machine lets this process use two or more CPUs, `on` (also plain `--parallel-critics`)
+    /// and `off` force it. Identical results; the learner sets the cluster's pace (the rate
+    /// limiter holds the actors to it), and the actors mostly wait, so a second core pays.
+    #[arg(
+        long,
+        value_enum,
+        default_value = "auto",
+        num_args = 0..=1,
+        default_missing_value = "on",
+        value_name = "WHEN"
+    )]
+    pub parallel_critics: crate::train::Toggle,
     /// Inverse RL from these expert demonstrations (`maxent demos record`): a reward learner
     /// process (`maxent reward`) joins the cluster, the learner trains on its reward alone and
     /// actors insert reward 0, so the env's reward reaches only the evaluations. The summary
@@ -624,7 +634,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         updates: steps - starts,
         learner_port,
         eval_every: a.eval_every,
-        parallel_critics: a.parallel_critics,
+        parallel_critics: a.parallel_critics.resolve(),
         preset: match &a.preset {
             Some(p) => Some(std::fs::canonicalize(p)?),
             None => None,
@@ -865,5 +875,19 @@ mod tests {
         assert!(irl_shaping(&parse(&["--irl-shaping"])));
         assert!(irl_shaping(&parse(&["--irl-shaping", "--irl-recent", "0"])));
         assert_eq!(parse(&["--irl-recent", "0"]).irl_recent, 0);
+    }
+
+    /// The learner's twin critics: `auto` by default, plain `--parallel-critics` is `on`.
+    #[test]
+    fn parallel_critics_default_to_auto() {
+        use crate::train::Toggle;
+        assert_eq!(parse(&[]).parallel_critics, Toggle::Auto);
+        assert_eq!(parse(&["--parallel-critics"]).parallel_critics, Toggle::On);
+        assert_eq!(
+            parse(&["--parallel-critics", "off"]).parallel_critics,
+            Toggle::Off
+        );
+        assert!(!Toggle::Off.resolve());
+        assert!(Toggle::On.resolve());
     }
 }
