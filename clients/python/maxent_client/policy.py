@@ -1,8 +1,10 @@
 """PolicyClient: actions from a maxent PolicyService (``maxent serve``, or a learner's)."""
 
+import atexit
 import itertools
 import queue
 import threading
+import weakref
 from dataclasses import dataclass
 from typing import Dict, NamedTuple, Optional
 
@@ -82,9 +84,25 @@ class ActError(grpc.RpcError):
         return f"{self._code.name}: {self._details}"
 
 
+# Streams not closed yet: closed at interpreter exit, while their reader threads can still run.
+_OPEN_STREAMS: "weakref.WeakSet" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_streams() -> None:
+    for stream in list(_OPEN_STREAMS):
+        stream.close()
+
+
 class _ActStream:
     """One open ``ActStream``: requests numbered and sent in; a reader thread hands each answer
-    to the caller waiting for its id, so several threads may act at once on one stream."""
+    to the caller waiting for its id, so several threads may act at once on one stream.
+
+    ``close`` cancels the call and waits for the reader to finish: a daemon reader left inside
+    grpc's iterator when the interpreter shuts down can hold the call's lock forever, and the
+    call's finalizer then waits for it (a hang at exit seen in CI). Streams still open at exit
+    are closed by an ``atexit`` hook for the same reason.
+    """
 
     def __init__(self, stub):
         self._requests: "queue.Queue" = queue.Queue()
@@ -95,6 +113,7 @@ class _ActStream:
         self._call = stub.ActStream(iter(self._requests.get, None))
         self._reader = threading.Thread(target=self._read, name="act-stream", daemon=True)
         self._reader.start()
+        _OPEN_STREAMS.add(self)
 
     def _read(self) -> None:
         try:
@@ -136,8 +155,12 @@ class _ActStream:
         return answer.response
 
     def close(self) -> None:
+        _OPEN_STREAMS.discard(self)
         self._requests.put(None)
         self._call.cancel()
+        if self._reader is not threading.current_thread():
+            # The cancelled call ends the reader's iteration at once.
+            self._reader.join(timeout=10.0)
 
 
 class PolicyClient:

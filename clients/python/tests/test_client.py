@@ -297,6 +297,25 @@ class StreamingPolicyClientTest(PolicyClientTest):
         self.assertEqual(errors, [])
         self.assertEqual((self.fake.calls, self.fake.streams, self.fake.rows), (0, 1, 240))
 
+    def test_close_waits_for_the_stream_reader_and_exit_closes_open_streams(self):
+        # A daemon reader left inside grpc's iterator at interpreter exit can hold the call's
+        # lock while the call's finalizer waits for it: close() and the atexit hook must leave
+        # no reader running.
+        from maxent_client import policy
+        with PolicyClient(self.url) as pi:
+            pi.act([1, 0, 2])
+            reader = pi._stream._reader
+            self.assertTrue(reader.is_alive())
+        self.assertFalse(reader.is_alive())
+        left_open = PolicyClient(self.url)
+        left_open.act([1, 0, 2])
+        stream = left_open._stream
+        self.assertIn(stream, set(policy._OPEN_STREAMS))
+        policy._close_open_streams()
+        self.assertFalse(stream._reader.is_alive())
+        self.assertNotIn(stream, set(policy._OPEN_STREAMS))
+        left_open.close()
+
     def test_unary_when_asked(self):
         with PolicyClient(self.url, stream=False) as pi:
             pi.act([1, 0, 2])
