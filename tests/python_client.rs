@@ -141,8 +141,12 @@ fn last_json(o: &Output, what: &str) -> serde_json::Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("{what}: not JSON: {line:?}: {e}"))
 }
 
+/// Runs an example script, killed after 300 s (coreutils `timeout`, exit status 124) so a hang
+/// fails the test instead of stalling the run.
 fn run_python(py: &Path, script: &str, args: &[&str]) -> Output {
-    Command::new(py)
+    Command::new("timeout")
+        .args(["--kill-after=10", "300"])
+        .arg(py)
         .arg(client_dir().join("examples").join(script))
         .args(args)
         .current_dir(client_dir())
