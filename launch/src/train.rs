@@ -85,24 +85,40 @@ pub struct TrainArgs {
     /// |TD errors| written back as the priorities. (A resumed run starts its priorities over.)
     #[arg(long)]
     pub prioritized: bool,
-    /// Run the twin critics' work on two threads: `auto` (the default) does when the machine
-    /// lets this process use two or more CPUs, `on` (also plain `--parallel-critics`) and `off`
-    /// force it. The results are identical either way; only the speed differs.
-    #[arg(
-        long,
-        value_enum,
-        default_value = "auto",
-        num_args = 0..=1,
-        default_missing_value = "on",
-        value_name = "WHEN"
-    )]
-    pub parallel_critics: Toggle,
+    #[command(flatten)]
+    pub parallel_critics: ParallelCritics,
     /// Collect and update one after the other on one thread. By default the env step (and
     /// the action it needs) runs while the updates the previous step triggered run on a
     /// second thread, acting with the weights from before those updates: one update of
     /// policy lag, the same data and update-to-data ratio.
     #[arg(long)]
     pub sequential: bool,
+}
+
+/// `--parallel-critics [WHEN]`, the same flag on `train` and `up`.
+#[derive(clap::Args, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ParallelCritics {
+    /// Run the twin critics' work on two threads (in `up`, the learner's): `auto` (the
+    /// default) does when the machine lets this process use two or more CPUs, `on` (also plain
+    /// `--parallel-critics`) and `off` force it. The results are identical either way; only
+    /// the speed differs (in `up` the learner sets the cluster's pace, the rate limiter holding
+    /// the actors to it, so a second core pays).
+    #[arg(
+        long = "parallel-critics",
+        value_enum,
+        default_value = "auto",
+        num_args = 0..=1,
+        default_missing_value = "on",
+        value_name = "WHEN"
+    )]
+    pub when: Toggle,
+}
+
+impl ParallelCritics {
+    /// Whether the critics run on two threads here (see [`Toggle::resolve`]).
+    pub fn resolve(self) -> bool {
+        self.when.resolve()
+    }
 }
 
 /// `auto`, `on` or `off` (see `--parallel-critics`).

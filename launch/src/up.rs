@@ -53,19 +53,8 @@ pub struct UpConfig {
     /// Env steps between the learner's evaluations (default: a tenth of the run).
     #[arg(long)]
     pub eval_every: Option<u64>,
-    /// The learner runs its twin critics on two threads: `auto` (the default) does when the
-    /// machine lets this process use two or more CPUs, `on` (also plain `--parallel-critics`)
-    /// and `off` force it. Identical results; the learner sets the cluster's pace (the rate
-    /// limiter holds the actors to it), and the actors mostly wait, so a second core pays.
-    #[arg(
-        long,
-        value_enum,
-        default_value = "auto",
-        num_args = 0..=1,
-        default_missing_value = "on",
-        value_name = "WHEN"
-    )]
-    pub parallel_critics: crate::train::Toggle,
+    #[command(flatten)]
+    pub parallel_critics: crate::train::ParallelCritics,
     /// Inverse RL from these expert demonstrations (`maxent demos record`): a reward learner
     /// process (`maxent reward`) joins the cluster, the learner trains on its reward alone and
     /// actors insert reward 0, so the env's reward reaches only the evaluations. The summary
@@ -881,10 +870,13 @@ mod tests {
     #[test]
     fn parallel_critics_default_to_auto() {
         use crate::train::Toggle;
-        assert_eq!(parse(&[]).parallel_critics, Toggle::Auto);
-        assert_eq!(parse(&["--parallel-critics"]).parallel_critics, Toggle::On);
+        assert_eq!(parse(&[]).parallel_critics.when, Toggle::Auto);
         assert_eq!(
-            parse(&["--parallel-critics", "off"]).parallel_critics,
+            parse(&["--parallel-critics"]).parallel_critics.when,
+            Toggle::On
+        );
+        assert_eq!(
+            parse(&["--parallel-critics", "off"]).parallel_critics.when,
             Toggle::Off
         );
         assert!(!Toggle::Off.resolve());

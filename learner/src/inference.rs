@@ -515,12 +515,13 @@ impl Worker {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use maxent_core::sac::SacConfig;
     use maxent_core::space::Space;
 
-    fn pendulum_policy() -> Sac {
+    /// A fresh Pendulum-v1-shaped policy (3 observations, 1 action in [−2, 2]).
+    pub(crate) fn pendulum_policy() -> Sac {
         let obs = Space::Box {
             low: vec![-1.0, -1.0, -8.0],
             high: vec![1.0, 1.0, 8.0],

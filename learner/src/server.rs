@@ -702,27 +702,8 @@ mod tests {
     /// straight into the stream, and each id gets exactly one answer, in time.
     #[test]
     fn act_stream_answers_every_request_past_its_in_flight_bound() {
-        use maxent_core::rng::Rng;
-        use maxent_core::sac::{Sac, SacConfig};
-        use maxent_core::space::Space;
         use maxent_proto::v1::policy_service_client::PolicyServiceClient;
-        let obs = Space::Box {
-            low: vec![-1.0; 3],
-            high: vec![1.0; 3],
-        };
-        let act = Space::Box {
-            low: vec![-2.0],
-            high: vec![2.0],
-        };
-        let cfg = SacConfig::default();
-        let sac = Sac::new(
-            cfg,
-            &obs,
-            &act,
-            &mut Rng::seed(3),
-            &candle_core::Device::Cpu,
-        )
-        .unwrap();
+        let sac = crate::inference::tests::pendulum_policy();
         let h = LearnerServer::start("127.0.0.1:0".parse().unwrap(), PolicySpec::default())
             .expect("start");
         h.publish(1, sac.policy_bytes().unwrap()).unwrap();
