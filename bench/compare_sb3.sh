@@ -6,14 +6,15 @@
 # transitions, on one thread (torch.set_num_threads(1); RAYON_NUM_THREADS=1 for maxent).
 # Windows alternate between the two systems (ROUNDS rounds of: SB3 window, maxent window) so
 # both see the same machine state; each window is a fresh process with its own warm-up.
-# Afterwards SB3 with 2 torch threads and maxent with its twin critics on 2 threads are
-# measured once each, for reference only.
+# Afterwards SB3 with 2 torch threads and maxent on 2 threads (its twin critics on two threads,
+# and the overlapped update: the policy's gradient beside the critics') are measured once
+# each, for reference only.
 #
 # Run from the repository root:
 #   bash bench/compare_sb3.sh            # > results.jsonl to keep the JSON lines
 # Last, what a user gets by default: `maxent train --env Pendulum-v1 --steps TRAIN_STEPS` with
-# nothing set (the binary picks its threads, overlaps collection with updates and runs the twin
-# critics on two threads where it may), its updates/s against SB3's best of 1 and 2 threads.
+# nothing set (the binary picks its threads, overlaps collection with updates, and runs the
+# twin critics on two threads with the policy's gradient beside theirs where it may), its updates/s against SB3's best of 1 and 2 threads.
 #
 # Knobs (environment): ROUNDS (5), HIDDEN (256: the width of both hidden layers, for both
 #   systems), SB3_STEPS (200 gradient steps per SB3 window),
@@ -122,6 +123,10 @@ m2 = runs["MAXENT_2T"][0]
 print(json.dumps({"system": "maxent_2critic_threads", "reference": True, "threads": 2,
                   "windows_updates_per_s": m2["windows_updates_per_s_2critic_threads"],
                   "updates_per_s": m2["updates_per_s_2critic_threads"]}))
+if m2.get("updates_per_s_overlap") is not None:
+    print(json.dumps({"system": "maxent_overlap", "reference": True, "threads": 2,
+                      "windows_updates_per_s": m2["windows_updates_per_s_overlap"],
+                      "updates_per_s": m2["updates_per_s_overlap"]}))
 sb3_med, mx_med = statistics.median(sb3), statistics.median(mx)
 summary = {"hidden": first["hidden"], "sb3_updates_per_s": sb3_med,
            "maxent_updates_per_s": mx_med, "ratio": mx_med / sb3_med}

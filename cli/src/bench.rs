@@ -49,7 +49,8 @@ pub struct SacBenchArgs {
     /// Updates per window.
     #[arg(long, default_value_t = 200)]
     updates: usize,
-    /// Skip the comparison run with the twin critics on two threads.
+    /// Skip the comparison runs on two threads (the twin critics on two threads, and the
+    /// overlapped update: the policy's gradient beside the critics').
     #[arg(long)]
     one_thread: bool,
     /// Also time the same update with candle's autograd computing the gradients instead of
@@ -150,17 +151,20 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
     #[derive(Clone, Copy, PartialEq)]
     enum Mode {
         TwoThreads,
+        Overlap,
         OneThread,
         Autograd,
     }
     let mut modes = vec![Mode::OneThread];
     if !a.one_thread {
         modes.insert(0, Mode::TwoThreads);
+        modes.insert(1, Mode::Overlap);
     }
     if a.autograd {
         modes.push(Mode::Autograd);
     }
     let mut rates = Vec::new();
+    let mut rates_ov = Vec::new();
     let mut rates_1t = Vec::new();
     let mut rates_ag = Vec::new();
     // The roofline: a plain 256³ matmul on the same thread, one window of it in every round
@@ -188,10 +192,12 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
         for &mode in &modes {
             let out = match mode {
                 Mode::TwoThreads => &mut rates,
+                Mode::Overlap => &mut rates_ov,
                 Mode::OneThread => &mut rates_1t,
                 Mode::Autograd => &mut rates_ag,
             };
-            sac.set_parallel(mode == Mode::TwoThreads);
+            sac.set_parallel(matches!(mode, Mode::TwoThreads | Mode::Overlap));
+            sac.set_overlap(mode == Mode::Overlap);
             let t = Instant::now();
             for _ in 0..a.updates {
                 table.sample_uniform(a.batch, &mut rng, &mut sample)?;
@@ -206,6 +212,7 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
     }
     let ups_1t = median(rates_1t.clone());
     let ups_2t = (!a.one_thread).then(|| median(rates.clone()));
+    let ups_ov = (!a.one_thread).then(|| median(rates_ov.clone()));
     let ups_ag = a.autograd.then(|| median(rates_ag.clone()));
     // The headline number is the default schedule: one thread.
     let ups = ups_1t;
@@ -237,6 +244,8 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
                 "roofline_fraction_gemm": roofline_gemm,
                 "windows_matmul_gflops": mm_rates, "windows_gemm_gflops": gemm_rates,
                 "updates_per_s_2critic_threads": ups_2t,
+                "updates_per_s_overlap": ups_ov,
+                "windows_updates_per_s_overlap": rates_ov,
                 "updates_per_s_autograd": ups_ag,
                 "gflops_autograd": ups_ag.map(|u| u * flops / 1e9),
                 "windows_updates_per_s_autograd": rates_ag,
@@ -249,7 +258,7 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
         println!(
             "SAC update: {ups:.1} updates/s on one thread = {gflops:.1} GFLOP/s (batch {}, {}-{} nets, \
              {:.0} MFLOP/update, median of {} windows); with the twin critics on two threads: {}; \
-             through candle's autograd: {}; plain 256³ matmul: {mm:.1} GFLOP/s on one thread \
+             overlapped (the policy's gradient beside the critics'): {}; through candle's autograd: {}; plain 256³ matmul: {mm:.1} GFLOP/s on one thread \
              (gemm without the zero fill: {gemm:.1}), the update at {:.0}% of it ({:.0}% of the \
              direct gemm; medians of the rounds' ratios)",
             a.batch,
@@ -258,6 +267,7 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
             flops / 1e6,
             rates_1t.len(),
             ups_2t.map_or("not measured".to_string(), |u| format!("{u:.1} updates/s")),
+            ups_ov.map_or("not measured".to_string(), |u| format!("{u:.1} updates/s")),
             ups_ag.map_or("not measured (--autograd)".to_string(), |u| format!(
                 "{u:.1} updates/s = {:.1} GFLOP/s",
                 u * flops / 1e9

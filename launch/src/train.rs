@@ -112,12 +112,34 @@ pub struct ParallelCritics {
         value_name = "WHEN"
     )]
     pub when: Toggle,
+    /// With the critics on two threads, compute the policy's gradient beside the critics'
+    /// gradients instead of after their step: both threads stay busy through the whole update
+    /// (`maxent bench sac` times it as "overlapped"). The policy's gradient then comes from the
+    /// critics before this update's step, the same parameters the losses of the critics use,
+    /// so the results differ from `off`'s order (continuous actions only). `auto` (the
+    /// default) and `on` do it wherever the critics run on two threads; `off` keeps the policy
+    /// step after the critics' step.
+    #[arg(
+        long = "overlap-policy",
+        value_enum,
+        default_value = "auto",
+        num_args = 0..=1,
+        default_missing_value = "on",
+        value_name = "WHEN"
+    )]
+    pub overlap_policy: Toggle,
 }
 
 impl ParallelCritics {
     /// Whether the critics run on two threads here (see [`Toggle::resolve`]).
     pub fn resolve(self) -> bool {
         self.when.resolve()
+    }
+
+    /// Whether the policy's gradient is computed beside the critics' (only ever with the
+    /// critics on two threads).
+    pub fn overlap(self) -> bool {
+        self.resolve() && self.overlap_policy != Toggle::Off
     }
 }
 
@@ -156,6 +178,10 @@ pub struct TrainConfig {
     pub sac: SacConfig,
     #[serde(default)]
     pub parallel_critics: bool,
+    /// The policy's gradient beside the critics' (see `--overlap-policy`); runs from before it
+    /// read as off.
+    #[serde(default)]
+    pub overlap_policy: bool,
     /// Collect on one thread and update on another (see `--sequential`); runs from before
     /// it read as sequential.
     #[serde(default)]
@@ -287,6 +313,7 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
         envs: a.envs,
         sac,
         parallel_critics: a.parallel_critics.resolve(),
+        overlap_policy: a.parallel_critics.overlap(),
         overlap: !a.sequential,
         explore: explore.to_string(),
         prioritized: a.prioritized,
@@ -391,6 +418,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
         &device,
     )?;
     sac.set_parallel(cfg.parallel_critics);
+    sac.set_overlap(cfg.overlap_policy);
     let spec = maxent_core::batch::BatchSpec {
         obs_dim: obs_space.flat_dim(),
         act_dim: act_space.flat_dim(),

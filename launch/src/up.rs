@@ -137,6 +137,8 @@ struct Spec {
     learner_port: u16,
     eval_every: Option<u64>,
     parallel_critics: bool,
+    /// The learner's policy gradient beside its critics' (`--overlap-policy`).
+    overlap_policy: bool,
     /// The preset file the learner reads (absolute).
     preset: Option<PathBuf>,
     actors: usize,
@@ -270,6 +272,9 @@ impl Spec {
                 }
                 if self.parallel_critics {
                     c.arg("--parallel-critics");
+                }
+                if self.overlap_policy {
+                    c.arg("--overlap-policy");
                 }
                 if let Some(irl) = &self.irl {
                     c.args(["--reward", &format!("shm://{}", self.reward_shm())]);
@@ -624,6 +629,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         learner_port,
         eval_every: a.eval_every,
         parallel_critics: a.parallel_critics.resolve(),
+        overlap_policy: a.parallel_critics.overlap(),
         preset: match &a.preset {
             Some(p) => Some(std::fs::canonicalize(p)?),
             None => None,
@@ -881,5 +887,24 @@ mod tests {
         );
         assert!(!Toggle::Off.resolve());
         assert!(Toggle::On.resolve());
+        // The policy's gradient beside the critics': wherever they run on two threads,
+        // unless turned off, and never with the critics on one thread.
+        assert_eq!(parse(&[]).parallel_critics.overlap_policy, Toggle::Auto);
+        assert!(parse(&["--parallel-critics", "on"])
+            .parallel_critics
+            .overlap());
+        assert!(!parse(&["--parallel-critics", "off"])
+            .parallel_critics
+            .overlap());
+        assert!(
+            !parse(&["--parallel-critics", "off", "--overlap-policy", "on"])
+                .parallel_critics
+                .overlap()
+        );
+        assert!(
+            !parse(&["--parallel-critics", "on", "--overlap-policy", "off"])
+                .parallel_critics
+                .overlap()
+        );
     }
 }

@@ -103,6 +103,11 @@ pub struct LearnerConfig {
     /// second core is free, as in `maxent up` where actors mostly wait on the rate limiter).
     #[arg(long)]
     pub parallel_critics: bool,
+    /// With `--parallel-critics`: compute the policy's gradient beside the critics', from the
+    /// critics before their step, so both threads stay busy through the update (results differ
+    /// from the default order; see `maxent train --overlap-policy`).
+    #[arg(long, requires = "parallel_critics")]
+    pub overlap_policy: bool,
     /// Inverse RL: the reward learner's network (shm://NAME or http://HOST:PORT of `maxent
     /// reward`, or file://PATH for a frozen one: reward transfer). Every sampled batch is relabeled with its latest version before the update;
     /// the rewards stored in replay are never used, and training waits for the first version.
@@ -383,6 +388,7 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
         &Device::Cpu,
     )?;
     sac.set_parallel(cfg.parallel_critics);
+    sac.set_overlap(cfg.overlap_policy);
     let dir = cfg
         .out
         .clone()

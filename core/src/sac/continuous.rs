@@ -9,6 +9,11 @@
 //! 4. Policy: mean(α·log π(a|s) − min_i Q_i(s, a)), through the just-updated critics.
 //! 5. Q_targ ← (1 − τ)·Q_targ + τ·Q.
 //!
+//! With [`ContinuousSac::overlap`] (and `parallel`), steps 3 and 4 run at once on two threads:
+//! step 4's gradient comes from the critics before step 3 changes them, as in implementations
+//! that build every loss from one set of parameters before any optimizer steps (Stable-Baselines
+//! 2's TensorFlow SAC, for one), and then the critics and the policy step together.
+//!
 //! Networks work on actions scaled to [−1, 1]; the env's bounds are applied at the edges
 //! ([`ContinuousSac::act`] and the batch actions in [`ContinuousSac::update`]).
 
@@ -62,6 +67,13 @@ pub struct ContinuousSac {
     /// Run the two critics' matmuls on two threads (off by default: on this project's 2-vCPU
     /// machine the gain was within noise, see `maxent bench sac`).
     pub parallel: bool,
+    /// With `parallel`: compute the policy's gradient beside the critics' gradients, both from
+    /// the critics as they were before this update's step, then step all three. Off, the
+    /// policy's gradient comes from the critics after their step (as in most implementations);
+    /// on, it comes from the same parameters as the critic targets, as when all of SAC's losses
+    /// are built from one set of parameters and stepped together. The results differ from the
+    /// sequential update; the work is the same, with no phase left to one thread.
+    pub overlap: bool,
 }
 
 impl ContinuousSac {
@@ -123,6 +135,7 @@ impl ContinuousSac {
             updates: 0,
             td_errors: Vec::new(),
             parallel: false,
+            overlap: false,
         })
     }
 
@@ -398,6 +411,38 @@ impl ContinuousSac {
             Ok((loss, flatten_grads(grads), qk))
         };
         let [q0, q1] = &self.q;
+        if self.parallel && self.overlap {
+            // 3–4 at once: the critics' gradients on one side and the policy's on the other,
+            // all from the critics before their step (the two sides' own joins let a thread
+            // that finishes first take work from the other). Nothing steps until both are in.
+            let ((r0, r1), pol) = join(
+                true,
+                || join(true, || critic_grads(q0), || critic_grads(q1)),
+                || self.policy_grads(&obs, &actor_cache, &p.pi, alpha),
+            );
+            let ((l0, g0, qv0), (l1, g1, qv1)) = (r0?, r1?);
+            let (grads, actor_loss) = pol?;
+            let critic_loss = l0 + l1;
+            if !critic_loss.is_finite() {
+                return Ok(self.skip(p, "critic loss"));
+            }
+            let actor_ok = actor_loss.is_finite();
+            let (actor, actor_opt) = (&mut self.actor, &mut self.actor_opt);
+            let (rq, ra) = join(
+                true,
+                || step_critics(&mut self.q, &mut self.q_opt, [&g0, &g1], true),
+                || match actor_ok {
+                    true => actor_opt.step(actor.params_mut(), &grads),
+                    false => Ok(()),
+                },
+            );
+            rq?;
+            ra?;
+            if !actor_ok {
+                return Ok(self.skip(p, "policy loss"));
+            }
+            return self.finish(p, [&qv0, &qv1], critic_loss, actor_loss);
+        }
         let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
         let ((l0, g0, qv0), (l1, g1, qv1)) = (r0?, r1?);
         let critic_loss = l0 + l1;
@@ -826,6 +871,87 @@ mod tests {
         );
         // not terminated: y = r + γ·(...) differs from r.
         assert!((plain - plain_at_r).abs() > 1e-3, "{plain} vs {plain_at_r}");
+    }
+
+    /// The overlapped update (`parallel` and `overlap`): the critics step exactly as in the
+    /// sequential update, and the policy steps with the gradient taken from the critics before
+    /// their step, which is what sets it apart from the sequential order.
+    #[test]
+    fn overlapped_update_takes_the_policy_gradient_from_the_critics_before_their_step() {
+        let cfg = SacConfig {
+            hidden: vec![32, 32],
+            ..Default::default()
+        };
+        let mut b = Batch::with_capacity(
+            BatchSpec {
+                obs_dim: 3,
+                act_dim: 1,
+            },
+            64,
+        );
+        let mut rng = Rng::seed(11);
+        for i in 0..64u32 {
+            let th = rng.uniform_in(-3.0, 3.0) as f32;
+            b.push(&Transition {
+                obs: vec![th.cos(), th.sin(), 0.3],
+                action: vec![rng.uniform_in(-2.0, 2.0) as f32],
+                reward: -th * th,
+                next_obs: vec![th.cos(), th.sin(), -0.2],
+                terminated: i.is_multiple_of(5),
+                truncated: false,
+                actor_id: 0,
+                episode_id: 0,
+                policy_version: 0,
+            });
+        }
+        let flat = |m: &Mlp| -> Vec<f32> {
+            m.params()
+                .into_iter()
+                .flat_map(|t| host(t).unwrap())
+                .collect()
+        };
+        // One ordinary update first, so that Adam's step depends on the gradient's size (its
+        // first step is ±lr whatever the size).
+        let warm = || {
+            let mut s = agent(cfg.clone());
+            s.update(&b, &mut Rng::seed(5)).unwrap();
+            s
+        };
+        let (mut ov, mut seq, mut by_hand) = (warm(), warm(), warm());
+        ov.parallel = true;
+        ov.overlap = true;
+        seq.parallel = true;
+        ov.update(&b, &mut Rng::seed(6)).unwrap();
+        seq.update(&b, &mut Rng::seed(6)).unwrap();
+
+        // By hand: steps 1–2, the policy's gradient from the critics as they are, its step.
+        let mut r = Rng::seed(6);
+        let (obs, next_obs, _) = by_hand.batch_inputs(&b).unwrap().unwrap();
+        let (head, cache) = by_hand.actor.forward_cached(&obs).unwrap();
+        let p = by_hand
+            .sample_and_target(&head, &b, &next_obs, &mut r)
+            .unwrap()
+            .unwrap();
+        let (g, _) = by_hand.policy_grads(&obs, &cache, &p.pi, p.alpha).unwrap();
+        by_hand
+            .actor_opt
+            .step(by_hand.actor.params_mut(), &g)
+            .unwrap();
+
+        assert_eq!(flat(&ov.actor), flat(&by_hand.actor));
+        for k in 0..2 {
+            assert_eq!(flat(&ov.q[k]), flat(&seq.q[k]), "critic {k}");
+            assert_eq!(flat(&ov.q_target[k]), flat(&seq.q_target[k]), "target {k}");
+        }
+        assert_eq!(ov.temperature.alpha(), seq.temperature.alpha());
+        let (a, c) = (flat(&ov.actor), flat(&seq.actor));
+        let moved = a.iter().zip(&c).filter(|(x, y)| x != y).count();
+        assert!(
+            moved > a.len() / 2,
+            "{moved} of {} actor weights differ",
+            a.len()
+        );
+        assert_eq!((ov.updates, seq.updates), (2, 2));
     }
 
     /// A batch whose critic values are far below the target drives the critic toward it.

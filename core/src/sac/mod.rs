@@ -288,6 +288,16 @@ impl Sac {
         }
     }
 
+    /// With [`Sac::set_parallel`], compute the policy's gradient beside the critics' (from the
+    /// critics before their step) instead of after their step: both threads busy through the
+    /// whole update, and results that differ from the sequential order (continuous actions
+    /// only; the discrete update ignores it).
+    pub fn set_overlap(&mut self, overlap: bool) {
+        if let Sac::Continuous(s) = self {
+            s.overlap = overlap;
+        }
+    }
+
     /// Updates done so far.
     pub fn updates(&self) -> u64 {
         match self {
