@@ -117,8 +117,9 @@ pub struct ParallelCritics {
     /// (`maxent bench sac` times it as "overlapped"). The policy's gradient then comes from the
     /// critics before this update's step, the same parameters the losses of the critics use,
     /// so the results differ from `off`'s order (continuous actions only). `auto` (the
-    /// default) and `on` do it wherever the critics run on two threads; `off` keeps the policy
-    /// step after the critics' step.
+    /// default) does it wherever the critics run on two threads, `on` (also plain
+    /// `--overlap-policy`) too but is an error where they run on one, and `off` keeps the
+    /// policy step after the critics' step.
     #[arg(
         long = "overlap-policy",
         value_enum,
@@ -137,9 +138,20 @@ impl ParallelCritics {
     }
 
     /// Whether the policy's gradient is computed beside the critics' (only ever with the
-    /// critics on two threads).
-    pub fn overlap(self) -> bool {
-        self.resolve() && self.overlap_policy != Toggle::Off
+    /// critics on two threads); `--overlap-policy on` where they run on one is an error.
+    pub fn overlap(self) -> std::result::Result<bool, String> {
+        let parallel = self.resolve();
+        if self.overlap_policy == Toggle::On && !parallel {
+            return Err(format!(
+                "--overlap-policy on needs the critics on two threads, and --parallel-critics {} \
+                 runs them on one here",
+                match self.when {
+                    Toggle::Off => "off",
+                    _ => "auto",
+                }
+            ));
+        }
+        Ok(parallel && self.overlap_policy != Toggle::Off)
     }
 }
 
@@ -313,7 +325,7 @@ fn config_from_args(a: &TrainArgs) -> Result<TrainConfig> {
         envs: a.envs,
         sac,
         parallel_critics: a.parallel_critics.resolve(),
-        overlap_policy: a.parallel_critics.overlap(),
+        overlap_policy: a.parallel_critics.overlap().map_err(TrainError::Invalid)?,
         overlap: !a.sequential,
         explore: explore.to_string(),
         prioritized: a.prioritized,

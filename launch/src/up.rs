@@ -629,7 +629,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         learner_port,
         eval_every: a.eval_every,
         parallel_critics: a.parallel_critics.resolve(),
-        overlap_policy: a.parallel_critics.overlap(),
+        overlap_policy: a.parallel_critics.overlap().map_err(UpError::Invalid)?,
         preset: match &a.preset {
             Some(p) => Some(std::fs::canonicalize(p)?),
             None => None,
@@ -887,24 +887,18 @@ mod tests {
         );
         assert!(!Toggle::Off.resolve());
         assert!(Toggle::On.resolve());
-        // The policy's gradient beside the critics': wherever they run on two threads,
-        // unless turned off, and never with the critics on one thread.
+        // The policy's gradient beside the critics': wherever they run on two threads, unless
+        // turned off.
         assert_eq!(parse(&[]).parallel_critics.overlap_policy, Toggle::Auto);
-        assert!(parse(&["--parallel-critics", "on"])
-            .parallel_critics
-            .overlap());
-        assert!(!parse(&["--parallel-critics", "off"])
-            .parallel_critics
-            .overlap());
-        assert!(
-            !parse(&["--parallel-critics", "off", "--overlap-policy", "on"])
-                .parallel_critics
-                .overlap()
+        let overlap = |args: &[&str]| parse(args).parallel_critics.overlap();
+        assert_eq!(overlap(&["--parallel-critics", "on"]), Ok(true));
+        assert_eq!(overlap(&["--parallel-critics", "off"]), Ok(false));
+        assert_eq!(
+            overlap(&["--parallel-critics", "on", "--overlap-policy", "off"]),
+            Ok(false)
         );
-        assert!(
-            !parse(&["--parallel-critics", "on", "--overlap-policy", "off"])
-                .parallel_critics
-                .overlap()
-        );
+        // Asked for where the critics run on one thread: an error, not silently ignored.
+        let err = overlap(&["--parallel-critics", "off", "--overlap-policy", "on"]).unwrap_err();
+        assert!(err.contains("--parallel-critics off"), "{err}");
     }
 }
