@@ -69,8 +69,8 @@ pub struct ContinuousSac {
     pub parallel: bool,
     /// With `parallel`: compute the policy's gradient beside the critics' gradients, both from
     /// the critics as they were before this update's step, then step all three. Off, the
-    /// policy's gradient comes from the critics after their step (as in most implementations);
-    /// on, it comes from the same parameters as the critic targets, as when all of SAC's losses
+    /// policy's gradient comes from the critics after their step (as in SB3); on, it comes
+    /// from the critics the critics' own losses were computed with, as when all of SAC's losses
     /// are built from one set of parameters and stepped together. The results differ from the
     /// sequential update; the work is the same, with no phase left to one thread.
     pub overlap: bool,
