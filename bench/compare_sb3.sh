@@ -14,7 +14,8 @@
 #   bash bench/compare_sb3.sh            # > results.jsonl to keep the JSON lines
 # Last, what a user gets by default: `maxent train --env Pendulum-v1 --steps TRAIN_STEPS` with
 # nothing set (the binary picks its threads, overlaps collection with updates, and runs the
-# twin critics on two threads with the policy's gradient beside theirs where it may), its updates/s against SB3's best of 1 and 2 threads.
+# twin critics on two threads with the policy's gradient beside theirs where it may), its
+# updates/s against SB3's best of 1 and 2 threads.
 #
 # Knobs (environment): ROUNDS (5), HIDDEN (256: the width of both hidden layers, for both
 #   systems), SB3_STEPS (200 gradient steps per SB3 window),

@@ -258,9 +258,10 @@ fn bench_sac(a: SacBenchArgs) -> Result<()> {
         println!(
             "SAC update: {ups:.1} updates/s on one thread = {gflops:.1} GFLOP/s (batch {}, {}-{} nets, \
              {:.0} MFLOP/update, median of {} windows); with the twin critics on two threads: {}; \
-             overlapped (the policy's gradient beside the critics'): {}; through candle's autograd: {}; plain 256³ matmul: {mm:.1} GFLOP/s on one thread \
-             (gemm without the zero fill: {gemm:.1}), the update at {:.0}% of it ({:.0}% of the \
-             direct gemm; medians of the rounds' ratios)",
+             overlapped (the policy's gradient beside the critics'): {}; through candle's \
+             autograd: {}; plain 256³ matmul: {mm:.1} GFLOP/s on one thread (gemm without the \
+             zero fill: {gemm:.1}), the update at {:.0}% of it ({:.0}% of the direct gemm; \
+             medians of the rounds' ratios)",
             a.batch,
             a.hidden,
             a.hidden,

@@ -12,7 +12,7 @@
 //! With [`ContinuousSac::overlap`] (and `parallel`), steps 3 and 4 run at once on two threads:
 //! step 4's gradient comes from the critics before step 3 changes them, as in implementations
 //! that build every loss from one set of parameters before any optimizer steps (Stable-Baselines
-//! 2's TensorFlow SAC, for one), and then the critics and the policy step together.
+//! 2's TensorFlow SAC, for one); then the critics step, and the policy.
 //!
 //! Networks work on actions scaled to [−1, 1]; the env's bounds are applied at the edges
 //! ([`ContinuousSac::act`] and the batch actions in [`ContinuousSac::update`]).
@@ -411,39 +411,20 @@ impl ContinuousSac {
             Ok((loss, flatten_grads(grads), qk))
         };
         let [q0, q1] = &self.q;
-        if self.parallel && self.overlap {
-            // 3–4 at once: the critics' gradients on one side and the policy's on the other,
-            // all from the critics before their step (the two sides' own joins let a thread
-            // that finishes first take work from the other). Nothing steps until both are in.
-            let ((r0, r1), pol) = join(
+        // With the overlap, step 4's gradient is taken beside step 3's, from the critics before
+        // their step (the two sides' own joins let a thread that finishes first take work from
+        // the other); without it, below, after their step.
+        let ((r0, r1), early) = if self.parallel && self.overlap {
+            let (critics, pol) = join(
                 true,
                 || join(true, || critic_grads(q0), || critic_grads(q1)),
                 || self.policy_grads(&obs, &actor_cache, &p.pi, alpha),
             );
-            let ((l0, g0, qv0), (l1, g1, qv1)) = (r0?, r1?);
-            let (grads, actor_loss) = pol?;
-            let critic_loss = l0 + l1;
-            if !critic_loss.is_finite() {
-                return Ok(self.skip(p, "critic loss"));
-            }
-            let actor_ok = actor_loss.is_finite();
-            let (actor, actor_opt) = (&mut self.actor, &mut self.actor_opt);
-            let (rq, ra) = join(
-                true,
-                || step_critics(&mut self.q, &mut self.q_opt, [&g0, &g1], true),
-                || match actor_ok {
-                    true => actor_opt.step(actor.params_mut(), &grads),
-                    false => Ok(()),
-                },
-            );
-            rq?;
-            ra?;
-            if !actor_ok {
-                return Ok(self.skip(p, "policy loss"));
-            }
-            return self.finish(p, [&qv0, &qv1], critic_loss, actor_loss);
-        }
-        let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
+            (critics, Some(pol?))
+        } else {
+            let critics = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
+            (critics, None)
+        };
         let ((l0, g0, qv0), (l1, g1, qv1)) = (r0?, r1?);
         let critic_loss = l0 + l1;
         if !critic_loss.is_finite() {
@@ -454,7 +435,10 @@ impl ContinuousSac {
         // 4. Policy: the critic term's gradient reaches a through whichever Q is smaller. (Its
         // inputs were checked above, so a non-finite loss here means the critics' outputs
         // overflowed: the critics have stepped, the policy and the targets do not.)
-        let (grads, actor_loss) = self.policy_grads(&obs, &actor_cache, &p.pi, alpha)?;
+        let (grads, actor_loss) = match early {
+            Some(pol) => pol,
+            None => self.policy_grads(&obs, &actor_cache, &p.pi, alpha)?,
+        };
         if !actor_loss.is_finite() {
             return Ok(self.skip(p, "policy loss"));
         }
@@ -873,6 +857,34 @@ mod tests {
         assert!((plain - plain_at_r).abs() > 1e-3, "{plain} vs {plain_at_r}");
     }
 
+    /// 64 transitions drawn from `rng`: angle θ uniform in ±3 as (cos θ, sin θ, z[0]) going to
+    /// (cos θ, sin θ, z[1]), a uniform action in ±2, reward −θ², every `terminated_every`-th
+    /// terminated.
+    fn swing_batch(rng: &mut Rng, z: [f32; 2], terminated_every: u32) -> Batch {
+        let mut b = Batch::with_capacity(
+            BatchSpec {
+                obs_dim: 3,
+                act_dim: 1,
+            },
+            64,
+        );
+        for i in 0..64u32 {
+            let th = rng.uniform_in(-3.0, 3.0) as f32;
+            b.push(&Transition {
+                obs: vec![th.cos(), th.sin(), z[0]],
+                action: vec![rng.uniform_in(-2.0, 2.0) as f32],
+                reward: -th * th,
+                next_obs: vec![th.cos(), th.sin(), z[1]],
+                terminated: i.is_multiple_of(terminated_every),
+                truncated: false,
+                actor_id: 0,
+                episode_id: 0,
+                policy_version: 0,
+            });
+        }
+        b
+    }
+
     /// The overlapped update (`parallel` and `overlap`): the critics step exactly as in the
     /// sequential update, and the policy steps with the gradient taken from the critics before
     /// their step, which is what sets it apart from the sequential order.
@@ -882,28 +894,7 @@ mod tests {
             hidden: vec![32, 32],
             ..Default::default()
         };
-        let mut b = Batch::with_capacity(
-            BatchSpec {
-                obs_dim: 3,
-                act_dim: 1,
-            },
-            64,
-        );
-        let mut rng = Rng::seed(11);
-        for i in 0..64u32 {
-            let th = rng.uniform_in(-3.0, 3.0) as f32;
-            b.push(&Transition {
-                obs: vec![th.cos(), th.sin(), 0.3],
-                action: vec![rng.uniform_in(-2.0, 2.0) as f32],
-                reward: -th * th,
-                next_obs: vec![th.cos(), th.sin(), -0.2],
-                terminated: i.is_multiple_of(5),
-                truncated: false,
-                actor_id: 0,
-                episode_id: 0,
-                policy_version: 0,
-            });
-        }
+        let b = swing_batch(&mut Rng::seed(11), [0.3, -0.2], 5);
         let flat = |m: &Mlp| -> Vec<f32> {
             m.params()
                 .into_iter()
@@ -961,28 +952,8 @@ mod tests {
             learning_rate: 1e-3,
             ..Default::default()
         });
-        let mut b = Batch::with_capacity(
-            BatchSpec {
-                obs_dim: 3,
-                act_dim: 1,
-            },
-            64,
-        );
         let mut rng = Rng::seed(3);
-        for i in 0..64u32 {
-            let th = rng.uniform_in(-3.0, 3.0) as f32;
-            b.push(&Transition {
-                obs: vec![th.cos(), th.sin(), 0.0],
-                action: vec![rng.uniform_in(-2.0, 2.0) as f32],
-                reward: -th * th,
-                next_obs: vec![th.cos(), th.sin(), 0.1],
-                terminated: i.is_multiple_of(2),
-                truncated: false,
-                actor_id: 0,
-                episode_id: 0,
-                policy_version: 0,
-            });
-        }
+        let b = swing_batch(&mut rng, [0.0, 0.1], 2);
         let first = s.update(&b, &mut rng).unwrap();
         let mut last = first;
         for _ in 0..200 {
