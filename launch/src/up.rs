@@ -270,12 +270,11 @@ impl Spec {
                 if let Some(p) = &self.preset {
                     c.arg("--preset").arg(p);
                 }
-                if self.parallel_critics {
-                    c.arg("--parallel-critics");
-                }
-                if self.overlap_policy {
-                    c.arg("--overlap-policy");
-                }
+                // Resolved here and passed explicitly: the learner's own `auto` would look at
+                // its own CPUs, which `up`'s choice already did.
+                let on_off = |b: bool| if b { "on" } else { "off" };
+                c.args(["--parallel-critics", on_off(self.parallel_critics)]);
+                c.args(["--overlap-policy", on_off(self.overlap_policy)]);
                 if let Some(irl) = &self.irl {
                     c.args(["--reward", &format!("shm://{}", self.reward_shm())]);
                     if irl.ent_coef != "preset" {

@@ -13,6 +13,7 @@
 //! | [`preset`] | per-environment TOML presets (embedded) |
 //! | [`run_dir`] | the run directory every training process writes |
 //! | [`tensorboard`] | TensorBoard event files, written without dependencies |
+//! | [`threads`] | `--parallel-critics` and `--overlap-policy`: the update's threads |
 //! | [`plot`] | PNG line plots and heatmaps on plotters (text from an embedded font) |
 //! | [`curve`] | the learning curve: training-episode returns and evaluations with their spread |
 //! | [`gif`] | an animated-GIF writer for `maxent eval --video` |
@@ -30,6 +31,7 @@ pub mod reward_learner;
 pub mod run_dir;
 pub mod server;
 pub mod tensorboard;
+pub mod threads;
 
 pub use curve::LearningCurve;
 pub use eval::{evaluate, evaluate_random, EvalResult, Evaluator};

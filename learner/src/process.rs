@@ -99,15 +99,11 @@ pub struct LearnerConfig {
     /// or SIGTERM instead of exiting: for deployments where clients query the trained policy.
     #[arg(long, requires = "listen")]
     pub keep_serving: bool,
-    /// Run the twin critics' work on two threads (identical results; faster only when a
-    /// second core is free, as in `maxent up` where actors mostly wait on the rate limiter).
-    #[arg(long)]
-    pub parallel_critics: bool,
-    /// With `--parallel-critics`: compute the policy's gradient beside the critics', from the
-    /// critics before their step, so both threads stay busy through the update (results differ
-    /// from the default order; see `maxent train --overlap-policy`).
-    #[arg(long, requires = "parallel_critics")]
-    pub overlap_policy: bool,
+    /// The update's threads: `--parallel-critics [auto|on|off]` and `--overlap-policy
+    /// [auto|on|off]`, `auto` by default (two threads where this process may use two CPUs).
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub threads: crate::threads::ParallelCritics,
     /// Inverse RL: the reward learner's network (shm://NAME or http://HOST:PORT of `maxent
     /// reward`, or file://PATH for a frozen one: reward transfer). Every sampled batch is relabeled with its latest version before the update;
     /// the rewards stored in replay are never used, and training waits for the first version.
@@ -387,8 +383,15 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
         &mut rng.fork(2),
         &Device::Cpu,
     )?;
-    sac.set_parallel(cfg.parallel_critics);
-    sac.set_overlap(cfg.overlap_policy);
+    let overlap = cfg.threads.overlap().map_err(LearnerError::Invalid)?;
+    let parallel = cfg.threads.resolve();
+    sac.set_parallel(parallel);
+    sac.set_overlap(overlap);
+    tracing::info!(
+        parallel_critics = parallel,
+        overlap_policy = overlap,
+        "update threads"
+    );
     let dir = cfg
         .out
         .clone()
@@ -777,7 +780,52 @@ fn curve_png(curve: &LearningCurve, run: &RunDir, env: &str) {
 
 #[cfg(test)]
 mod tests {
-    use super::per_beta;
+    use super::{per_beta, LearnerConfig, LearnerError};
+    use crate::threads::Toggle;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        cfg: LearnerConfig,
+    }
+
+    fn parse(args: &[&str]) -> LearnerConfig {
+        let mut all = vec!["learner", "--replay", "http://127.0.0.1:1"];
+        all.extend_from_slice(args);
+        Cli::try_parse_from(all).unwrap().cfg
+    }
+
+    /// `maxent learner` alone (compose, Kubernetes) gets `auto` threads like `train` and `up`;
+    /// the plain flags `up` used to pass still mean `on`, and the config records the choice.
+    #[test]
+    fn update_threads_default_to_auto_and_plain_flags_mean_on() {
+        let c = parse(&[]);
+        assert_eq!(c.threads.when, Toggle::Auto);
+        assert_eq!(c.threads.overlap_policy, Toggle::Auto);
+        let c = parse(&["--parallel-critics", "--overlap-policy"]);
+        assert_eq!(c.threads.when, Toggle::On);
+        assert_eq!(c.threads.overlap(), Ok(true));
+        let c = parse(&["--parallel-critics", "off", "--overlap-policy", "off"]);
+        assert_eq!(c.threads.overlap(), Ok(false));
+        let json = serde_json::to_value(parse(&["--parallel-critics", "off"])).unwrap();
+        assert_eq!(json["parallel_critics"], "off");
+        assert_eq!(json["overlap_policy"], "auto");
+    }
+
+    /// Asking for the overlap with the critics on one thread stops the learner before it
+    /// connects to anything (the replay address here has nothing behind it).
+    #[test]
+    fn overlap_without_two_critic_threads_is_refused() {
+        let c = parse(&["--parallel-critics", "off", "--overlap-policy", "on"]);
+        match super::run(&c, &maxent_proto::stop::Stop::new()) {
+            Err(LearnerError::Invalid(why)) => {
+                assert!(why.contains("--overlap-policy on"), "{why}")
+            }
+            Err(e) => panic!("expected Invalid, got {e}"),
+            Ok(_) => panic!("the learner ran"),
+        }
+    }
 
     #[test]
     fn per_beta_anneals_linearly_to_one_and_stays() {

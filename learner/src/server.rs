@@ -259,6 +259,9 @@ impl LearnerServer {
                 b
             }
         }
+        // Named apart from other runtimes' `tokio-rt-worker`s (a client's in the same process,
+        // as in `maxent bench act`), for `top -H` and profiles.
+        .thread_name("policy-grpc")
         .enable_all()
         .build()
         .map_err(io)?;
