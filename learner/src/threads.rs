@@ -23,7 +23,7 @@ pub struct ParallelCritics {
     /// gradients instead of after their step: both threads stay busy through the whole update
     /// (`maxent bench sac` times it as "overlapped"). The policy's gradient then comes from the
     /// critics before this update's step, the same parameters the losses of the critics use,
-    /// so the results differ from `off`'s order (continuous actions only). `auto` (the
+    /// so the results differ from `off`'s order. `auto` (the
     /// default) does it wherever the critics run on two threads, `on` (also plain
     /// `--overlap-policy`) too but is an error where they run on one, and `off` keeps the
     /// policy step after the critics' step.

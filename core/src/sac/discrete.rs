@@ -40,6 +40,19 @@ pub struct DiscreteSac {
     /// Run the two critics' matmuls on two threads (off by default: on this project's 2-vCPU
     /// machine the gain was within noise, see `maxent bench sac`).
     pub parallel: bool,
+    /// With `parallel`: the policy's gradient beside the critics' backward passes, from the
+    /// critics' values before their step (the ones their losses use), instead of from a
+    /// second forward through the stepped critics (see [`crate::sac::Sac::set_overlap`]).
+    pub overlap: bool,
+}
+
+/// What one critic's half of the update leaves: its loss and Q sum over the batch, the loss's
+/// gradient (in params order), and Q at the taken actions.
+struct CriticPass {
+    loss: f64,
+    q_sum: f64,
+    grads: Vec<Tensor>,
+    taken: Vec<f32>,
 }
 
 /// Row-wise softmax probabilities and log-probabilities of `logits` (`B × n`).
@@ -56,6 +69,12 @@ pub fn log_softmax_rows(logits: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
         }
     }
     (p, lp)
+}
+
+/// Critic `q`'s values on `obs` (`B × n`, row-major, on the host) and its forward cache.
+fn q_forward(q: &Mlp, obs: &Tensor) -> Result<(Vec<f32>, crate::nn::MlpCache)> {
+    let (qk, cache) = q.forward_cached(obs)?;
+    Ok((host(&qk)?, cache))
 }
 
 impl DiscreteSac {
@@ -102,6 +121,7 @@ impl DiscreteSac {
             updates: 0,
             td_errors: Vec::new(),
             parallel: false,
+            overlap: false,
         })
     }
 
@@ -240,27 +260,60 @@ impl DiscreteSac {
             return Ok(UpdateStats::skipped("target", alpha));
         }
 
-        // Critics on the taken actions; both gradients before either steps.
-        let critic_grads = |q: &Mlp| self.critic_grads(q, &obs, &actions, &y, &batch.weights);
+        // Critics on the taken actions; both gradients before either steps. Overlapped, the
+        // policy's gradient is taken beside the critics' backward passes, with the Q values
+        // of their forward passes (before their step) as its constants.
+        let critic_back = |q: &Mlp, qk: &[f32], cache: &crate::nn::MlpCache| {
+            self.critic_grads(q, qk, cache, &actions, &y, &batch.weights)
+        };
         let [q0, q1] = &self.q;
-        let (r0, r1) = join(self.parallel, || critic_grads(q0), || critic_grads(q1));
-        let ((l0, s0, g0, qa0), (l1, s1, g1, qa1)) = (r0?, r1?);
-        let (critic_loss, q_sum) = (l0 + l1, s0 + s1);
+        let par = self.parallel;
+        let (c0, c1, early) = if par && self.overlap {
+            let (f0, f1) = join(par, || q_forward(q0, &obs), || q_forward(q1, &obs));
+            let ((qk0, cache0), (qk1, cache1)) = (f0?, f1?);
+            let ((r0, r1), pg) = join(
+                par,
+                || {
+                    join(
+                        par,
+                        || critic_back(q0, &qk0, &cache0),
+                        || critic_back(q1, &qk1, &cache1),
+                    )
+                },
+                || self.policy_grads(&actor_cache, &p, &lp, alpha, [&qk0, &qk1]),
+            );
+            (r0?, r1?, Some(pg?))
+        } else {
+            let critic = |q: &Mlp| {
+                let (qk, cache) = q_forward(q, &obs)?;
+                critic_back(q, &qk, &cache)
+            };
+            let (r0, r1) = join(par, || critic(q0), || critic(q1));
+            (r0?, r1?, None)
+        };
+        let (critic_loss, q_sum) = (c0.loss + c1.loss, c0.q_sum + c1.q_sum);
         if !critic_loss.is_finite() {
             self.temperature = temperature;
             return Ok(UpdateStats::skipped("critic loss", alpha));
         }
-        step_critics(&mut self.q, &mut self.q_opt, [&g0, &g1], self.parallel)?;
+        step_critics(&mut self.q, &mut self.q_opt, [&c0.grads, &c1.grads], par)?;
 
-        // Policy, with the updated critics' values as constants.
-        let (grads, actor_loss) = self.policy_grads(&obs, &actor_cache, &p, &lp, alpha)?;
+        // Policy: overlapped, its gradient is in hand; else from the updated critics' values.
+        let (grads, actor_loss) = match early {
+            Some(g) => g,
+            None => {
+                let qk0 = host(&self.q[0].forward(&obs)?)?;
+                let qk1 = host(&self.q[1].forward(&obs)?)?;
+                self.policy_grads(&actor_cache, &p, &lp, alpha, [&qk0, &qk1])?
+            }
+        };
         if !actor_loss.is_finite() {
             self.temperature = temperature;
             return Ok(UpdateStats::skipped("policy loss", alpha));
         }
         self.actor_opt.step(self.actor.params_mut(), &grads)?;
 
-        td_errors(&qa0, &qa1, &y, &mut self.td_errors);
+        td_errors(&c0.taken, &c1.taken, &y, &mut self.td_errors);
         self.updates += 1;
         update_targets(&mut self.q_target, &self.q, self.updates, &self.cfg)?;
         Ok(UpdateStats {
@@ -278,18 +331,17 @@ impl DiscreteSac {
     /// else prioritized replay's importance weights), the sum of its Q at the taken actions,
     /// the loss's gradient with respect to its parameters (in the order of its params):
     /// ∂/∂Q(s_i)[a] is w_i·(Q − y_i)/B at a = a_i and 0 at the other actions, and Q at the
-    /// taken actions.
+    /// taken actions; from `q`'s forward pass on the batch (`qk`, `cache`: [`q_forward`]).
     fn critic_grads(
         &self,
         q: &Mlp,
-        obs: &Tensor,
+        qk: &[f32],
+        cache: &crate::nn::MlpCache,
         actions: &[usize],
         y: &[f32],
         weights: &[f32],
-    ) -> Result<(f64, f64, Vec<Tensor>, Vec<f32>)> {
+    ) -> Result<CriticPass> {
         let (b, na) = (actions.len(), self.n_actions);
-        let (qk, cache) = q.forward_cached(obs)?;
-        let qk = host(&qk)?;
         let mut dq = vec![0f32; b * na];
         let (mut loss, mut q_sum) = (0.0, 0.0);
         let mut taken = Vec::with_capacity(b);
@@ -306,26 +358,30 @@ impl DiscreteSac {
             taken.push(qk[i * na + actions[i]]);
         }
         let dq = Tensor::from_vec(dq, (b, na), &self.device)?;
-        let (grads, _) = q.backward(&cache, &dq, true, false)?;
-        Ok((loss, q_sum, flatten_grads(grads), taken))
+        let (grads, _) = q.backward(cache, &dq, true, false)?;
+        Ok(CriticPass {
+            loss,
+            q_sum,
+            grads: flatten_grads(grads),
+            taken,
+        })
     }
 
     /// The policy loss mean_s Σ_a π(a|s)·(α·log π(a|s) − min_i Q_i(s, a)) with the critics'
-    /// current values as constants, and its gradient with respect to the actor's parameters,
-    /// for the actor's output on `obs` (`actor_cache`, whose softmax is `p`, `lp`): through the
-    /// logits, ∂L_s/∂z_k = π_k·(f_k − L_s).
+    /// values `q` (each `B × n`, row-major) as constants, and its gradient with respect to the
+    /// actor's parameters, for the actor's output on the batch (`actor_cache`, whose softmax
+    /// is `p`, `lp`): through the logits, ∂L_s/∂z_k = π_k·(f_k − L_s).
     fn policy_grads(
         &self,
-        obs: &Tensor,
         actor_cache: &crate::nn::MlpCache,
         p: &[f32],
         lp: &[f32],
         alpha: f64,
+        q: [&[f32]; 2],
     ) -> Result<(Vec<Tensor>, f64)> {
         let na = self.n_actions;
         let b = p.len() / na;
-        let q0 = host(&self.q[0].forward(obs)?)?;
-        let q1 = host(&self.q[1].forward(obs)?)?;
+        let [q0, q1] = q;
         let mut dz = vec![0f32; b * na];
         let mut actor_loss = 0.0f64;
         for i in 0..b {
@@ -472,20 +528,9 @@ mod tests {
         worst
     }
 
-    /// Both halves of the discrete update against candle autograd, end to end from the
-    /// update's own functions: the critic's gradient of ½·mean (Q(s)[a] − y)² (only the taken
-    /// action's output gets a gradient), and the policy's gradient of
-    /// mean_s Σ_a π(a|s)·(α log π(a|s) − min_i Q_i(s, a)) through the softmax, with critics
-    /// trained until each is the min somewhere.
-    #[test]
-    fn discrete_update_gradients_match_autograd() {
-        let (od, na, b) = (4usize, 3usize, 24usize);
-        let cfg = SacConfig {
-            hidden: vec![32, 32],
-            ..Default::default()
-        };
-        let mut rng = Rng::seed(4);
-        let mut s = DiscreteSac::new(cfg, od, na, &mut rng, &Device::Cpu).unwrap();
+    /// `b` transitions of random observations and actions in `0..na`, rewards rising from −2
+    /// and every fifth one terminal.
+    fn random_batch(rng: &mut Rng, od: usize, na: usize, b: usize) -> Batch {
         let mut batch = Batch::with_capacity(
             BatchSpec {
                 obs_dim: od,
@@ -506,6 +551,90 @@ mod tests {
                 policy_version: 0,
             });
         }
+        batch
+    }
+
+    /// The overlapped update (`parallel` and `overlap`): the critics step exactly as in the
+    /// sequential update, and the policy steps with the gradient taken from the critics'
+    /// values before their step, which is what sets it apart from the sequential order.
+    #[test]
+    fn overlapped_update_takes_the_policy_gradient_from_the_critics_before_their_step() {
+        let (od, na, b) = (4usize, 3usize, 32usize);
+        let cfg = SacConfig {
+            hidden: vec![32, 32],
+            ..Default::default()
+        };
+        let batch = random_batch(&mut Rng::seed(21), od, na, b);
+        let flat = |m: &Mlp| -> Vec<f32> {
+            m.params()
+                .into_iter()
+                .flat_map(|t| host(t).unwrap())
+                .collect()
+        };
+        // One ordinary update first, so that Adam's step depends on the gradient's size.
+        let warm = || {
+            let mut s =
+                DiscreteSac::new(cfg.clone(), od, na, &mut Rng::seed(4), &Device::Cpu).unwrap();
+            s.update(&batch, &mut Rng::seed(5)).unwrap();
+            s
+        };
+        let (mut ov, mut seq, mut by_hand) = (warm(), warm(), warm());
+        ov.parallel = true;
+        ov.overlap = true;
+        seq.parallel = true;
+        let so = ov.update(&batch, &mut Rng::seed(6)).unwrap();
+        let ss = seq.update(&batch, &mut Rng::seed(6)).unwrap();
+        assert_eq!((so.skipped, ss.skipped), (None, None));
+        assert_eq!(so.alpha, ss.alpha);
+        assert_eq!(so.critic_loss, ss.critic_loss);
+
+        // By hand: the policy's gradient from the critics as they are (α as the update
+        // stepped it), then its step.
+        let obs = Tensor::from_slice(&batch.obs, (b, od), &Device::Cpu).unwrap();
+        let (logits, cache) = by_hand.actor.forward_cached(&obs).unwrap();
+        let (p, lp) = log_softmax_rows(&host(&logits).unwrap(), na);
+        let q0 = host(&by_hand.q[0].forward(&obs).unwrap()).unwrap();
+        let q1 = host(&by_hand.q[1].forward(&obs).unwrap()).unwrap();
+        let (g, loss) = by_hand
+            .policy_grads(&cache, &p, &lp, so.alpha, [&q0, &q1])
+            .unwrap();
+        by_hand
+            .actor_opt
+            .step(by_hand.actor.params_mut(), &g)
+            .unwrap();
+
+        assert_eq!(so.actor_loss, loss);
+        assert_eq!(flat(&ov.actor), flat(&by_hand.actor));
+        for k in 0..2 {
+            assert_eq!(flat(&ov.q[k]), flat(&seq.q[k]), "critic {k}");
+            assert_eq!(flat(&ov.q_target[k]), flat(&seq.q_target[k]), "target {k}");
+        }
+        assert_eq!(ov.td_errors, seq.td_errors);
+        let (a, c) = (flat(&ov.actor), flat(&seq.actor));
+        let moved = a.iter().zip(&c).filter(|(x, y)| x != y).count();
+        assert!(
+            moved > a.len() / 2,
+            "{moved} of {} actor weights differ",
+            a.len()
+        );
+        assert_eq!((ov.updates, seq.updates), (2, 2));
+    }
+
+    /// Both halves of the discrete update against candle autograd, end to end from the
+    /// update's own functions: the critic's gradient of ½·mean (Q(s)[a] − y)² (only the taken
+    /// action's output gets a gradient), and the policy's gradient of
+    /// mean_s Σ_a π(a|s)·(α log π(a|s) − min_i Q_i(s, a)) through the softmax, with critics
+    /// trained until each is the min somewhere.
+    #[test]
+    fn discrete_update_gradients_match_autograd() {
+        let (od, na, b) = (4usize, 3usize, 24usize);
+        let cfg = SacConfig {
+            hidden: vec![32, 32],
+            ..Default::default()
+        };
+        let mut rng = Rng::seed(4);
+        let mut s = DiscreteSac::new(cfg, od, na, &mut rng, &Device::Cpu).unwrap();
+        let batch = random_batch(&mut rng, od, na, b);
         for _ in 0..20 {
             s.update(&batch, &mut rng).unwrap();
         }
@@ -520,7 +649,11 @@ mod tests {
         let y_t = Tensor::from_slice(&y, b, &Device::Cpu).unwrap();
 
         // Critic 1.
-        let (loss, _, ours, _) = s.critic_grads(&s.q[1], &obs, &actions, &y, &[]).unwrap();
+        let (qk, cache) = q_forward(&s.q[1], &obs).unwrap();
+        let pass = s
+            .critic_grads(&s.q[1], &qk, &cache, &actions, &y, &[])
+            .unwrap();
+        let (loss, ours) = (pass.loss, pass.grads);
         let vars: Vec<Var> = s.q[1]
             .params()
             .iter()
@@ -540,9 +673,9 @@ mod tests {
         let alpha = 0.29f64;
         let (logits, cache) = s.actor.forward_cached(&obs).unwrap();
         let (p, lp) = log_softmax_rows(&host(&logits).unwrap(), na);
-        let (ours, loss) = s.policy_grads(&obs, &cache, &p, &lp, alpha).unwrap();
         let q0 = host(&s.q[0].forward(&obs).unwrap()).unwrap();
         let q1 = host(&s.q[1].forward(&obs).unwrap()).unwrap();
+        let (ours, loss) = s.policy_grads(&cache, &p, &lp, alpha, [&q0, &q1]).unwrap();
         let picks0 = q0.iter().zip(&q1).filter(|(a, b)| a <= b).count();
         assert!(
             0 < picks0 && picks0 < b * na,

@@ -290,11 +290,13 @@ impl Sac {
 
     /// With [`Sac::set_parallel`], compute the policy's gradient beside the critics' (from the
     /// critics before their step) instead of after their step: both threads busy through the
-    /// whole update, and results that differ from the sequential order (continuous actions
-    /// only; the discrete update ignores it).
+    /// whole update, and results that differ from the sequential order. The discrete update
+    /// takes the critics' values from their own forward passes, so it also saves the two
+    /// forward passes the policy's step otherwise makes through the stepped critics.
     pub fn set_overlap(&mut self, overlap: bool) {
-        if let Sac::Continuous(s) = self {
-            s.overlap = overlap;
+        match self {
+            Sac::Continuous(s) => s.overlap = overlap,
+            Sac::Discrete(s) => s.overlap = overlap,
         }
     }
 
