@@ -383,7 +383,9 @@ fn train_on_a_frozen_reward_never_sees_the_envs_reward() {
 
 /// Discrete SAC learns CartPole-v1 with its preset: mean eval return ≥ 150 (of 500) at 4000
 /// env steps for seed 0; a uniformly random policy scores about 22. Measured in a 20k-step
-/// run of the same seed: 147.5 at 2k steps, 365.4 at 4k, then 180–295 to 20k.
+/// run of the same seed, before the overlapped update: 147.5 at 2k steps, 365.4 at 4k, then
+/// 180–295 to 20k. With two CPUs the default is the overlapped update (one run each, 4000
+/// steps): 234.2 overlapped, 236.0 with `--overlap-policy off`.
 #[test]
 fn discrete_sac_learns_cartpole_quickly() {
     let dir = TempDir::new("cartpole");
