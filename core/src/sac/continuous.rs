@@ -350,11 +350,12 @@ impl ContinuousSac {
         &self,
         batch: &Batch,
         next_obs: &Tensor,
+        next_head: &[f32],
         alpha: f64,
         rng: &mut Rng,
     ) -> Result<Vec<f32>> {
         let n = batch.len();
-        let next_pi = self.sample_head(&host(&self.actor.forward(next_obs)?)?, rng);
+        let next_pi = self.sample_head(next_head, rng);
         let x_next = self.critic_input(next_obs, &next_pi.action, n)?;
         let [t0, t1] = &self.q_target;
         let (qt0, qt1) = join(
@@ -380,9 +381,12 @@ impl ContinuousSac {
             return Ok(UpdateStats::skipped("batch", self.temperature.alpha()));
         };
 
-        // 1–2. a ~ π(·|s), kept for the policy step; α; the soft target.
-        let (head, actor_cache) = self.actor.forward_cached(&obs)?;
-        let p = match self.sample_and_target(&head, batch, &next_obs, rng)? {
+        // 1–2. a ~ π(·|s), kept for the policy step; α; the soft target. The actor's forward
+        // passes on s and s′ run on two threads with `parallel` (no draws in them: the draws
+        // below keep their order, and the results are the same either way).
+        let (now, next) = self.actor_forwards(&obs, &next_obs);
+        let ((head, actor_cache), next_head) = (now?, next?);
+        let p = match self.sample_and_target(&head, batch, &next_obs, &next_head, rng)? {
             Ok(p) => p,
             Err(skipped) => return Ok(skipped),
         };
@@ -456,6 +460,7 @@ impl ContinuousSac {
         head: &Tensor,
         batch: &Batch,
         next_obs: &Tensor,
+        next_head: &[f32],
         rng: &mut Rng,
     ) -> Result<std::result::Result<Sampled, UpdateStats>> {
         let pi = self.sample_head(&host(head)?, rng);
@@ -469,7 +474,7 @@ impl ContinuousSac {
         let before = self.temperature.clone();
         let alpha_loss = self.temperature.loss(entropy);
         let alpha = self.temperature.step(&self.cfg.adam(), entropy);
-        let y = self.soft_target(batch, next_obs, alpha, rng)?;
+        let y = self.soft_target(batch, next_obs, next_head, alpha, rng)?;
         let p = Sampled {
             pi,
             entropy,
@@ -482,6 +487,22 @@ impl ContinuousSac {
             return Ok(Err(self.skip(p, "target")));
         }
         Ok(Ok(p))
+    }
+
+    /// The actor's output on `obs` with its cache (for the policy's backward pass), and on
+    /// `next_obs` on the host (for the soft target): on two threads with `parallel`.
+    #[allow(clippy::type_complexity)]
+    fn actor_forwards(
+        &self,
+        obs: &Tensor,
+        next_obs: &Tensor,
+    ) -> (Result<(Tensor, crate::nn::MlpCache)>, Result<Vec<f32>>) {
+        let actor = &self.actor;
+        join(
+            self.parallel,
+            || Ok(actor.forward_cached(obs)?),
+            || host(&actor.forward(next_obs)?),
+        )
     }
 
     /// A skipped update after α stepped: α goes back to what it was.
@@ -885,6 +906,41 @@ mod tests {
         b
     }
 
+    /// Two threads (`parallel`, without the overlap) change only where the work runs: after
+    /// three updates every network and α are bit-identical to the one-thread update's.
+    #[test]
+    fn parallel_update_is_bit_identical_to_one_thread() {
+        let cfg = SacConfig {
+            hidden: vec![32, 32],
+            ..Default::default()
+        };
+        let b = swing_batch(&mut Rng::seed(11), [0.3, -0.2], 5);
+        let flat = |m: &Mlp| -> Vec<f32> {
+            m.params()
+                .into_iter()
+                .flat_map(|t| host(t).unwrap())
+                .collect()
+        };
+        let (mut one, mut two) = (agent(cfg.clone()), agent(cfg));
+        two.parallel = true;
+        let (mut r1, mut r2) = (Rng::seed(6), Rng::seed(6));
+        for _ in 0..3 {
+            let (s1, s2) = (
+                one.update(&b, &mut r1).unwrap(),
+                two.update(&b, &mut r2).unwrap(),
+            );
+            assert_eq!(s1.critic_loss, s2.critic_loss);
+            assert_eq!(s1.actor_loss, s2.actor_loss);
+        }
+        assert_eq!(flat(&one.actor), flat(&two.actor));
+        for k in 0..2 {
+            assert_eq!(flat(&one.q[k]), flat(&two.q[k]), "critic {k}");
+            assert_eq!(flat(&one.q_target[k]), flat(&two.q_target[k]), "target {k}");
+        }
+        assert_eq!(one.temperature.alpha(), two.temperature.alpha());
+        assert_eq!(r1, r2, "the same draws");
+    }
+
     /// The overlapped update (`parallel` and `overlap`): the critics step exactly as in the
     /// sequential update, and the policy steps with the gradient taken from the critics before
     /// their step, which is what sets it apart from the sequential order.
@@ -919,8 +975,9 @@ mod tests {
         let mut r = Rng::seed(6);
         let (obs, next_obs, _) = by_hand.batch_inputs(&b).unwrap().unwrap();
         let (head, cache) = by_hand.actor.forward_cached(&obs).unwrap();
+        let next_head = host(&by_hand.actor.forward(&next_obs).unwrap()).unwrap();
         let p = by_hand
-            .sample_and_target(&head, &b, &next_obs, &mut r)
+            .sample_and_target(&head, &b, &next_obs, &next_head, &mut r)
             .unwrap()
             .unwrap();
         let (g, _) = by_hand.policy_grads(&obs, &cache, &p.pi, p.alpha).unwrap();

@@ -227,8 +227,25 @@ impl DiscreteSac {
         let obs = Tensor::from_slice(&batch.obs, (b, od), dev)?;
         let next_obs = Tensor::from_slice(&batch.next_obs, (b, od), dev)?;
 
-        // π(·|s), kept for the policy step; α from its entropy.
-        let (logits, actor_cache) = self.actor.forward_cached(&obs)?;
+        // The four forward passes that need no critic step: π on s (kept for the policy
+        // step) and on s′, and both target critics on s′; with `parallel` on two threads (no
+        // draws, so the results are the same either way).
+        let (actor, [t0, t1]) = (&self.actor, &self.q_target);
+        let host_fwd = |m: &Mlp| host(&m.forward(&next_obs)?);
+        let ((now, next), (qt0, qt1)) = join(
+            self.parallel,
+            || {
+                join(
+                    self.parallel,
+                    || actor.forward_cached(&obs).map_err(SacError::from),
+                    || host_fwd(actor),
+                )
+            },
+            || join(self.parallel, || host_fwd(t0), || host_fwd(t1)),
+        );
+        let ((logits, actor_cache), next_logits, qt0, qt1) = (now?, next?, qt0?, qt1?);
+
+        // π(·|s); α from its entropy.
         let (p, lp) = log_softmax_rows(&host(&logits)?, na);
         let entropy = -p.iter().zip(&lp).map(|(p, l)| (p * l) as f64).sum::<f64>() / b as f64;
         if !entropy.is_finite() {
@@ -239,9 +256,7 @@ impl DiscreteSac {
         let alpha = self.temperature.step(&self.cfg.adam(), entropy);
 
         // Soft target with the exact expectation over next actions.
-        let (pn, lpn) = log_softmax_rows(&host(&self.actor.forward(&next_obs)?)?, na);
-        let qt0 = host(&self.q_target[0].forward(&next_obs)?)?;
-        let qt1 = host(&self.q_target[1].forward(&next_obs)?)?;
+        let (pn, lpn) = log_softmax_rows(&next_logits, na);
         let gamma = self.cfg.gamma as f32;
         let y: Vec<f32> = (0..b)
             .map(|i| {
@@ -552,6 +567,42 @@ mod tests {
             });
         }
         batch
+    }
+
+    /// Two threads (`parallel`, without the overlap) change only where the work runs: after
+    /// three updates every network and α are bit-identical to the one-thread update's.
+    #[test]
+    fn parallel_update_is_bit_identical_to_one_thread() {
+        let (od, na, b) = (4usize, 3usize, 32usize);
+        let cfg = SacConfig {
+            hidden: vec![32, 32],
+            ..Default::default()
+        };
+        let batch = random_batch(&mut Rng::seed(21), od, na, b);
+        let flat = |m: &Mlp| -> Vec<f32> {
+            m.params()
+                .into_iter()
+                .flat_map(|t| host(t).unwrap())
+                .collect()
+        };
+        let new = || DiscreteSac::new(cfg.clone(), od, na, &mut Rng::seed(4), &Device::Cpu);
+        let (mut one, mut two) = (new().unwrap(), new().unwrap());
+        two.parallel = true;
+        for _ in 0..3 {
+            let s1 = one.update(&batch, &mut Rng::seed(6)).unwrap();
+            let s2 = two.update(&batch, &mut Rng::seed(6)).unwrap();
+            assert_eq!(
+                (s1.critic_loss, s1.actor_loss),
+                (s2.critic_loss, s2.actor_loss)
+            );
+        }
+        assert_eq!(flat(&one.actor), flat(&two.actor));
+        for k in 0..2 {
+            assert_eq!(flat(&one.q[k]), flat(&two.q[k]), "critic {k}");
+            assert_eq!(flat(&one.q_target[k]), flat(&two.q_target[k]), "target {k}");
+        }
+        assert_eq!(one.temperature.alpha(), two.temperature.alpha());
+        assert_eq!(one.td_errors, two.td_errors);
     }
 
     /// The overlapped update (`parallel` and `overlap`): the critics step exactly as in the

@@ -76,7 +76,8 @@ impl ContinuousSac {
         let actor_vars = vars(&self.actor)?;
         let actor_params: Vec<&Tensor> = actor_vars.iter().map(|v| v.as_tensor()).collect();
         let head = forward(&self.actor, &actor_params, &obs)?;
-        let p = match self.sample_and_target(&head, batch, &next_obs, rng)? {
+        let next_head = host(&self.actor.forward(&next_obs)?)?;
+        let p = match self.sample_and_target(&head, batch, &next_obs, &next_head, rng)? {
             Ok(p) => p,
             Err(skipped) => return Ok(skipped),
         };
