@@ -64,8 +64,9 @@ pub struct ContinuousSac {
     /// Per transition of the last completed update: |δ| = ½(|Q0 − y| + |Q1 − y|) at the
     /// critics before their step, the priority prioritized replay gives it back.
     pub td_errors: Vec<f32>,
-    /// Run the two critics' matmuls on two threads (off by default: on this project's 2-vCPU
-    /// machine the gain was within noise, see `maxent bench sac`).
+    /// Run the update's independent work on two threads: the twin critics, and the forward
+    /// passes before their step (bit-identical results). Off in a new agent; `train`, `up`
+    /// and `learner` turn it on where the process may use two CPUs (`--parallel-critics`).
     pub parallel: bool,
     /// With `parallel`: compute the policy's gradient beside the critics' gradients, both from
     /// the critics as they were before this update's step, then step all three. Off, the
@@ -384,8 +385,7 @@ impl ContinuousSac {
         // 1–2. a ~ π(·|s), kept for the policy step; α; the soft target. The actor's forward
         // passes on s and s′ run on two threads with `parallel` (no draws in them: the draws
         // below keep their order, and the results are the same either way).
-        let (now, next) = self.actor_forwards(&obs, &next_obs);
-        let ((head, actor_cache), next_head) = (now?, next?);
+        let ((head, actor_cache), next_head) = self.actor_forwards(&obs, &next_obs)?;
         let p = match self.sample_and_target(&head, batch, &next_obs, &next_head, rng)? {
             Ok(p) => p,
             Err(skipped) => return Ok(skipped),
@@ -491,18 +491,18 @@ impl ContinuousSac {
 
     /// The actor's output on `obs` with its cache (for the policy's backward pass), and on
     /// `next_obs` on the host (for the soft target): on two threads with `parallel`.
-    #[allow(clippy::type_complexity)]
     fn actor_forwards(
         &self,
         obs: &Tensor,
         next_obs: &Tensor,
-    ) -> (Result<(Tensor, crate::nn::MlpCache)>, Result<Vec<f32>>) {
+    ) -> Result<((Tensor, crate::nn::MlpCache), Vec<f32>)> {
         let actor = &self.actor;
-        join(
+        let (now, next) = join(
             self.parallel,
-            || Ok(actor.forward_cached(obs)?),
+            || actor.forward_cached(obs),
             || host(&actor.forward(next_obs)?),
-        )
+        );
+        Ok((now?, next?))
     }
 
     /// A skipped update after α stepped: α goes back to what it was.

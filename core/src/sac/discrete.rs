@@ -37,8 +37,9 @@ pub struct DiscreteSac {
     /// Per transition of the last completed update: ½(|Q0 − y| + |Q1 − y|) at the taken
     /// actions, before the critics' step (prioritized replay's priorities).
     pub td_errors: Vec<f32>,
-    /// Run the two critics' matmuls on two threads (off by default: on this project's 2-vCPU
-    /// machine the gain was within noise, see `maxent bench sac`).
+    /// Run the update's independent work on two threads: the twin critics, and the forward
+    /// passes before their step (bit-identical results). Off in a new agent; `train`, `up`
+    /// and `learner` turn it on where the process may use two CPUs (`--parallel-critics`).
     pub parallel: bool,
     /// With `parallel`: the policy's gradient beside the critics' backward passes, from the
     /// critics' values before their step (the ones their losses use), instead of from a
