@@ -797,7 +797,8 @@ mod tests {
     }
 
     /// `maxent learner` alone (compose, Kubernetes) gets `auto` threads like `train` and `up`;
-    /// the plain flags `up` used to pass still mean `on`, and the config records the choice.
+    /// the plain flags `up` used to pass still mean `on`, and the config serializes the flags
+    /// as given.
     #[test]
     fn update_threads_default_to_auto_and_plain_flags_mean_on() {
         let c = parse(&[]);

@@ -678,6 +678,7 @@ fn mean(xs: &[f32]) -> f64 {
 mod tests {
     use super::*;
     use crate::batch::{BatchSpec, Transition};
+    use crate::sac::test_nets::{assert_mostly_moved, assert_same_critics, flat};
 
     fn agent(cfg: SacConfig) -> ContinuousSac {
         let mut rng = Rng::seed(0);
@@ -915,12 +916,6 @@ mod tests {
             ..Default::default()
         };
         let b = swing_batch(&mut Rng::seed(11), [0.3, -0.2], 5);
-        let flat = |m: &Mlp| -> Vec<f32> {
-            m.params()
-                .into_iter()
-                .flat_map(|t| host(t).unwrap())
-                .collect()
-        };
         let (mut one, mut two) = (agent(cfg.clone()), agent(cfg));
         two.parallel = true;
         let (mut r1, mut r2) = (Rng::seed(6), Rng::seed(6));
@@ -933,10 +928,7 @@ mod tests {
             assert_eq!(s1.actor_loss, s2.actor_loss);
         }
         assert_eq!(flat(&one.actor), flat(&two.actor));
-        for k in 0..2 {
-            assert_eq!(flat(&one.q[k]), flat(&two.q[k]), "critic {k}");
-            assert_eq!(flat(&one.q_target[k]), flat(&two.q_target[k]), "target {k}");
-        }
+        assert_same_critics([&one.q, &two.q], [&one.q_target, &two.q_target]);
         assert_eq!(one.temperature.alpha(), two.temperature.alpha());
         assert_eq!(r1, r2, "the same draws");
     }
@@ -951,12 +943,6 @@ mod tests {
             ..Default::default()
         };
         let b = swing_batch(&mut Rng::seed(11), [0.3, -0.2], 5);
-        let flat = |m: &Mlp| -> Vec<f32> {
-            m.params()
-                .into_iter()
-                .flat_map(|t| host(t).unwrap())
-                .collect()
-        };
         // One ordinary update first, so that Adam's step depends on the gradient's size (its
         // first step is ±lr whatever the size).
         let warm = || {
@@ -987,18 +973,9 @@ mod tests {
             .unwrap();
 
         assert_eq!(flat(&ov.actor), flat(&by_hand.actor));
-        for k in 0..2 {
-            assert_eq!(flat(&ov.q[k]), flat(&seq.q[k]), "critic {k}");
-            assert_eq!(flat(&ov.q_target[k]), flat(&seq.q_target[k]), "target {k}");
-        }
+        assert_same_critics([&ov.q, &seq.q], [&ov.q_target, &seq.q_target]);
         assert_eq!(ov.temperature.alpha(), seq.temperature.alpha());
-        let (a, c) = (flat(&ov.actor), flat(&seq.actor));
-        let moved = a.iter().zip(&c).filter(|(x, y)| x != y).count();
-        assert!(
-            moved > a.len() / 2,
-            "{moved} of {} actor weights differ",
-            a.len()
-        );
+        assert_mostly_moved(&ov.actor, &seq.actor);
         assert_eq!((ov.updates, seq.updates), (2, 2));
     }
 

@@ -511,6 +511,7 @@ fn argmax(xs: &[f32]) -> usize {
 mod tests {
     use super::*;
     use crate::batch::{BatchSpec, Transition};
+    use crate::sac::test_nets::{assert_mostly_moved, assert_same_critics, flat};
     use candle_core::Var;
 
     /// `m`'s forward pass over `vars` (its parameters as variables, in params order).
@@ -580,12 +581,6 @@ mod tests {
             ..Default::default()
         };
         let batch = random_batch(&mut Rng::seed(21), od, na, b);
-        let flat = |m: &Mlp| -> Vec<f32> {
-            m.params()
-                .into_iter()
-                .flat_map(|t| host(t).unwrap())
-                .collect()
-        };
         let new = || DiscreteSac::new(cfg.clone(), od, na, &mut Rng::seed(4), &Device::Cpu);
         let (mut one, mut two) = (new().unwrap(), new().unwrap());
         two.parallel = true;
@@ -598,10 +593,7 @@ mod tests {
             );
         }
         assert_eq!(flat(&one.actor), flat(&two.actor));
-        for k in 0..2 {
-            assert_eq!(flat(&one.q[k]), flat(&two.q[k]), "critic {k}");
-            assert_eq!(flat(&one.q_target[k]), flat(&two.q_target[k]), "target {k}");
-        }
+        assert_same_critics([&one.q, &two.q], [&one.q_target, &two.q_target]);
         assert_eq!(one.temperature.alpha(), two.temperature.alpha());
         assert_eq!(one.td_errors, two.td_errors);
     }
@@ -617,12 +609,6 @@ mod tests {
             ..Default::default()
         };
         let batch = random_batch(&mut Rng::seed(21), od, na, b);
-        let flat = |m: &Mlp| -> Vec<f32> {
-            m.params()
-                .into_iter()
-                .flat_map(|t| host(t).unwrap())
-                .collect()
-        };
         // One ordinary update first, so that Adam's step depends on the gradient's size.
         let warm = || {
             let mut s =
@@ -657,18 +643,9 @@ mod tests {
 
         assert_eq!(so.actor_loss, loss);
         assert_eq!(flat(&ov.actor), flat(&by_hand.actor));
-        for k in 0..2 {
-            assert_eq!(flat(&ov.q[k]), flat(&seq.q[k]), "critic {k}");
-            assert_eq!(flat(&ov.q_target[k]), flat(&seq.q_target[k]), "target {k}");
-        }
+        assert_same_critics([&ov.q, &seq.q], [&ov.q_target, &seq.q_target]);
         assert_eq!(ov.td_errors, seq.td_errors);
-        let (a, c) = (flat(&ov.actor), flat(&seq.actor));
-        let moved = a.iter().zip(&c).filter(|(x, y)| x != y).count();
-        assert!(
-            moved > a.len() / 2,
-            "{moved} of {} actor weights differ",
-            a.len()
-        );
+        assert_mostly_moved(&ov.actor, &seq.actor);
         assert_eq!((ov.updates, seq.updates), (2, 2));
     }
 

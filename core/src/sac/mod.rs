@@ -549,6 +549,36 @@ pub(crate) fn host(t: &Tensor) -> Result<Vec<f32>> {
     Ok(t.flatten_all()?.to_vec1::<f32>()?)
 }
 
+/// What the update tests of both agents compare their networks with.
+#[cfg(test)]
+pub(crate) mod test_nets {
+    use super::host;
+    use crate::nn::Mlp;
+
+    /// Every parameter of `m`, flattened in params order.
+    pub(crate) fn flat(m: &Mlp) -> Vec<f32> {
+        m.params()
+            .into_iter()
+            .flat_map(|t| host(t).unwrap())
+            .collect()
+    }
+
+    /// Two agents' twin critics (`q`) and their targets (`targets`) are bit-identical.
+    pub(crate) fn assert_same_critics(q: [&[Mlp; 2]; 2], targets: [&[Mlp; 2]; 2]) {
+        for k in 0..2 {
+            assert_eq!(flat(&q[0][k]), flat(&q[1][k]), "critic {k}");
+            assert_eq!(flat(&targets[0][k]), flat(&targets[1][k]), "target {k}");
+        }
+    }
+
+    /// More than half of the weights of `a` and `b` differ.
+    pub(crate) fn assert_mostly_moved(a: &Mlp, b: &Mlp) {
+        let (a, b) = (flat(a), flat(b));
+        let moved = a.iter().zip(&b).filter(|(x, y)| x != y).count();
+        assert!(moved > a.len() / 2, "{moved} of {} weights differ", a.len());
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
