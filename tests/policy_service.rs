@@ -25,16 +25,21 @@ struct Server {
 }
 
 impl Server {
-    fn start(checkpoint: &std::path::Path) -> Self {
+    /// Serves `checkpoint` on a free port, and on the Unix socket `uds` too if given.
+    fn start(checkpoint: &std::path::Path, uds: Option<&std::path::Path>) -> Self {
         let port = free_port();
+        let mut args = vec![
+            "serve".to_string(),
+            "--checkpoint".into(),
+            checkpoint.to_str().unwrap().into(),
+            "--listen".into(),
+            format!("127.0.0.1:{port}"),
+        ];
+        if let Some(p) = uds {
+            args.extend(["--uds".into(), p.to_str().unwrap().into()]);
+        }
         let child = maxent()
-            .args([
-                "serve",
-                "--checkpoint",
-                checkpoint.to_str().unwrap(),
-                "--listen",
-                &format!("127.0.0.1:{port}"),
-            ])
+            .args(&args)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -157,7 +162,8 @@ fn serve_answers_act_like_the_checkpoint() {
     let mut sac = Sac::from_metadata(&meta, &Device::Cpu).unwrap();
     sac.load_state(&tensors, &meta).unwrap();
 
-    let server = Server::start(&run_dir);
+    let uds = dir.path().join("policy.sock");
+    let server = Server::start(&run_dir, Some(&uds));
     let mut c = PolicyClient::connect(&server.url).unwrap();
     let spec = c.spec(T).unwrap();
     assert_eq!(spec.env_id, "Pendulum-v1");
@@ -329,7 +335,36 @@ fn serve_answers_act_like_the_checkpoint() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("nope"), "{}", stderr(&o));
 
+    // The same server on its Unix socket (--uds): the same spec and the same action.
+    let unix = format!("unix:{}", uds.display());
+    let spec = PolicyClient::connect(&unix).unwrap().spec(T).unwrap();
+    assert_eq!(
+        (spec.env_id.as_str(), spec.policy_version),
+        ("Pendulum-v1", sac.updates())
+    );
+    let o = run(
+        &[
+            "act",
+            "--addr",
+            &unix,
+            "--obs",
+            "1.0,0.0,0.0",
+            "--deterministic",
+            "--json",
+        ],
+        "",
+    );
+    assert!(
+        o.status.success(),
+        "act over the socket failed: {}",
+        stderr(&o)
+    );
+    let v = &stdout_lines(&o)[0];
+    let over_uds = v["actions"][0][0].as_f64().unwrap() as f32;
+    assert_eq!(over_uds, got, "{v}");
+
     assert!(server.stop().success());
+    assert!(!uds.exists(), "serve removes its socket file at exit");
 }
 
 #[test]
@@ -349,7 +384,7 @@ fn serve_without_a_checkpoint_says_so() {
 }
 
 #[test]
-fn bench_act_reports_one_json_line_per_client_count() {
+fn bench_act_reports_one_json_line_per_transport_mode_and_client_count() {
     let o = run(
         &[
             "bench",
@@ -364,13 +399,15 @@ fn bench_act_reports_one_json_line_per_client_count() {
     );
     assert!(o.status.success(), "bench act failed: {}", stderr(&o));
     let lines = stdout_lines(&o);
-    assert_eq!(lines.len(), 4, "{lines:?}");
-    for (l, (mode, n)) in
-        lines
-            .iter()
-            .zip([("unary", 1), ("unary", 4), ("stream", 1), ("stream", 4)])
-    {
-        assert_eq!((l["mode"].as_str(), &l["clients"]), (Some(mode), &n.into()));
+    assert_eq!(lines.len(), 8, "{lines:?}");
+    let runs = ["tcp", "uds"].into_iter().flat_map(|t| {
+        [("unary", 1), ("unary", 4), ("stream", 1), ("stream", 4)].map(|(m, n)| (t, m, n))
+    });
+    for (l, (transport, mode, n)) in lines.iter().zip(runs) {
+        assert_eq!(
+            (l["transport"].as_str(), l["mode"].as_str(), &l["clients"]),
+            (Some(transport), Some(mode), &n.into())
+        );
         assert_eq!(l["errors"], 0);
         assert!(l["actions_per_s"].as_f64().unwrap() > 0.0, "{l}");
         let (p50, p99) = (l["p50_us"].as_f64().unwrap(), l["p99_us"].as_f64().unwrap());

@@ -206,18 +206,34 @@ fn gymnasium_rollout_matches_in_process_eval() {
     let port = common::free_port();
     let addr = format!("127.0.0.1:{port}");
     let log = dir.path().join("serve.log");
-    let mut serve = Server::start(&["serve", "--checkpoint", run_s, "--listen", &addr], &log);
+    let uds = dir.path().join("policy.sock");
+    let uds_s = uds.to_str().unwrap();
+    let mut serve = Server::start(
+        &[
+            "serve",
+            "--checkpoint",
+            run_s,
+            "--listen",
+            &addr,
+            "--uds",
+            uds_s,
+        ],
+        &log,
+    );
     serve.wait_port(port, &log);
     let url = format!("http://{addr}");
+    // The same-starts rollout goes through the server's Unix socket (grpcio's unix:PATH
+    // target), the other through TCP: both transports serve the same policy.
+    let unix = format!("unix:{uds_s}");
 
     let mut results = Vec::new();
-    for starts in ["maxent", "gymnasium"] {
+    for (starts, target) in [("maxent", &unix), ("gymnasium", &url)] {
         let o = run_python(
             &py,
             "pendulum_rollout.py",
             &[
                 "--addr",
-                &url,
+                target,
                 "--episodes",
                 "10",
                 "--seed",

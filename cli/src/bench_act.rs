@@ -8,8 +8,11 @@
 //! on per second, over all clients), p50/p99 of the call latency in µs, and, for the in-process
 //! server, the mean rows per forward pass (how well concurrent calls were batched).
 //!
-//! Without `--addr` it starts a server in this process, on a port of its own, serving a fresh
-//! (untrained) Pendulum-v1 policy of the preset's shape.
+//! Without `--addr` it starts a server in this process, on a port of its own and on a Unix
+//! socket in the temp directory, serving a fresh (untrained) Pendulum-v1 policy of the
+//! preset's shape; `--transports` picks which of the two the clients connect through (both by
+//! default: loopback TCP, then the socket, whose calls spend less time in the kernel). With
+//! `--addr`, the URL says (`http://HOST:PORT` or `unix:PATH`).
 
 use crate::bench::percentile;
 use anyhow::{Context, Result};
@@ -22,7 +25,7 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args, Debug)]
 pub struct ActBenchArgs {
-    /// A running policy server (http://HOST:PORT) instead of one in this process.
+    /// A running policy server (http://HOST:PORT or unix:PATH) instead of one in this process.
     #[arg(long)]
     pub addr: Option<String>,
     /// Concurrent clients, comma-separated.
@@ -34,6 +37,10 @@ pub struct ActBenchArgs {
     /// How clients act, comma-separated: `unary` (Act calls), `stream` (one ActStream each).
     #[arg(long, default_value = "unary,stream", value_delimiter = ',')]
     pub modes: Vec<Mode>,
+    /// In-process server: how clients connect, comma-separated: `tcp` (loopback), `uds` (the
+    /// server's Unix socket). Ignored with --addr.
+    #[arg(long, default_value = "tcp,uds", value_delimiter = ',')]
+    pub transports: Vec<Transport>,
     /// Seconds measured per client count (after a warm-up of a quarter of it).
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
@@ -64,10 +71,31 @@ pub enum Mode {
     Stream,
 }
 
+/// How a client reaches the server.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Transport {
+    /// TCP (loopback for the in-process server).
+    Tcp,
+    /// A Unix domain socket.
+    Uds,
+}
+
+impl Transport {
+    fn of_url(url: &str) -> Self {
+        if url.starts_with("unix:") {
+            Self::Uds
+        } else {
+            Self::Tcp
+        }
+    }
+}
+
 /// What one client count measured.
 #[derive(Debug, serde::Serialize)]
 struct Measurement {
     mode: Mode,
+    transport: Transport,
     clients: usize,
     batch: u32,
     actions_per_s: f64,
@@ -185,8 +213,10 @@ async fn stream_client(
 }
 
 pub fn run(a: ActBenchArgs) -> Result<()> {
-    let (url, server) = match &a.addr {
-        Some(u) => (u.clone(), None),
+    // The URLs the clients use, in order: the given server's, or the in-process server's TCP
+    // and Unix-socket URLs as --transports asks.
+    let (urls, server) = match &a.addr {
+        Some(u) => (vec![u.clone()], None),
         None => {
             let env = "Pendulum-v1";
             let e = maxent_core::env::make(env)?;
@@ -203,9 +233,13 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
                 max_wait: Duration::from_micros(a.max_wait_us),
                 ..InferenceConfig::default()
             };
+            let uds = a.transports.contains(&Transport::Uds).then(|| {
+                std::env::temp_dir().join(format!("maxent-bench-act-{}.sock", std::process::id()))
+            });
             let opts = maxent_learner::server::ServerOptions {
                 inference,
                 threads: a.server_threads,
+                uds,
                 ..Default::default()
             };
             let h = crate::serve_cmd::serve_policy(
@@ -214,9 +248,20 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
                 env,
                 opts,
             )?;
-            (h.url(), Some(h))
+            let mut urls = Vec::new();
+            for t in &a.transports {
+                let u = match t {
+                    Transport::Tcp => h.url(),
+                    Transport::Uds => h.uds_url().context("the server has no Unix socket")?,
+                };
+                if !urls.contains(&u) {
+                    urls.push(u);
+                }
+            }
+            (urls, Some(h))
         }
     };
+    let url = urls.first().context("--transports is empty")?.clone();
     let obs_dim = {
         let mut c = maxent_proto::weights_grpc::PolicyClient::connect(&url)?;
         let spec = c.spec(Duration::from_secs(5)).context("GetSpec")?;
@@ -234,11 +279,13 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
         .worker_threads(a.client_threads.max(1))
         .enable_all()
         .build()?;
-    for (&mode, &n) in a
-        .modes
-        .iter()
-        .flat_map(|m| a.clients.iter().map(move |n| (m, n)))
-    {
+    let mut runs = Vec::new();
+    for u in &urls {
+        for &m in &a.modes {
+            runs.extend(a.clients.iter().map(|&n| (u, m, n)));
+        }
+    }
+    for (url, mode, n) in runs {
         let n = n.max(1);
         let before = server.as_ref().map(|h| h.inference_stats());
         let warm = Duration::from_secs_f64(a.seconds * 0.25);
@@ -273,6 +320,7 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
         };
         let m = Measurement {
             mode,
+            transport: Transport::of_url(url),
             clients: n,
             batch: a.batch,
             actions_per_s: calls_per_s * a.batch as f64,
@@ -286,8 +334,9 @@ pub fn run(a: ActBenchArgs) -> Result<()> {
             println!("{}", serde_json::to_string(&m)?);
         } else {
             println!(
-                "{:>6} {:>3} clients × batch {}: {:>9.0} actions/s, p50 {:>6.0} µs, p99 {:>6.0} µs{}{}",
+                "{:>6} {:>3} {:>3} clients × batch {}: {:>9.0} actions/s, p50 {:>6.0} µs, p99 {:>6.0} µs{}{}",
                 format!("{:?}", m.mode).to_lowercase(),
+                format!("{:?}", m.transport).to_lowercase(),
                 m.clients,
                 m.batch,
                 m.actions_per_s,

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 #[derive(clap::Args, Debug)]
 pub struct HealthArgs {
-    /// The server: http://HOST:PORT or https://HOST:PORT (CA from MAXENT_TLS_CA).
+    /// The server: http://HOST:PORT, https://HOST:PORT (CA from MAXENT_TLS_CA) or unix:PATH.
     #[arg(long)]
     pub addr: String,
     /// The service to ask about ("" = the server as a whole).

@@ -24,6 +24,12 @@ pub struct ServeArgs {
     /// Address to serve on.
     #[arg(long, default_value = "127.0.0.1:7072")]
     pub listen: SocketAddr,
+    /// Serve on this Unix domain socket too, beside --listen (clients on this host connect to
+    /// `unix:PATH`, skipping loopback TCP's kernel work). Plaintext, guarded by the file's
+    /// permissions (owner and group); the token, if any, is still required. A stale socket
+    /// file is replaced, and the file is removed at exit.
+    #[arg(long)]
+    pub uds: Option<PathBuf>,
     /// Environment id for the spec, when the checkpoint's metadata has none (or to override it).
     #[arg(long)]
     pub env: Option<String>,
@@ -138,6 +144,7 @@ pub fn run(a: ServeArgs) -> Result<()> {
         security: a.security.security()?,
         threads: a.threads,
         no_act: None,
+        uds: a.uds.clone(),
     };
     let h = serve_policy(a.listen, &loaded.sac, &env, opts)?;
     tracing::info!(
@@ -149,6 +156,9 @@ pub fn run(a: ServeArgs) -> Result<()> {
     );
     // Machine-readable for scripts and tests that start us on port 0.
     println!("listening {}", h.url());
+    if let Some(u) = h.uds_url() {
+        println!("listening {u}");
+    }
     while !stop.sleep(Duration::from_millis(50)) {}
     tracing::info!("stopping");
     h.shutdown();
@@ -157,7 +167,8 @@ pub fn run(a: ServeArgs) -> Result<()> {
 
 #[derive(clap::Args, Debug)]
 pub struct ActArgs {
-    /// Policy server URL (`maxent serve`'s or a learner's --listen).
+    /// Policy server URL (`maxent serve`'s or a learner's --listen), or `unix:PATH` for a
+    /// server's Unix socket (--uds).
     #[arg(long, default_value = "http://127.0.0.1:7072")]
     pub addr: String,
     /// One observation, comma-separated; repeat for a batch.
@@ -188,7 +199,7 @@ fn parse_row(s: &str) -> Result<Vec<f32>> {
 pub fn run_act(a: ActArgs) -> Result<()> {
     let rows: Vec<Vec<f32>> = a.obs.iter().map(|s| parse_row(s)).collect::<Result<_>>()?;
     let obs: Vec<f32> = rows.concat();
-    let url = if a.addr.contains("://") {
+    let url = if a.addr.contains("://") || a.addr.starts_with("unix:") {
         a.addr.clone()
     } else {
         format!("http://{}", a.addr)

@@ -92,6 +92,11 @@ pub struct LearnerConfig {
     /// Prometheus metrics endpoint (updates, policy lag, sample waits, eval return).
     #[arg(long)]
     pub metrics_listen: Option<SocketAddr>,
+    /// Serve --listen's services on this Unix domain socket too (`unix:PATH` for clients on
+    /// this host: less kernel time per Act call than loopback TCP). Plaintext, guarded by the
+    /// file's permissions (owner and group); the token, if any, is still required.
+    #[arg(long, requires = "listen")]
+    pub uds: Option<std::path::PathBuf>,
     /// TLS and the bearer token of --listen's server.
     #[command(flatten)]
     pub security: crate::server::SecurityFlags,
@@ -428,10 +433,14 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
             let spec = maxent_proto::weights_grpc::policy_spec(&cfg.env, &obs_space, &act_space);
             let opts = crate::server::ServerOptions {
                 security: cfg.security.security()?,
+                uds: cfg.uds.clone(),
                 ..Default::default()
             };
             let h = LearnerServer::start_training(addr, spec, opts, cfg.updates, resumed_at)?;
             tracing::info!("learner gRPC at {}", h.url());
+            if let Some(u) = h.uds_url() {
+                tracing::info!("learner gRPC at {u}");
+            }
             Some(h)
         }
         None => None,

@@ -92,6 +92,12 @@ pub struct ServerOptions {
     /// this way): `Act` fails with FAILED_PRECONDITION and this message, and publishing does
     /// not hand the blobs to the batching engine.
     pub no_act: Option<String>,
+    /// Also serve on this Unix domain socket (clients connect to `unix:PATH`), beside the TCP
+    /// address: the same services, the same token, but no TLS (the socket file's permissions,
+    /// owner and group only, guard it). Local clients skip TCP's loopback stack: fewer CPU
+    /// cycles per call in the kernel. A stale socket file (nothing listening) is replaced; a
+    /// live one, or any other file, is refused. The file is removed at shutdown.
+    pub uds: Option<std::path::PathBuf>,
 }
 
 /// The security flags of a learner-side gRPC server (`maxent learner`, `maxent reward`,
@@ -126,6 +132,14 @@ impl SecurityFlags {
 /// What can go wrong starting the server or publishing.
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
+    /// The Unix socket of [`ServerOptions::uds`] could not be bound.
+    #[error("learner server on unix:{}: {reason}", path.display())]
+    Uds {
+        /// The socket path asked for.
+        path: std::path::PathBuf,
+        /// Why.
+        reason: String,
+    },
     /// Binding the address or building the runtime failed.
     #[error("learner server on {addr}: {source}")]
     Io {
@@ -269,6 +283,24 @@ impl LearnerServer {
             let _g = rt.enter();
             tokio::net::TcpListener::from_std(std_listener).map_err(io)?
         };
+        let (uds, uds_listener) = match &opts.uds {
+            Some(path) => {
+                let uds_err = |reason| ServerError::Uds {
+                    path: path.clone(),
+                    reason,
+                };
+                let (bound, l) = bind_uds(path).map_err(uds_err)?;
+                let _g = rt.enter();
+                match tokio::net::UnixListener::from_std(l) {
+                    Ok(l) => (Some(bound), Some(l)),
+                    Err(e) => {
+                        bound.remove_file();
+                        return Err(uds_err(e.to_string()));
+                    }
+                }
+            }
+            None => (None, None),
+        };
         // TCP_NODELAY: small answers otherwise wait for delayed ACKs.
         let incoming =
             tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
@@ -301,15 +333,19 @@ impl LearnerServer {
             std::thread::Builder::new()
                 .name("learner-grpc".into())
                 .spawn(move || {
-                    rt.block_on(serve(shared, builder, incoming, local));
+                    rt.block_on(serve(shared, builder, incoming, uds_listener, local));
                     rt.shutdown_timeout(Duration::from_millis(200));
                 })
                 .map_err(io)?
         };
         tracing::info!(addr = %local, "learner gRPC listening");
+        if let Some(b) = &uds {
+            tracing::info!(path = %b.path.display(), "learner gRPC listening on a Unix socket too");
+        }
         Ok(LearnerHandle {
             inner: Arc::new(Inner {
                 addr: local,
+                uds,
                 state: shared,
                 thread: Mutex::new(Some(thread)),
             }),
@@ -317,14 +353,74 @@ impl LearnerServer {
     }
 }
 
-/// Serves until the state is closed, then drains for at most [`SHUTDOWN_GRACE`].
+/// A Unix socket bound for [`ServerOptions::uds`], and what identifies its file (so that
+/// shutdown removes this socket's file, not one a later server bound at the same path).
+struct BoundUds {
+    path: std::path::PathBuf,
+    dev_ino: (u64, u64),
+}
+
+/// Binds a Unix socket at `path`, readable and writable by owner and group only. A socket
+/// file nobody listens on (a server that died) is removed first; a socket that accepts a
+/// connection, or a file of another kind, is refused.
+fn bind_uds(
+    path: &std::path::Path,
+) -> Result<(BoundUds, std::os::unix::net::UnixListener), String> {
+    use std::os::unix::fs::{FileTypeExt, MetadataExt, PermissionsExt};
+    use std::os::unix::net::{UnixListener, UnixStream};
+    match std::fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_socket() => {
+            if UnixStream::connect(path).is_ok() {
+                return Err("a server is listening on this socket already".into());
+            }
+            std::fs::remove_file(path)
+                .map_err(|e| format!("cannot remove the stale socket file: {e}"))?;
+        }
+        Ok(_) => return Err("the path exists and is not a socket".into()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e.to_string()),
+    }
+    let listener = UnixListener::bind(path).map_err(|e| e.to_string())?;
+    let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
+    let bound = BoundUds {
+        path: path.to_path_buf(),
+        dev_ino: (meta.dev(), meta.ino()),
+    };
+    // From here on, dropping `bound` on an error would leave the file: remove it by hand.
+    let finish = || -> std::io::Result<()> {
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660))?;
+        listener.set_nonblocking(true)
+    };
+    if let Err(e) = finish() {
+        bound.remove_file();
+        return Err(e.to_string());
+    }
+    Ok((bound, listener))
+}
+
+impl BoundUds {
+    /// Removes the socket file if it is still the one this server bound.
+    fn remove_file(&self) {
+        use std::os::unix::fs::MetadataExt;
+        if let Ok(m) = std::fs::symlink_metadata(&self.path) {
+            if (m.dev(), m.ino()) == self.dev_ino {
+                let _ = std::fs::remove_file(&self.path);
+            }
+        }
+    }
+}
+
+/// Serves until the state is closed, then drains for at most [`SHUTDOWN_GRACE`]: on the TCP
+/// listener, and on the Unix socket where there is one (the same services, without TLS).
 async fn serve(
     shared: Arc<State>,
     builder: tonic::transport::Server,
     incoming: tonic::transport::server::TcpIncoming,
+    uds: Option<tokio::net::UnixListener>,
     addr: SocketAddr,
 ) {
     let mut closed = shared.weights.subscribe();
+    let mut closed_uds = shared.weights.subscribe();
     let mut closed_too = shared.weights.subscribe();
     let policy = PolicyServiceServer::new(PolicyGrpc(Arc::clone(&shared)))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
@@ -334,22 +430,42 @@ async fn serve(
     // grpc.health.v1 ("" and both services SERVING) and server reflection, for generic tools.
     let (_health_reporter, health) =
         serving::health(&["maxent.v1.PolicyService", "maxent.v1.LearnerService"]).await;
-    let server = builder
-        .http2_keepalive_interval(Some(KEEPALIVE))
-        .http2_keepalive_timeout(Some(KEEPALIVE))
-        .add_service(health)
-        .add_service(serving::reflection())
-        .add_service(serving::reflection_v1alpha())
-        .add_service(policy)
-        .add_service(learner)
-        .serve_with_incoming_shutdown(incoming, async move {
-            let _ = closed.wait_for(|p| p.closed).await;
-        });
+    let routes = |b: tonic::transport::Server| {
+        b.http2_keepalive_interval(Some(KEEPALIVE))
+            .http2_keepalive_timeout(Some(KEEPALIVE))
+            .add_service(health.clone())
+            .add_service(serving::reflection())
+            .add_service(serving::reflection_v1alpha())
+            .add_service(policy.clone())
+            .add_service(learner.clone())
+    };
+    let tcp = routes(builder).serve_with_incoming_shutdown(incoming, async move {
+        let _ = closed.wait_for(|p| p.closed).await;
+    });
+    let unix = async {
+        match uds {
+            Some(l) => {
+                routes(tonic::transport::Server::builder())
+                    .serve_with_incoming_shutdown(
+                        tokio_stream::wrappers::UnixListenerStream::new(l),
+                        async move {
+                            let _ = closed_uds.wait_for(|p| p.closed).await;
+                        },
+                    )
+                    .await
+            }
+            None => Ok(()),
+        }
+    };
+    let server = async { tokio::join!(tcp, unix) };
     tokio::pin!(server);
     tokio::select! {
-        r = &mut server => {
-            if let Err(e) = r {
+        (tcp, unix) = &mut server => {
+            if let Err(e) = tcp {
                 tracing::error!(%addr, "learner gRPC server failed: {e}");
+            }
+            if let Err(e) = unix {
+                tracing::error!(%addr, "learner gRPC server on the Unix socket failed: {e}");
             }
         }
         _ = async {
@@ -362,6 +478,7 @@ async fn serve(
 
 struct Inner {
     addr: SocketAddr,
+    uds: Option<BoundUds>,
     state: Arc<State>,
     thread: Mutex<Option<JoinHandle<()>>>,
 }
@@ -372,6 +489,9 @@ impl Inner {
         let thread = self.thread.lock().unwrap_or_else(|e| e.into_inner()).take();
         if let Some(t) = thread {
             let _ = t.join();
+        }
+        if let Some(b) = &self.uds {
+            b.remove_file();
         }
         self.state.engine.shutdown();
     }
@@ -408,6 +528,15 @@ impl LearnerHandle {
     /// `http://ADDR` of the server, for clients.
     pub fn url(&self) -> String {
         format!("http://{}", self.inner.addr)
+    }
+
+    /// `unix:PATH` of the server's Unix socket ([`ServerOptions::uds`]), if it has one: the
+    /// target tonic's and gRPC C-core's clients (Python's `grpcio`) both take.
+    pub fn uds_url(&self) -> Option<String> {
+        self.inner
+            .uds
+            .as_ref()
+            .map(|b| format!("unix:{}", b.path.display()))
     }
 
     /// This server's epoch (wall-clock nanoseconds at start), carried by every weights message.
@@ -698,6 +827,84 @@ mod tests {
             assert!(e.message().contains("no policy"), "{}", e.message());
         });
         h.shutdown();
+    }
+
+    /// With `uds`, the same services answer on the socket too (a deterministic Act gives the
+    /// TCP answer bit for bit), and the file is the owner's and group's only. A second server
+    /// on the live socket is refused without touching it; a stale socket file is replaced;
+    /// any other file is refused and left as it was; shutdown removes the socket file.
+    #[test]
+    fn a_unix_socket_serves_the_same_calls_and_its_file_is_guarded() {
+        use maxent_proto::v1::policy_service_client::PolicyServiceClient;
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("maxent-uds-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("policy.sock");
+        let opts = || ServerOptions {
+            uds: Some(path.clone()),
+            ..Default::default()
+        };
+        let start = || {
+            LearnerServer::start_with(
+                "127.0.0.1:0".parse().unwrap(),
+                PolicySpec::default(),
+                opts(),
+            )
+        };
+        // A stale socket: bound, then its listener dropped (the file stays behind).
+        drop(std::os::unix::net::UnixListener::bind(&path).unwrap());
+        assert!(path.exists());
+        let h = start().expect("start over a stale socket file");
+        let sac = crate::inference::tests::pendulum_policy();
+        h.publish(1, sac.policy_bytes().unwrap()).unwrap();
+        assert_eq!(h.uds_url(), Some(format!("unix:{}", path.display())));
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o660);
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let act = |url: String| {
+            rt.block_on(async move {
+                let ch = tonic::transport::Endpoint::from_shared(url)
+                    .unwrap()
+                    .connect()
+                    .await
+                    .unwrap();
+                PolicyServiceClient::new(ch)
+                    .act(ActRequest {
+                        observations: vec![0.1, 0.9, -0.5],
+                        batch_size: 1,
+                        deterministic: true,
+                    })
+                    .await
+                    .unwrap()
+                    .into_inner()
+            })
+        };
+        let (tcp, unix) = (act(h.url()), act(h.uds_url().unwrap()));
+        assert_eq!(unix.actions.len(), 1);
+        assert_eq!(tcp.actions, unix.actions);
+        assert_eq!((tcp.policy_version, unix.policy_version), (1, 1));
+
+        let e = start().unwrap_err();
+        assert!(
+            e.to_string().contains("listening on this socket already"),
+            "{e}"
+        );
+        assert_eq!(
+            act(h.uds_url().unwrap()).actions,
+            tcp.actions,
+            "still served"
+        );
+
+        h.shutdown();
+        assert!(!path.exists(), "shutdown removes the socket file");
+        std::fs::write(&path, b"not a socket").unwrap();
+        let e = start().unwrap_err();
+        assert!(e.to_string().contains("not a socket"), "{e}");
+        assert_eq!(std::fs::read(&path).unwrap(), b"not a socket");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// One stream sends three times `ACT_STREAM_IN_FLIGHT` requests (every 97th a bad one)

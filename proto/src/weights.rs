@@ -736,7 +736,7 @@ mod tests {
 
 /// Where new weights (a policy, or inverse RL's reward network) come from, chosen by URL:
 /// `shm://NAME` (or a bare `NAME`) subscribes to an iceoryx2 broadcast on this host,
-/// `http://HOST:PORT` or `https://HOST:PORT` to a learner's gRPC `StreamWeights`, and
+/// `http://HOST:PORT`, `https://HOST:PORT` or `unix:PATH` to a learner's gRPC `StreamWeights`, and
 /// `file://PATH` reads frozen weights from a file once (version 1; nothing newer ever comes),
 /// e.g. a learned reward network for reward transfer.
 pub enum WeightSource {
@@ -776,7 +776,7 @@ impl fmt::Debug for WeightSource {
 impl WeightSource {
     /// Subscribes to the weights at `url`.
     pub fn connect(url: &str) -> Result<Self, WeightSourceError> {
-        if url.starts_with("http://") || url.starts_with("https://") {
+        if crate::weights_grpc::is_grpc_url(url) {
             return Ok(Self::Grpc(
                 crate::weights_grpc::GrpcWeightSubscriber::connect(url)?,
             ));

@@ -53,8 +53,8 @@ pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
 /// Why a call failed.
 #[derive(Debug, thiserror::Error)]
 pub enum GrpcError {
-    /// The URL is not `http://HOST:PORT` (or `https://`).
-    #[error("bad learner URL {0:?}: use http://HOST:PORT")]
+    /// The URL is not `http://HOST:PORT` (or `https://`, or `unix:PATH`).
+    #[error("bad learner URL {0:?}: use http://HOST:PORT, https://HOST:PORT or unix:PATH")]
     BadUrl(String),
     /// The learner could not be reached (down, restarting) or the call timed out in transit.
     #[error("learner at {url} unreachable: {reason}")]
@@ -116,10 +116,17 @@ pub(crate) fn status_error(url: &str, s: tonic::Status) -> GrpcError {
     }
 }
 
+/// Whether `url` names a gRPC server this module's clients can reach: `http://HOST:PORT`,
+/// `https://HOST:PORT`, or `unix:PATH` (a server's Unix socket, e.g. `maxent serve --uds`).
+pub fn is_grpc_url(url: &str) -> bool {
+    url.starts_with("http://") || url.starts_with("https://") || url.starts_with("unix:")
+}
+
 /// The endpoint every client here uses: connect timeout, TCP_NODELAY, HTTP/2 keepalive; TLS
-/// for https:// URLs, trusting the CA in MAXENT_TLS_CA when set, else the host's CA store.
+/// for https:// URLs, trusting the CA in MAXENT_TLS_CA when set, else the host's CA store;
+/// a Unix socket for `unix:PATH`.
 fn endpoint(url: &str) -> Result<Endpoint, GrpcError> {
-    if !(url.starts_with("http://") || url.starts_with("https://")) {
+    if !is_grpc_url(url) || url == "unix:" {
         return Err(GrpcError::BadUrl(url.to_string()));
     }
     let sec = crate::serving::ClientSecurity::from_env();

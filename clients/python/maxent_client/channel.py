@@ -1,5 +1,6 @@
-"""Endpoint strings to gRPC channels: maxent's URLs (``http://HOST:PORT``, ``https://HOST:PORT``)
-or bare ``HOST:PORT``, with the bearer token and the TLS CA that maxent's servers take.
+"""Endpoint strings to gRPC channels: maxent's URLs (``http://HOST:PORT``, ``https://HOST:PORT``,
+``unix:PATH`` for a server's Unix socket such as ``maxent serve --uds PATH``) or bare
+``HOST:PORT``, with the bearer token and the TLS CA that maxent's servers take.
 
 A token (``token=`` or the environment variable ``MAXENT_AUTH_TOKEN``, as ``maxent --auth-token``
 sets it) goes on every call as ``authorization: Bearer <token>``. ``https://`` speaks TLS,
@@ -17,16 +18,22 @@ CA_ENV = "MAXENT_TLS_CA"
 
 def target_of(addr: str) -> str:
     """The gRPC target for ``addr``: ``http://h:p``, ``https://h:p`` and ``grpc://h:p`` become
-    ``h:p``.
+    ``h:p``; ``unix:PATH`` (and ``unix:///ABSOLUTE``) is gRPC's own Unix-socket target and stays.
 
     ``shm://`` and other schemes are refused: shared memory is for the Rust processes.
     """
     a = addr.strip()
+    if a.startswith("unix:"):
+        if a in ("unix:", "unix://"):
+            raise ValueError(f"{addr!r}: unix:PATH needs a socket path")
+        return a
     for scheme in ("http://", "https://", "grpc://"):
         if a.startswith(scheme):
             a = a[len(scheme):]
     if "://" in a:
-        raise ValueError(f"{addr!r}: this client speaks http://HOST:PORT, https://HOST:PORT or HOST:PORT")
+        raise ValueError(
+            f"{addr!r}: this client speaks http://HOST:PORT, https://HOST:PORT, unix:PATH or HOST:PORT"
+        )
     return a.rstrip("/")
 
 
@@ -81,6 +88,10 @@ def open_channel(
         ("grpc.max_send_message_length", 64 << 20),
     ]
     target = target_of(addr)
+    if target.startswith("unix:"):
+        # gRPC C-core sends the socket's path as :authority, which the HTTP/2 stack of maxent's
+        # servers refuses as malformed (RST_STREAM, PROTOCOL_ERROR): name a host instead.
+        opts.append(("grpc.default_authority", "localhost"))
     if addr.strip().startswith("https://"):
         ca = ca_cert or os.environ.get(CA_ENV) or None
         roots = open(ca, "rb").read() if ca else None

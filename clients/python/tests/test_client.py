@@ -94,9 +94,14 @@ class FakeReplay(replay_pb2_grpc.ReplayServiceServicer):
             yield replay_pb2.InsertResponse(request_id=r.request_id, seq=len(self.batches), inserted=r.batch.n)
 
 
-def serve(servicer, add):
+def serve(servicer, add, uds=None):
+    """Serves on a free loopback port, or on the Unix socket ``uds``; the URL to give clients."""
     server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
     add(servicer, server)
+    if uds is not None:
+        server.add_insecure_port(f"unix:{uds}")
+        server.start()
+        return server, f"unix:{uds}"
     port = server.add_insecure_port("127.0.0.1:0")
     server.start()
     return server, f"http://127.0.0.1:{port}"
@@ -130,6 +135,11 @@ class ChannelTest(unittest.TestCase):
         self.assertEqual(target_of("http://127.0.0.1:5/"), "127.0.0.1:5")
         self.assertEqual(target_of("localhost:5"), "localhost:5")
         self.assertEqual(target_of("https://h:7/"), "h:7")
+        self.assertEqual(target_of("unix:/tmp/p.sock"), "unix:/tmp/p.sock")
+        self.assertEqual(target_of(" unix:///tmp/p.sock"), "unix:///tmp/p.sock")
+        self.assertEqual(target_of("unix:run/p.sock"), "unix:run/p.sock")
+        with self.assertRaises(ValueError):
+            target_of("unix:")
         with self.assertRaises(ValueError):
             target_of("shm://replay")
 
@@ -320,6 +330,22 @@ class StreamingPolicyClientTest(PolicyClientTest):
         with PolicyClient(self.url, stream=False) as pi:
             pi.act([1, 0, 2])
         self.assertEqual((self.fake.calls, self.fake.streams), (1, 0))
+
+
+class UnixSocketPolicyClientTest(StreamingPolicyClientTest):
+    """The same streaming tests with the server on a Unix socket and the client given unix:PATH."""
+
+    def setUp(self):
+        import tempfile
+        self.fake = self.fake_class()
+        self.dir = tempfile.TemporaryDirectory(prefix="maxent-uds-")
+        path = os.path.join(self.dir.name, "policy.sock")
+        self.server, self.url = serve(self.fake, policy_pb2_grpc.add_PolicyServiceServicer_to_server, uds=path)
+        self.assertTrue(self.url.startswith("unix:/"), self.url)
+
+    def tearDown(self):
+        super().tearDown()
+        self.dir.cleanup()
 
 
 class ReplayWriterTest(unittest.TestCase):
