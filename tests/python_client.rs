@@ -270,8 +270,9 @@ fn gymnasium_rollout_matches_in_process_eval() {
     );
 }
 
-/// The Python actor ships N Gymnasium steps to a real replay service: Info counts N inserted,
-/// and sampled transitions carry the actor's tags and Pendulum's layout.
+/// The Python actor ships N Gymnasium steps to a real replay service, through its Unix socket
+/// (`--uds`, `unix:PATH`): Info over TCP counts N inserted, and sampled transitions carry the
+/// actor's tags and Pendulum's layout.
 #[test]
 fn gym_actor_fills_replay() {
     let Some(py) = python("gym_actor_fills_replay") else {
@@ -282,6 +283,7 @@ fn gym_actor_fills_replay() {
     let addr = format!("127.0.0.1:{port}");
     let data = dir.path().join("data");
     let log = dir.path().join("replay.log");
+    let sock = dir.path().join("replay.sock");
     let mut replay = Server::start(
         &[
             "replay",
@@ -291,12 +293,15 @@ fn gym_actor_fills_replay() {
             data.to_str().unwrap(),
             "--env",
             "Pendulum-v1",
+            "--uds",
+            sock.to_str().unwrap(),
         ],
         &log,
     );
     replay.wait_port(port, &log);
     let url = format!("http://{addr}");
     common::wait_replay(&url);
+    let unix = format!("unix:{}", sock.display());
 
     let steps = 1000u64;
     let o = run_python(
@@ -304,7 +309,7 @@ fn gym_actor_fills_replay() {
         "gym_actor.py",
         &[
             "--replay",
-            &url,
+            &unix,
             "--env",
             "Pendulum-v1",
             "--steps",

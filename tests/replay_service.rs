@@ -359,3 +359,62 @@ fn blocked_sample_honours_its_deadline_and_bad_input_is_rejected() {
         10
     );
 }
+
+/// `maxent replay --uds PATH`: gRPC on the Unix socket serves the same tables as the TCP port
+/// (inserted over the socket, counted and sampled over TCP, sampled back over the socket);
+/// a second service on the live socket is refused with a message naming it; SIGTERM removes
+/// the socket file.
+#[test]
+fn grpc_on_the_unix_socket_serves_the_same_tables_and_its_file_goes_at_exit() {
+    let dir = common::TempDir::new("replay-uds");
+    let sock = dir.path().join("replay.sock");
+    let sock_s = sock.to_str().unwrap();
+    let port = common::free_port();
+    let mut server = Server::start(port, &dir.path().join("data"), &["--uds", sock_s]);
+    let unix = format!("unix:{sock_s}");
+    let mut over_uds = ReplayClient::connect(&unix).unwrap();
+    for k in 0..4 {
+        let ack = over_uds
+            .insert("replay", &batch(k * 50, 50), Duration::from_secs(5))
+            .unwrap();
+        assert_eq!(ack.inserted, 50);
+    }
+    let mut over_tcp = ReplayClient::connect(&server.url).unwrap();
+    let t = table_info(&mut over_tcp);
+    assert_eq!((t.inserted, t.size), (200, 200));
+    for c in [&mut over_tcp, &mut over_uds] {
+        let s = c.sample("replay", 64, Duration::from_secs(5)).unwrap();
+        assert_eq!(s.batch.len(), 64);
+        for i in 0..s.batch.len() {
+            let got = s.batch.get(i);
+            assert_eq!(got, batch(got.obs[0] as u64, 1).get(0));
+        }
+    }
+
+    let o = common::maxent()
+        .args([
+            "replay",
+            "--listen",
+            &format!("127.0.0.1:{}", common::free_port()),
+            "--data-dir",
+            dir.path().join("data2").to_str().unwrap(),
+            "--uds",
+            sock_s,
+        ])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(sock_s) && err.contains("listening on this socket already"),
+        "{err}"
+    );
+    assert_eq!(table_info(&mut over_uds).inserted, 200, "still served");
+
+    unsafe {
+        libc::kill(server.child.id() as libc::pid_t, libc::SIGTERM);
+    }
+    let st = server.child.wait().unwrap();
+    assert!(st.success(), "{st}");
+    assert!(!sock.exists(), "the socket file is removed at exit");
+}

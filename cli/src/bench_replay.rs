@@ -1,5 +1,5 @@
 //! `maxent bench replay`: insert and sample throughput and latency of the replay service over
-//! shared memory and gRPC on loopback, and the time to snapshot a 1M-transition table while
+//! shared memory, gRPC on loopback TCP and gRPC on the server's Unix socket (`uds`), and the time to snapshot a 1M-transition table while
 //! inserts continue. The service runs in this process on its own threads (a real gRPC server
 //! and a real iceoryx2 endpoint); clients are threads with their own connections.
 
@@ -175,6 +175,7 @@ pub fn run(a: ReplayBenchArgs) -> Result<()> {
         metrics: None,
         shm: Some(shm.clone()),
         snapshot_every: None,
+        uds: Some(dir.join("replay.sock")),
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let r2 = replay.clone();
@@ -192,6 +193,7 @@ pub fn run(a: ReplayBenchArgs) -> Result<()> {
     let urls = [
         ("shm", format!("shm://{shm}")),
         ("grpc", format!("http://127.0.0.1:{port}")),
+        ("uds", format!("unix:{}", dir.join("replay.sock").display())),
     ];
     // Wait until both endpoints answer.
     for (_, url) in &urls {

@@ -289,15 +289,9 @@ impl LearnerServer {
                     path: path.clone(),
                     reason,
                 };
-                let (bound, l) = bind_uds(path).map_err(uds_err)?;
                 let _g = rt.enter();
-                match tokio::net::UnixListener::from_std(l) {
-                    Ok(l) => (Some(bound), Some(l)),
-                    Err(e) => {
-                        bound.remove_file();
-                        return Err(uds_err(e.to_string()));
-                    }
-                }
+                let (bound, l) = serving::UnixSocket::bind(path).map_err(uds_err)?;
+                (Some(bound), Some(l))
             }
             None => (None, None),
         };
@@ -340,7 +334,7 @@ impl LearnerServer {
         };
         tracing::info!(addr = %local, "learner gRPC listening");
         if let Some(b) = &uds {
-            tracing::info!(path = %b.path.display(), "learner gRPC listening on a Unix socket too");
+            tracing::info!(path = %b.path().display(), "learner gRPC listening on a Unix socket too");
         }
         Ok(LearnerHandle {
             inner: Arc::new(Inner {
@@ -350,63 +344,6 @@ impl LearnerServer {
                 thread: Mutex::new(Some(thread)),
             }),
         })
-    }
-}
-
-/// A Unix socket bound for [`ServerOptions::uds`], and what identifies its file (so that
-/// shutdown removes this socket's file, not one a later server bound at the same path).
-struct BoundUds {
-    path: std::path::PathBuf,
-    dev_ino: (u64, u64),
-}
-
-/// Binds a Unix socket at `path`, readable and writable by owner and group only. A socket
-/// file nobody listens on (a server that died) is removed first; a socket that accepts a
-/// connection, or a file of another kind, is refused.
-fn bind_uds(
-    path: &std::path::Path,
-) -> Result<(BoundUds, std::os::unix::net::UnixListener), String> {
-    use std::os::unix::fs::{FileTypeExt, MetadataExt, PermissionsExt};
-    use std::os::unix::net::{UnixListener, UnixStream};
-    match std::fs::symlink_metadata(path) {
-        Ok(m) if m.file_type().is_socket() => {
-            if UnixStream::connect(path).is_ok() {
-                return Err("a server is listening on this socket already".into());
-            }
-            std::fs::remove_file(path)
-                .map_err(|e| format!("cannot remove the stale socket file: {e}"))?;
-        }
-        Ok(_) => return Err("the path exists and is not a socket".into()),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-        Err(e) => return Err(e.to_string()),
-    }
-    let listener = UnixListener::bind(path).map_err(|e| e.to_string())?;
-    let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
-    let bound = BoundUds {
-        path: path.to_path_buf(),
-        dev_ino: (meta.dev(), meta.ino()),
-    };
-    // From here on, dropping `bound` on an error would leave the file: remove it by hand.
-    let finish = || -> std::io::Result<()> {
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660))?;
-        listener.set_nonblocking(true)
-    };
-    if let Err(e) = finish() {
-        bound.remove_file();
-        return Err(e.to_string());
-    }
-    Ok((bound, listener))
-}
-
-impl BoundUds {
-    /// Removes the socket file if it is still the one this server bound.
-    fn remove_file(&self) {
-        use std::os::unix::fs::MetadataExt;
-        if let Ok(m) = std::fs::symlink_metadata(&self.path) {
-            if (m.dev(), m.ino()) == self.dev_ino {
-                let _ = std::fs::remove_file(&self.path);
-            }
-        }
     }
 }
 
@@ -478,7 +415,7 @@ async fn serve(
 
 struct Inner {
     addr: SocketAddr,
-    uds: Option<BoundUds>,
+    uds: Option<serving::UnixSocket>,
     state: Arc<State>,
     thread: Mutex<Option<JoinHandle<()>>>,
 }
@@ -533,10 +470,7 @@ impl LearnerHandle {
     /// `unix:PATH` of the server's Unix socket ([`ServerOptions::uds`]), if it has one: the
     /// target tonic's and gRPC C-core's clients (Python's `grpcio`) both take.
     pub fn uds_url(&self) -> Option<String> {
-        self.inner
-            .uds
-            .as_ref()
-            .map(|b| format!("unix:{}", b.path.display()))
+        self.inner.uds.as_ref().map(serving::UnixSocket::url)
     }
 
     /// This server's epoch (wall-clock nanoseconds at start), carried by every weights message.

@@ -28,7 +28,7 @@ pub enum ClientError {
     /// The service could not be reached (down, restarting) or the call timed out in transit.
     #[error("replay at {url} unreachable: {reason}")]
     Unavailable { url: String, reason: String },
-    #[error("bad replay URL {0:?}: use shm://NAME or http://HOST:PORT")]
+    #[error("bad replay URL {0:?}: use shm://NAME, http://HOST:PORT or unix:PATH")]
     BadUrl(String),
     #[error("malformed response: {0}")]
     BadResponse(String),
@@ -135,7 +135,9 @@ pub struct ReplayClient {
 }
 
 impl ReplayClient {
-    /// A client for `url`. Connecting is lazy: this succeeds while the service is down, and
+    /// A client for `url`: `shm://NAME`, `http://HOST:PORT`, `https://HOST:PORT`, or
+    /// `unix:PATH` (gRPC on the server's Unix socket, `maxent replay --uds`). Connecting is
+    /// lazy: this succeeds while the service is down, and
     /// calls fail with `Unavailable` until it is up. Token and CA come from the environment
     /// (`MAXENT_AUTH_TOKEN`, `MAXENT_TLS_CA`) when set.
     pub fn connect(url: &str) -> Result<Self, ClientError> {
@@ -152,7 +154,7 @@ impl ReplayClient {
                     reason: e.to_string(),
                 })?;
             Transport::Shm(c)
-        } else if url.starts_with("http://") || url.starts_with("https://") {
+        } else if crate::weights_grpc::is_grpc_url(url) {
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
                 .build()
@@ -160,7 +162,7 @@ impl ReplayClient {
                     url: url.into(),
                     reason: e.to_string(),
                 })?;
-            if Channel::from_shared(url.to_string()).is_err() {
+            if tonic::transport::Endpoint::from_shared(url.to_string()).is_err() || url == "unix:" {
                 return Err(ClientError::BadUrl(url.into()));
             }
             let endpoint = crate::serving::endpoint(url, sec)

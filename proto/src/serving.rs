@@ -562,3 +562,80 @@ mod tests {
         assert!(e.to_string().contains("/nonexistent/ca.pem"), "{e}");
     }
 }
+
+/// A Unix domain socket a server listens on beside its TCP address (`--uds PATH`), and what
+/// identifies its file, so that [`UnixSocket::remove_file`] (also run on drop) removes this
+/// socket's file and not one that a later server bound at the same path.
+#[derive(Debug)]
+pub struct UnixSocket {
+    path: PathBuf,
+    dev_ino: (u64, u64),
+}
+
+impl UnixSocket {
+    /// Binds a socket at `path`, readable and writable by owner and group only, and returns
+    /// its tokio listener (call within a runtime). A socket file that nobody accepts on (a
+    /// server that died) is removed first; a socket that accepts a connection, or a file of
+    /// another kind, is refused and left as it is. The `Err` is a sentence for the user.
+    pub fn bind(path: &Path) -> Result<(Self, tokio::net::UnixListener), String> {
+        use std::os::unix::fs::{FileTypeExt, MetadataExt, PermissionsExt};
+        use std::os::unix::net::{UnixListener, UnixStream};
+        match std::fs::symlink_metadata(path) {
+            Ok(m) if m.file_type().is_socket() => {
+                if UnixStream::connect(path).is_ok() {
+                    return Err("a server is listening on this socket already".into());
+                }
+                std::fs::remove_file(path)
+                    .map_err(|e| format!("cannot remove the stale socket file: {e}"))?;
+            }
+            Ok(_) => return Err("the path exists and is not a socket".into()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e.to_string()),
+        }
+        let listener = UnixListener::bind(path).map_err(|e| e.to_string())?;
+        let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
+        let bound = Self {
+            path: path.to_path_buf(),
+            dev_ino: (meta.dev(), meta.ino()),
+        };
+        // From here on an error must not leave the file behind.
+        let finish = || -> std::io::Result<tokio::net::UnixListener> {
+            std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660))?;
+            listener.set_nonblocking(true)?;
+            tokio::net::UnixListener::from_std(listener)
+        };
+        match finish() {
+            Ok(l) => Ok((bound, l)),
+            Err(e) => {
+                bound.remove_file();
+                Err(e.to_string())
+            }
+        }
+    }
+
+    /// The socket's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// `unix:PATH`: the target tonic's `Endpoint` and gRPC C-core clients both take.
+    pub fn url(&self) -> String {
+        format!("unix:{}", self.path.display())
+    }
+
+    /// Removes the socket file if it is still the one [`UnixSocket::bind`] made.
+    pub fn remove_file(&self) {
+        use std::os::unix::fs::MetadataExt;
+        if let Ok(m) = std::fs::symlink_metadata(&self.path) {
+            if (m.dev(), m.ino()) == self.dev_ino {
+                let _ = std::fs::remove_file(&self.path);
+            }
+        }
+    }
+}
+
+impl Drop for UnixSocket {
+    fn drop(&mut self) {
+        self.remove_file();
+    }
+}

@@ -27,6 +27,12 @@ pub struct ReplayProcessConfig {
     /// Also serve shm://NAME (iceoryx2 shared memory) for processes on this host.
     #[arg(long)]
     pub shm: Option<String>,
+    /// Also serve gRPC on this Unix domain socket: clients on this host that speak gRPC (the
+    /// Python ReplayWriter, gym_actor.py) connect to `unix:PATH` and skip loopback TCP.
+    /// Plaintext, guarded by the file's permissions (owner and group); the token, if any, is
+    /// still required. A stale socket file is replaced; the file is removed at exit.
+    #[arg(long)]
+    pub uds: Option<PathBuf>,
     /// Where the write-ahead log and snapshots live; restored from on start.
     #[arg(long)]
     pub data_dir: PathBuf,
@@ -244,6 +250,7 @@ pub fn run(a: &ReplayProcessConfig, stop: &Stop) -> Result<(), ReplayProcessErro
         metrics: a.metrics_listen,
         shm: a.shm.clone(),
         snapshot_every: (a.snapshot_every > 0).then(|| Duration::from_secs(a.snapshot_every)),
+        uds: a.uds.clone(),
     };
     let stop = stop.clone();
     rt.block_on(server::run_with_security(

@@ -24,6 +24,10 @@ pub struct ServerOptions {
     pub shm: Option<String>,
     /// Between background snapshots (`None`: only on request and at shutdown).
     pub snapshot_every: Option<Duration>,
+    /// Also serve gRPC on this Unix domain socket (`unix:PATH` for clients on this host, e.g.
+    /// Python actors): the same services and token, no TLS, the file's mode 0660 (see
+    /// `maxent_proto::serving::UnixSocket`). Removed at shutdown.
+    pub uds: Option<std::path::PathBuf>,
 }
 
 /// The limit on one gRPC message (a large sampled batch or insert).
@@ -117,7 +121,16 @@ pub async fn run_with_security(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow_like::Result<()> {
     // Settings first: a bad certificate fails the start, before anything is spawned.
-    let mut builder = serving::builder(&sec)?;
+    let builder = serving::builder(&sec)?;
+    // The Unix socket next, before anything is spawned (its file goes when `uds` drops).
+    let uds = match &opts.uds {
+        Some(path) => {
+            let (bound, l) = serving::UnixSocket::bind(path)
+                .map_err(|e| format!("replay gRPC on unix:{}: {e}", path.display()))?;
+            Some((bound, l))
+        }
+        None => None,
+    };
     serving::warn_if_exposed(opts.listen, &sec);
     let tls = sec.tls.is_some();
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -169,35 +182,67 @@ pub async fn run_with_security(
     let incoming =
         tonic::transport::server::TcpIncoming::bind(opts.listen)?.with_nodelay(Some(true));
     tracing::info!(addr = %incoming.local_addr()?, tls, "replay gRPC listening");
+    if let Some((b, _)) = &uds {
+        tracing::info!(path = %b.path().display(), "replay gRPC listening on a Unix socket too");
+    }
     let (health_reporter, health) = serving::health(&[SERVICE_NAME]).await;
     let r = replay.clone();
     let (draining_tx, draining_rx) = tokio::sync::oneshot::channel::<()>();
-    let serve = builder
-        .add_service(health)
-        .add_service(serving::reflection())
-        .add_service(serving::reflection_v1alpha())
-        .add_service(grpc)
-        .serve_with_incoming_shutdown(incoming, async move {
-            shutdown.await;
-            for name in ["", SERVICE_NAME] {
-                health_reporter
-                    .set_service_status(name, ServingStatus::NotServing)
-                    .await;
+    let (closing_tx, mut closing_rx) = tokio::sync::watch::channel(false);
+    let routes = |mut b: tonic::transport::Server| {
+        b.add_service(health.clone())
+            .add_service(serving::reflection())
+            .add_service(serving::reflection_v1alpha())
+            .add_service(grpc.clone())
+    };
+    let tcp = routes(builder).serve_with_incoming_shutdown(incoming, async move {
+        shutdown.await;
+        let _ = closing_tx.send(true);
+        for name in ["", SERVICE_NAME] {
+            health_reporter
+                .set_service_status(name, ServingStatus::NotServing)
+                .await;
+        }
+        // Blocked calls return UNAVAILABLE so the server can drain.
+        r.close();
+        let _ = draining_tx.send(());
+    });
+    let (uds_file, uds_listener) = match uds {
+        Some((b, l)) => (Some(b), Some(l)),
+        None => (None, None),
+    };
+    let unix = async {
+        match uds_listener {
+            Some(l) => {
+                routes(tonic::transport::Server::builder())
+                    .serve_with_incoming_shutdown(
+                        tokio_stream::wrappers::UnixListenerStream::new(l),
+                        async move {
+                            let _ = closing_rx.wait_for(|c| *c).await;
+                        },
+                    )
+                    .await
             }
-            // Blocked calls return UNAVAILABLE so the server can drain.
-            r.close();
-            let _ = draining_tx.send(());
-        });
+            None => Ok(()),
+        }
+    };
+    let serve = async { tokio::join!(tcp, unix) };
     tokio::pin!(serve);
     // An idle client connection can hold a graceful drain open for good: give it a bound, so
     // the final snapshot below always happens.
     tokio::select! {
-        res = &mut serve => res?,
+        (tcp, unix) = &mut serve => {
+            if let Err(e) = unix {
+                tracing::error!("replay gRPC on the Unix socket failed: {e}");
+            }
+            tcp?
+        }
         _ = async {
             let _ = draining_rx.await;
             tokio::time::sleep(DRAIN_LIMIT).await;
         } => tracing::warn!("gRPC connections did not drain in {DRAIN_LIMIT:?}; closing them"),
     }
+    drop(uds_file);
     let _ = stop_tx.send(true);
     for t in tasks {
         t.abort();

@@ -37,11 +37,12 @@ def flat(x) -> np.ndarray:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--replay", required=True, help="ReplayService endpoint, http://HOST:PORT")
+    p.add_argument("--replay", required=True,
+                   help="ReplayService endpoint, http://HOST:PORT (or unix:PATH: maxent replay --uds PATH)")
     p.add_argument("--env", default="Pendulum-v1", help="Gymnasium id")
     p.add_argument("--steps", type=int, default=1000, help="env steps to take and ship")
     p.add_argument("--actor-id", type=int, default=0)
-    p.add_argument("--policy", help="PolicyService endpoint; random actions without it")
+    p.add_argument("--policy", help="PolicyService endpoint (http://HOST:PORT or unix:PATH); random actions without it")
     p.add_argument("--deterministic", action="store_true", help="the policy's mode, not samples")
     p.add_argument("--table", default="replay")
     p.add_argument("--batch-size", type=int, default=256, help="transitions per insert")
