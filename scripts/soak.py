@@ -3,10 +3,12 @@
 (an actor, the learner, replay, and with --irl the reward learner) is SIGKILLed every 30-90 s.
 
     python3 scripts/soak.py                          # 30 minutes (the long run)
-    python3 scripts/soak.py --duration 180 --steps 14000 --min-return -300  # CI: 3 minutes
+    python3 scripts/soak.py --duration 180 --steps 14000 --kill-min 8 --kill-max 20 \
+        --min-kills 3 --min-return -300                 # CI (scripts/test.sh): 1-3 minutes
 
 Kills happen during the first --duration seconds (never once the run has all its env steps,
-when `up` is shutting down); `up` then finishes its --steps. Afterwards it checks, and reports
+when `up` is shutting down); `up` then finishes its --steps. Fewer than --min-kills kills (the
+run outpaced them: raise --steps or shorten --kill-min/--kill-max) fail the soak. Afterwards it checks, and reports
 as a table (also report.md and report.json in --out):
 
 - exactly once: replay's data dir (`maxent replay --inspect`) holds no transition twice, at
@@ -43,11 +45,14 @@ def parse_args():
     p.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "maxent"))
     p.add_argument("--duration", type=float, default=1800, help="seconds during which processes are killed")
     p.add_argument("--steps", type=int, default=None,
-                   help="env steps of the run (default: 80 per second of --duration)")
+                   help="env steps of the run (default: 200 per second of --duration, so that "
+                        "the run outlasts the kills on a 2-core machine)")
     p.add_argument("--actors", type=int, default=2)
     p.add_argument("--seed", type=int, default=0, help="seeds the kills and the run")
     p.add_argument("--kill-min", type=float, default=30)
     p.add_argument("--kill-max", type=float, default=90)
+    p.add_argument("--min-kills", type=int, default=1,
+                   help="fail unless at least this many kills happened (a run that ends before them tests nothing)")
     p.add_argument("--irl", default=None, help="expert demos: run the IRL stage and kill the reward learner too")
     p.add_argument("--min-return", type=float, default=-200.0)
     p.add_argument("--warmup", type=float, default=60, help="seconds of a process's life before its RSS counts")
@@ -122,7 +127,7 @@ def mib(kib_or_bytes, unit_kib=True):
 
 def main():
     a = parse_args()
-    steps = a.steps or int(80 * a.duration)
+    steps = a.steps or int(200 * a.duration)
     out = a.out or f"/tmp/maxent-soak-{a.seed}-{int(time.time())}"
     run = os.path.join(out, "run")
     if os.path.exists(run):
@@ -213,6 +218,9 @@ def main():
     except (OSError, ValueError):
         summary = None
     checks.append(("up finished", up.returncode == 0 and summary is not None, f"exit {up.returncode}"))
+    checks.append(("processes were killed", len(kills) >= a.min_kills,
+                   f"{len(kills)} kills >= {a.min_kills} in a run of {wall:.0f} s (kills every "
+                   f"{a.kill_min:g}-{a.kill_max:g} s, stopped once all {steps} steps were in)"))
 
     inspect = None
     r = subprocess.run([a.bin, "replay", "--inspect", "--env", "Pendulum-v1", "--data-dir", os.path.join(run, "replay")],

@@ -5,7 +5,7 @@
 # manifests (deploy/check-k8s.sh), then runs
 # `cargo test --release --workspace`, which includes the Python package's own unittest suite
 # (tests/python_client.rs::python_unit_tests) and the tests against real Python processes, and
-# the chaos soak's 3-minute version (scripts/soak.py).
+# the chaos soak's CI version (scripts/soak.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash clients/python/setup-venv.sh
@@ -18,8 +18,9 @@ fi
 # The Kubernetes manifests: API schemas and the "restricted" Pod Security Standard (seconds).
 bash deploy/check-k8s.sh >/dev/null
 cargo test --release --workspace "$@"
-# The chaos soak at CI length (about 3 minutes): a `maxent up` run with a random process
-# SIGKILLed every 30-90 s, then exactly-once, memory, disk and learning checks (its report is
-# in target/soak-ci/report.md). The 30-minute run: python3 scripts/soak.py (see the README).
+# The chaos soak at CI length (one to three minutes): a 14000-step `maxent up` run with a random
+# process SIGKILLed every 8-20 s (at least 3 kills, or it fails: a run that outpaces its kills
+# tests nothing), then exactly-once, memory, disk and learning checks (its report is in
+# target/soak-ci/report.md). The 30-minute run: python3 scripts/soak.py (see the README).
 python3 scripts/soak.py --bin target/release/maxent --duration 180 --steps 14000 \
-  --min-return -300 --out target/soak-ci
+  --kill-min 8 --kill-max 20 --min-kills 3 --min-return -300 --out target/soak-ci
