@@ -45,8 +45,8 @@ def parse_args():
     p.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "maxent"))
     p.add_argument("--duration", type=float, default=1800, help="seconds during which processes are killed")
     p.add_argument("--steps", type=int, default=None,
-                   help="env steps of the run (default: 200 per second of --duration, so that "
-                        "the run outlasts the kills on a 2-core machine)")
+                   help="env steps of the run (default: 200 per second of --duration, about "
+                        "what a 2-core machine runs, so that the run lasts about as long as the kills)")
     p.add_argument("--actors", type=int, default=2)
     p.add_argument("--seed", type=int, default=0, help="seeds the kills and the run")
     p.add_argument("--kill-min", type=float, default=30)
