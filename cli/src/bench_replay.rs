@@ -1,6 +1,6 @@
 //! `maxent bench replay`: insert and sample throughput and latency of the replay service over
-//! shared memory, gRPC on loopback TCP and gRPC on the server's Unix socket (`uds`), and the time to snapshot a 1M-transition table while
-//! inserts continue. The service runs in this process on its own threads (a real gRPC server
+//! shared memory, gRPC on loopback TCP and gRPC on the server's Unix socket (`uds`), and the
+//! time to snapshot a 1M-transition table while inserts continue. The service runs in this process on its own threads (a real gRPC server
 //! and a real iceoryx2 endpoint); clients are threads with their own connections.
 
 use crate::bench::percentile;
@@ -170,12 +170,13 @@ pub fn run(a: ReplayBenchArgs) -> Result<()> {
     let replay = Arc::new(replay);
     let port = crate::bench::free_port()?;
     let shm = format!("bench-replay-{}", std::process::id());
+    let sock = dir.join("replay.sock");
     let opts = ServerOptions {
         listen: format!("127.0.0.1:{port}").parse()?,
         metrics: None,
         shm: Some(shm.clone()),
         snapshot_every: None,
-        uds: Some(dir.join("replay.sock")),
+        uds: Some(sock.clone()),
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let r2 = replay.clone();
@@ -193,7 +194,7 @@ pub fn run(a: ReplayBenchArgs) -> Result<()> {
     let urls = [
         ("shm", format!("shm://{shm}")),
         ("grpc", format!("http://127.0.0.1:{port}")),
-        ("uds", format!("unix:{}", dir.join("replay.sock").display())),
+        ("uds", format!("unix:{}", sock.display())),
     ];
     // Wait until both endpoints answer.
     for (_, url) in &urls {

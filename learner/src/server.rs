@@ -379,21 +379,9 @@ async fn serve(
     let tcp = routes(builder).serve_with_incoming_shutdown(incoming, async move {
         let _ = closed.wait_for(|p| p.closed).await;
     });
-    let unix = async {
-        match uds {
-            Some(l) => {
-                routes(tonic::transport::Server::builder())
-                    .serve_with_incoming_shutdown(
-                        tokio_stream::wrappers::UnixListenerStream::new(l),
-                        async move {
-                            let _ = closed_uds.wait_for(|p| p.closed).await;
-                        },
-                    )
-                    .await
-            }
-            None => Ok(()),
-        }
-    };
+    let unix = serving::serve_unix(uds, routes, async move {
+        let _ = closed_uds.wait_for(|p| p.closed).await;
+    });
     let server = async { tokio::join!(tcp, unix) };
     tokio::pin!(server);
     tokio::select! {

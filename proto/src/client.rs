@@ -162,7 +162,7 @@ impl ReplayClient {
                     url: url.into(),
                     reason: e.to_string(),
                 })?;
-            if tonic::transport::Endpoint::from_shared(url.to_string()).is_err() || url == "unix:" {
+            if tonic::transport::Endpoint::from_shared(url.to_string()).is_err() {
                 return Err(ClientError::BadUrl(url.into()));
             }
             let endpoint = crate::serving::endpoint(url, sec)

@@ -634,6 +634,27 @@ impl UnixSocket {
     }
 }
 
+/// Serves the router that `routes` builds on `listener` (a [`UnixSocket::bind`]'s) until
+/// `signal` completes; without a listener it builds nothing and returns at once. For the
+/// socket a server keeps beside its TCP port: `routes` gets a plain builder (no TLS).
+pub async fn serve_unix(
+    listener: Option<tokio::net::UnixListener>,
+    routes: impl FnOnce(tonic::transport::Server) -> tonic::transport::server::Router,
+    signal: impl std::future::Future<Output = ()>,
+) -> Result<(), tonic::transport::Error> {
+    match listener {
+        Some(l) => {
+            routes(tonic::transport::Server::builder())
+                .serve_with_incoming_shutdown(
+                    tokio_stream::wrappers::UnixListenerStream::new(l),
+                    signal,
+                )
+                .await
+        }
+        None => Ok(()),
+    }
+}
+
 impl Drop for UnixSocket {
     fn drop(&mut self) {
         self.remove_file();

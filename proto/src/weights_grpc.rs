@@ -117,16 +117,21 @@ pub(crate) fn status_error(url: &str, s: tonic::Status) -> GrpcError {
 }
 
 /// Whether `url` names a gRPC server this module's clients can reach: `http://HOST:PORT`,
-/// `https://HOST:PORT`, or `unix:PATH` (a server's Unix socket, e.g. `maxent serve --uds`).
+/// `https://HOST:PORT`, or `unix:PATH` with a path (a server's Unix socket, e.g. `maxent serve
+/// --uds`).
 pub fn is_grpc_url(url: &str) -> bool {
-    url.starts_with("http://") || url.starts_with("https://") || url.starts_with("unix:")
+    url.starts_with("http://")
+        || url.starts_with("https://")
+        || url
+            .strip_prefix("unix:")
+            .is_some_and(|path| !path.is_empty() && path != "//")
 }
 
 /// The endpoint every client here uses: connect timeout, TCP_NODELAY, HTTP/2 keepalive; TLS
 /// for https:// URLs, trusting the CA in MAXENT_TLS_CA when set, else the host's CA store;
 /// a Unix socket for `unix:PATH`.
 fn endpoint(url: &str) -> Result<Endpoint, GrpcError> {
-    if !is_grpc_url(url) || url == "unix:" {
+    if !is_grpc_url(url) {
         return Err(GrpcError::BadUrl(url.to_string()));
     }
     let sec = crate::serving::ClientSecurity::from_env();

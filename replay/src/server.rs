@@ -123,13 +123,13 @@ pub async fn run_with_security(
     // Settings first: a bad certificate fails the start, before anything is spawned.
     let builder = serving::builder(&sec)?;
     // The Unix socket next, before anything is spawned (its file goes when `uds` drops).
-    let uds = match &opts.uds {
+    let (uds_file, uds_listener) = match &opts.uds {
         Some(path) => {
             let (bound, l) = serving::UnixSocket::bind(path)
                 .map_err(|e| format!("replay gRPC on unix:{}: {e}", path.display()))?;
-            Some((bound, l))
+            (Some(bound), Some(l))
         }
-        None => None,
+        None => (None, None),
     };
     serving::warn_if_exposed(opts.listen, &sec);
     let tls = sec.tls.is_some();
@@ -182,7 +182,7 @@ pub async fn run_with_security(
     let incoming =
         tonic::transport::server::TcpIncoming::bind(opts.listen)?.with_nodelay(Some(true));
     tracing::info!(addr = %incoming.local_addr()?, tls, "replay gRPC listening");
-    if let Some((b, _)) = &uds {
+    if let Some(b) = &uds_file {
         tracing::info!(path = %b.path().display(), "replay gRPC listening on a Unix socket too");
     }
     let (health_reporter, health) = serving::health(&[SERVICE_NAME]).await;
@@ -207,25 +207,9 @@ pub async fn run_with_security(
         r.close();
         let _ = draining_tx.send(());
     });
-    let (uds_file, uds_listener) = match uds {
-        Some((b, l)) => (Some(b), Some(l)),
-        None => (None, None),
-    };
-    let unix = async {
-        match uds_listener {
-            Some(l) => {
-                routes(tonic::transport::Server::builder())
-                    .serve_with_incoming_shutdown(
-                        tokio_stream::wrappers::UnixListenerStream::new(l),
-                        async move {
-                            let _ = closing_rx.wait_for(|c| *c).await;
-                        },
-                    )
-                    .await
-            }
-            None => Ok(()),
-        }
-    };
+    let unix = serving::serve_unix(uds_listener, routes, async move {
+        let _ = closing_rx.wait_for(|c| *c).await;
+    });
     let serve = async { tokio::join!(tcp, unix) };
     tokio::pin!(serve);
     // An idle client connection can hold a graceful drain open for good: give it a bound, so
