@@ -277,8 +277,21 @@ fn up_reports_status_stops_on_ctrl_c_and_continues() {
         .max()
         .unwrap();
 
+    // Where it stopped: the checkpoint SIGTERM made. Records come every 2 s, so at a few
+    // hundred updates/s the last one can trail the stop by more than the margin below.
+    let (_, meta) = maxent_core::sac::checkpoint::load(
+        &out.join("learner").join("checkpoint.safetensors"),
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let stopped_at: u64 = meta["updates"].parse().unwrap();
+    assert!(
+        stopped_at >= logged,
+        "checkpoint at {stopped_at}, logged {logged}"
+    );
+
     // Continue to a budget just past where it stopped.
-    let inserted_before = logged + 100;
+    let inserted_before = stopped_at + 100;
     let steps = (inserted_before + 300).to_string();
     let o = common::run(
         &args(&steps).iter().map(String::as_str).collect::<Vec<_>>(),
