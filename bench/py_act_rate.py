@@ -9,7 +9,7 @@ each action before its next step), through each address given, alternating betwe
 
 One JSON line per address and round: {"addr", "round", "calls", "calls_per_s", "p50_us",
 "p99_us"}, then one line per address with the median calls/s over the rounds. The client is the
-package's `PolicyClient` (one ActStream, the default), with deterministic actions.
+package's `PolicyClient` (unary `Act` calls), with deterministic actions.
 """
 
 import argparse
@@ -30,7 +30,7 @@ def measure(addr, seconds, obs):
     with PolicyClient(addr) as pi:
         pi.spec()
         end = time.perf_counter() + seconds * 0.2
-        while time.perf_counter() < end:  # warm-up: the stream opens, caches fill
+        while time.perf_counter() < end:  # warm-up: the connection opens, caches fill
             pi.act(obs)
         lat = []
         t0 = time.perf_counter()

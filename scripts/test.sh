@@ -4,8 +4,9 @@
 # MuJoCo wheel), requires it, requires Docker where an engine answers, checks the Kubernetes
 # manifests (deploy/check-k8s.sh), then runs
 # `cargo test --release --workspace`, which includes the Python package's own unittest suite
-# (tests/python_client.rs::python_unit_tests) and the tests against real Python processes, and
-# the chaos soak's CI version (scripts/soak.py).
+# (tests/python_client.rs::python_unit_tests) and the tests against real Python processes, then
+# the Python clients' exit stress (scripts/exit_stress.py) and the chaos soak's CI version
+# (scripts/soak.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash clients/python/setup-venv.sh
@@ -18,6 +19,11 @@ fi
 # The Kubernetes manifests: API schemas and the "restricted" Pod Security Standard (seconds).
 bash deploy/check-k8s.sh >/dev/null
 cargo test --release --workspace "$@"
+# Exits of the Python example clients (rollouts and actors over TCP and Unix sockets, the env
+# host under SIGTERM), 60 runs four at a time beside a busy loop (about 30 s): any hang or exit
+# more than a second after a run's last output fails. The long version: --runs 500 (bench/README).
+clients/python/.venv/bin/python scripts/exit_stress.py --bin target/release/maxent --runs 60 \
+  --parallel 4 --load 1 --out target/exit-stress-ci
 # The chaos soak at CI length (one to three minutes): a 14000-step `maxent up` run with a random
 # process SIGKILLed every 8-20 s (at least 3 kills, or it fails: a run that outpaces its kills
 # tests nothing), then exactly-once, memory, disk and learning checks (its report is in

@@ -124,7 +124,40 @@ impl Drop for Server {
     }
 }
 
-fn last_json(o: &Output, what: &str) -> serde_json::Value {
+/// How long a Python program may run before it counts as hung.
+const PYTHON_LIMIT_S: u64 = 300;
+
+/// A Python command that cannot stall the run: coreutils `timeout` sends SIGABRT at
+/// [`PYTHON_LIMIT_S`] (SIGKILL 10 s later), and `PYTHONFAULTHANDLER=1` makes Python answer the
+/// SIGABRT by printing every thread's traceback to stderr, so a hang is diagnosable from the
+/// test's output alone.
+fn python_command(py: &Path) -> Command {
+    let mut c = Command::new("timeout");
+    c.args([
+        "--signal=ABRT",
+        "--kill-after=10",
+        &PYTHON_LIMIT_S.to_string(),
+    ])
+    .arg(py)
+    .env("PYTHONFAULTHANDLER", "1")
+    .stdin(Stdio::null());
+    c
+}
+
+/// Fails with the program's output unless it exited 0; a hang (`timeout`'s status 124) says so,
+/// with the last lines of stdout and the thread dump in stderr.
+fn assert_exited(o: &Output, what: &str) {
+    if o.status.code() == Some(124) {
+        let out = String::from_utf8_lossy(&o.stdout);
+        let tail: Vec<&str> = out.lines().rev().take(10).collect();
+        panic!(
+            "{what} HUNG: still running after {PYTHON_LIMIT_S} s, killed with SIGABRT.\n\
+             last lines of stdout (newest first):\n{}\n\
+             stderr (ends with faulthandler's dump of every thread):\n{}",
+            tail.join("\n"),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
     assert!(
         o.status.success(),
         "{what} failed ({}):\nstdout: {}\nstderr: {}",
@@ -132,6 +165,10 @@ fn last_json(o: &Output, what: &str) -> serde_json::Value {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
+}
+
+fn last_json(o: &Output, what: &str) -> serde_json::Value {
+    assert_exited(o, what);
     let out = String::from_utf8_lossy(&o.stdout);
     let line = out
         .lines()
@@ -141,16 +178,12 @@ fn last_json(o: &Output, what: &str) -> serde_json::Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("{what}: not JSON: {line:?}: {e}"))
 }
 
-/// Runs an example script, killed after 300 s (coreutils `timeout`, exit status 124) so a hang
-/// fails the test instead of stalling the run.
+/// Runs an example script under [`python_command`].
 fn run_python(py: &Path, script: &str, args: &[&str]) -> Output {
-    Command::new("timeout")
-        .args(["--kill-after=10", "300"])
-        .arg(py)
+    python_command(py)
         .arg(client_dir().join("examples").join(script))
         .args(args)
         .current_dir(client_dir())
-        .stdin(Stdio::null())
         .output()
         .expect("python runs")
 }
@@ -369,18 +402,12 @@ fn python_unit_tests() {
     let Some(py) = python("python_unit_tests") else {
         return;
     };
-    let o = Command::new(&py)
+    let o = python_command(&py)
         .args(["-m", "unittest", "discover", "-s", "tests"])
         .current_dir(client_dir())
-        .stdin(Stdio::null())
         .output()
         .expect("python runs");
-    assert!(
-        o.status.success(),
-        "python -m unittest failed:\n{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert_exited(&o, "python -m unittest");
 }
 
 /// A Python env host (`python -m maxent_client.env_host`), killed when dropped.

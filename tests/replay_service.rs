@@ -418,3 +418,72 @@ fn grpc_on_the_unix_socket_serves_the_same_tables_and_its_file_goes_at_exit() {
     assert!(st.success(), "{st}");
     assert!(!sock.exists(), "the socket file is removed at exit");
 }
+
+/// The unary `InsertBatch` (what the Python client uses): an ack per call with the request's id,
+/// the same exactly-once tags as the stream (a resend of an acknowledged batch is a duplicate,
+/// stored once), a clear INVALID_ARGUMENT for a bad batch, and the service keeps serving.
+#[test]
+fn unary_insert_batch_acks_dedups_and_rejects_bad_input() {
+    use maxent_proto::v1::replay_service_client::ReplayServiceClient;
+    use maxent_proto::v1::InsertRequest;
+    let dir = common::TempDir::new("replay-insert-batch");
+    let port = common::free_port();
+    let server = Server::start(port, dir.path(), &[]);
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let mut c = ReplayServiceClient::connect(server.url.clone())
+            .await
+            .unwrap();
+        let req = |id: u64, seq: u64, b: &Batch| InsertRequest {
+            table: "replay".into(),
+            batch: Some(maxent_proto::convert::to_wire(b)),
+            request_id: id,
+            timeout_ms: 2000,
+            producer: "test/unary".into(),
+            epoch: 1,
+            producer_seq: seq,
+        };
+        let first = batch(0, 8);
+        let ack = c
+            .insert_batch(req(41, 1, &first))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (ack.request_id, ack.inserted, ack.duplicate),
+            (41, 8, false)
+        );
+        let again = c
+            .insert_batch(req(42, 1, &first))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (again.request_id, again.inserted, again.duplicate),
+            (42, 0, true)
+        );
+        let ack = c
+            .insert_batch(req(43, 2, &batch(8, 4)))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!((ack.inserted, ack.duplicate), (4, false));
+        let mut bad = req(44, 3, &batch(12, 2));
+        bad.batch.as_mut().unwrap().obs.truncate(5);
+        let e = c.insert_batch(bad).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{}", e.message());
+        let e = c
+            .insert_batch(InsertRequest {
+                table: "nope".into(),
+                ..req(45, 3, &batch(12, 2))
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), tonic::Code::NotFound, "{}", e.message());
+    });
+    let mut c = ReplayClient::connect(&server.url).unwrap();
+    assert_eq!(table_info(&mut c).size, 12, "the duplicate was stored once");
+}

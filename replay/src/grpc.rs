@@ -265,6 +265,24 @@ impl ReplayService for ReplayGrpc {
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
+    async fn insert_batch(
+        &self,
+        req: Request<InsertRequest>,
+    ) -> Result<Response<InsertResponse>, Status> {
+        self.authorize(&req)?;
+        let timeout = effective_timeout(req.get_ref().timeout_ms, grpc_timeout(&req));
+        let _permit = self.inflight.clone().try_acquire_owned().map_err(|_| {
+            Status::resource_exhausted(format!(
+                "replay overloaded: {MAX_INFLIGHT_INSERTS} inserts in flight; retry with backoff"
+            ))
+        })?;
+        let r = req.into_inner();
+        let replay = self.replay.clone();
+        Ok(Response::new(
+            blocking(move || insert(&replay, &r, timeout)).await?,
+        ))
+    }
+
     async fn sample(
         &self,
         req: Request<SampleRequest>,

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """An actor in Python: steps any Gymnasium environment and feeds its transitions into a maxent
-replay service, in batches on one Insert stream (each batch acknowledged once durable).
+replay service, in batches, each a unary InsertBatch call (acknowledged once durable).
 
     maxent replay --listen 127.0.0.1:50051 --data-dir /tmp/replay --env Pendulum-v1 &
     python examples/gym_actor.py --replay http://127.0.0.1:50051 --env Pendulum-v1 \
@@ -9,8 +9,7 @@ replay service, in batches on one Insert stream (each batch acknowledged once du
 
 Actions are random (the action space's own sampler, seeded) unless --policy names a
 PolicyService, whose stochastic policy then acts (--deterministic for its mode), one request
-per step over one ActStream (the PolicyClient default; unary Act calls to a server without
-it). terminated and
+per step (a unary Act call). terminated and
 truncated are shipped separately, so a time-limit end still bootstraps in the learner. Each
 transition carries the actor id, an episode id unique to this actor ((actor_id << 32) + the
 episode's index) and the policy version that acted (0 for random actions). Observations are

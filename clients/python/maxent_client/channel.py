@@ -75,6 +75,24 @@ def _token(token: Optional[str]) -> Optional[str]:
     return t
 
 
+def _wait_ready(ch: grpc.Channel, addr: str, wait_s: float) -> None:
+    """Waits until a server answers on ``ch``: one health ``Check`` with wait-for-ready, any
+    status but UNAVAILABLE or DEADLINE_EXCEEDED meaning a server is there (UNIMPLEMENTED on a
+    server without health, UNAUTHENTICATED on one that wants a token for it).
+
+    Not ``grpc.channel_ready_future``: that subscribes a daemon thread to the channel's
+    connectivity, and no grpcio thread of this client may be running when the program exits
+    (maxent_client.policy says why). A unary call completes in this thread.
+    """
+    check = ch.unary_unary("/grpc.health.v1.Health/Check")  # bytes in, bytes out
+    try:
+        check(b"", timeout=wait_s, wait_for_ready=True)  # b"": HealthCheckRequest(service="")
+    except grpc.RpcError as e:
+        if e.code() in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+            ch.close()
+            raise ConnectionError(f"no gRPC server answered at {addr} within {wait_s} s") from None
+
+
 def open_channel(
     addr: str,
     wait_s: float = 10.0,
@@ -100,11 +118,7 @@ def open_channel(
         ch = grpc.insecure_channel(target, options=opts)
     tok = _token(token)
     if wait_s > 0:
-        try:
-            grpc.channel_ready_future(ch).result(timeout=wait_s)
-        except grpc.FutureTimeoutError:
-            ch.close()
-            raise ConnectionError(f"no gRPC server answered at {addr} within {wait_s} s") from None
+        _wait_ready(ch, addr, wait_s)
     if tok is not None:
         ch = grpc.intercept_channel(ch, _Bearer(tok))
     return ch

@@ -602,7 +602,10 @@ class StepSocket:
         os.chmod(path, 0o600)
         self.sock.listen(64)
         self._stopped = False
-        threading.Thread(target=self._accept, name="step-socket", daemon=True).start()
+        self._lock = threading.Lock()
+        self._conns: Dict[socket.socket, threading.Thread] = {}
+        self._acceptor = threading.Thread(target=self._accept, name="step-socket", daemon=True)
+        self._acceptor.start()
 
     def _accept(self) -> None:
         while not self._stopped:
@@ -610,9 +613,22 @@ class StepSocket:
                 conn, _ = self.sock.accept()
             except OSError:
                 return  # closed by stop()
-            threading.Thread(target=self._serve, args=(conn,), name="step-conn", daemon=True).start()
+            t = threading.Thread(target=self._serve, args=(conn,), name="step-conn", daemon=True)
+            with self._lock:
+                if self._stopped:
+                    conn.close()
+                    return
+                self._conns[conn] = t
+            t.start()
 
     def _serve(self, conn) -> None:
+        try:
+            self._serve_conn(conn)
+        finally:
+            with self._lock:
+                self._conns.pop(conn, None)
+
+    def _serve_conn(self, conn) -> None:
         steps = 0
         with conn:
             try:
@@ -648,9 +664,26 @@ class StepSocket:
             return env_pb2.EnvStepReply(code=grpc.StatusCode.INTERNAL.value[0],
                                         message=_clip(f"env host error in Step: {_describe(e)}"))
 
-    def stop(self) -> None:
-        self._stopped = True
+    def stop(self, wait_s: float = 2.0) -> None:
+        """Stops accepting, ends every connection (its reader sees end-of-file after the step
+        in hand) and waits up to ``wait_s`` for their threads: none is left mid-step holding a
+        session's lock while the host closes the sessions and exits."""
+        with self._lock:
+            self._stopped = True
+            conns = dict(self._conns)
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)  # wakes the accept() in the other thread
+        except OSError:
+            pass
         self.sock.close()
+        for conn in conns:
+            try:
+                conn.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        deadline = time.monotonic() + wait_s
+        for t in [self._acceptor, *conns.values()]:
+            t.join(max(0.0, deadline - time.monotonic()))
         try:
             os.unlink(self.path)
         except OSError:

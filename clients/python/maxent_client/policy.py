@@ -1,12 +1,15 @@
-"""PolicyClient: actions from a maxent PolicyService (``maxent serve``, or a learner's)."""
+"""PolicyClient: actions from a maxent PolicyService (``maxent serve``, or a learner's).
 
-import atexit
-import itertools
-import queue
-import threading
-import weakref
+Every call is unary (``GetSpec``, ``Act``), made and completed in the caller's thread. The
+client never opens ``ActStream``: grpcio runs a stream on background threads (one feeding the
+requests, one per channel dispatching events), and a daemon thread that the interpreter freezes
+at exit while it holds a call's lock makes that call's finalizer wait forever, so a program
+could print its last line and never exit. With unary calls no thread of the client's exists
+to be frozen, whatever the program forgot to close.
+"""
+
 from dataclasses import dataclass
-from typing import Dict, NamedTuple, Optional
+from typing import NamedTuple, Optional
 
 import grpc
 import numpy as np
@@ -63,106 +66,6 @@ class ActResult(NamedTuple):
     policy_version: int
 
 
-class ActError(grpc.RpcError):
-    """A request refused on ``ActStream``: the status ``Act`` would have raised (``code()``,
-    ``details()``), so callers catch it as the ``grpc.RpcError`` of a unary call."""
-
-    _CODES = {c.value[0]: c for c in grpc.StatusCode}
-
-    def __init__(self, code, message: str):
-        super().__init__(message)
-        self._code = code if isinstance(code, grpc.StatusCode) else self._CODES.get(code, grpc.StatusCode.UNKNOWN)
-        self._details = message
-
-    def code(self):
-        return self._code
-
-    def details(self):
-        return self._details
-
-    def __str__(self):
-        return f"{self._code.name}: {self._details}"
-
-
-# Streams not closed yet: closed at interpreter exit, while their reader threads can still run.
-_OPEN_STREAMS: "weakref.WeakSet" = weakref.WeakSet()
-
-
-@atexit.register
-def _close_open_streams() -> None:
-    for stream in list(_OPEN_STREAMS):
-        stream.close()
-
-
-class _ActStream:
-    """One open ``ActStream``: requests numbered and sent in; a reader thread hands each answer
-    to the caller waiting for its id, so several threads may act at once on one stream.
-
-    ``close`` cancels the call and waits for the reader to finish: a daemon reader left inside
-    grpc's iterator when the interpreter shuts down can hold the call's lock forever, and the
-    call's finalizer then waits for it (a hang at exit seen in CI). Streams still open at exit
-    are closed by an ``atexit`` hook for the same reason.
-    """
-
-    def __init__(self, stub):
-        self._requests: "queue.Queue" = queue.Queue()
-        self._ids = itertools.count(1)
-        self._waiting: Dict[int, "queue.Queue"] = {}
-        self._lock = threading.Lock()
-        self._failure: Optional[BaseException] = None
-        self._call = stub.ActStream(iter(self._requests.get, None))
-        self._reader = threading.Thread(target=self._read, name="act-stream", daemon=True)
-        self._reader.start()
-        _OPEN_STREAMS.add(self)
-
-    def _read(self) -> None:
-        try:
-            for answer in self._call:
-                with self._lock:
-                    box = self._waiting.pop(answer.id, None)
-                if box is not None:
-                    box.put(answer)
-            failure: BaseException = ActError(grpc.StatusCode.UNAVAILABLE, "the server ended ActStream")
-        except grpc.RpcError as e:
-            failure = e
-        with self._lock:
-            self._failure = failure
-            boxes, self._waiting = list(self._waiting.values()), {}
-        for box in boxes:
-            box.put(failure)
-
-    def alive(self) -> bool:
-        return self._failure is None
-
-    def act(self, request, timeout_s: float):
-        box: "queue.Queue" = queue.Queue(maxsize=1)
-        i = next(self._ids)
-        with self._lock:
-            if self._failure is not None:
-                raise self._failure
-            self._waiting[i] = box
-        self._requests.put(policy_pb2.ActStreamRequest(id=i, request=request))
-        try:
-            answer = box.get(timeout=timeout_s)
-        except queue.Empty:
-            with self._lock:
-                self._waiting.pop(i, None)
-            raise ActError(grpc.StatusCode.DEADLINE_EXCEEDED, f"no answer on ActStream within {timeout_s} s") from None
-        if isinstance(answer, BaseException):
-            raise answer
-        if answer.code != 0:
-            raise ActError(answer.code, answer.message)
-        return answer.response
-
-    def close(self) -> None:
-        _OPEN_STREAMS.discard(self)
-        self._requests.put(None)
-        self._call.cancel()
-        if self._reader is not threading.current_thread():
-            # The cancelled call ends the reader's iteration at once.
-            self._reader.join(timeout=10.0)
-
-
 class PolicyClient:
     """A blocking client of PolicyService.
 
@@ -180,21 +83,16 @@ class PolicyClient:
         connect_s: float = 10.0,
         token: Optional[str] = None,
         ca_cert: Optional[str] = None,
-        stream: bool = True,
     ):
         """``token``: the bearer token of a server started with ``--auth-token-file`` (default:
         ``MAXENT_AUTH_TOKEN``); ``ca_cert``: the PEM CA an ``https://`` server's certificate is
-        checked against (default: ``MAXENT_TLS_CA``). ``stream``: act over one ``ActStream``
-        (opened by the first ``act``, reopened after it broke; a server without it gets unary
-        ``Act`` calls), or, with False, always with unary calls."""
+        checked against (default: ``MAXENT_TLS_CA``). The client is safe to share between
+        threads (each call is its own unary RPC)."""
         self.addr = addr
         self.timeout_s = timeout_s
         self._channel = open_channel(addr, connect_s, token=token, ca_cert=ca_cert)
         self._stub = policy_pb2_grpc.PolicyServiceStub(self._channel)
         self._obs_dim: Optional[int] = None
-        self._use_stream = stream
-        self._stream: Optional[_ActStream] = None
-        self._stream_lock = threading.Lock()
 
     def spec(self) -> PolicySpec:
         r = self._stub.GetSpec(policy_pb2.GetSpecRequest(), timeout=self.timeout_s)
@@ -226,7 +124,7 @@ class PolicyClient:
             batch_size=batch,
             deterministic=deterministic,
         )
-        r = self._act(request)
+        r = self._stub.Act(request, timeout=self.timeout_s)
         actions = np.asarray(r.actions, dtype=np.float32)
         dim = int(r.action_dim) if r.action_dim else (actions.size // max(batch, 1))
         return ActResult(
@@ -235,27 +133,7 @@ class PolicyClient:
             policy_version=int(r.policy_version),
         )
 
-    def _act(self, request):
-        """One request: over the stream when there is one (opening it if needed), else unary."""
-        if self._use_stream:
-            with self._stream_lock:
-                if self._stream is None or not self._stream.alive():
-                    self._stream = _ActStream(self._stub)
-                stream = self._stream
-            try:
-                return stream.act(request, self.timeout_s)
-            except grpc.RpcError as e:
-                if e.code() != grpc.StatusCode.UNIMPLEMENTED:
-                    raise
-                self._use_stream = False  # a server without ActStream
-                stream.close()
-        return self._stub.Act(request, timeout=self.timeout_s)
-
     def close(self) -> None:
-        with self._stream_lock:
-            if self._stream is not None:
-                self._stream.close()
-                self._stream = None
         self._channel.close()
 
     def __enter__(self) -> "PolicyClient":

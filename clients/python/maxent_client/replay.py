@@ -1,4 +1,4 @@
-"""ReplayWriter: transitions to a maxent ReplayService in batches, on one Insert stream.
+"""ReplayWriter: transitions to a maxent ReplayService in batches, each a unary InsertBatch call.
 
 A batch crosses the wire as maxent's ``TransitionBatch``: structure-of-arrays, every float array
 little-endian f32 bytes, row-major (n × dim); one byte (0 or 1) per ``terminated`` and per
@@ -9,10 +9,14 @@ Every batch is tagged for exactly-once delivery: the writer's producer id, an ep
 time in microseconds) and the batch's number. A ``flush`` that raised (the service went away)
 keeps the batch and its number; calling ``flush`` again resends it, and the service stores it
 once even if the first copy had been made durable before the ack was lost.
+
+Inserts are unary calls (``InsertBatch``), not the ``Insert`` stream: grpcio runs a stream on
+daemon threads, and one frozen at interpreter exit while it holds the call's lock hangs the
+program in that call's finalizer (see :mod:`maxent_client.policy`). A unary call starts and
+ends in the caller's thread.
 """
 
 import os
-import queue
 import socket
 import threading
 import time
@@ -25,9 +29,6 @@ import numpy as np
 
 from maxent_client.channel import open_channel
 from maxent_client._proto.maxent.v1 import common_pb2, replay_pb2, replay_pb2_grpc
-
-_END = object()
-
 
 @dataclass(frozen=True)
 class TableInfo:
@@ -97,8 +98,6 @@ class ReplayWriter:
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self._channel = open_channel(addr, timeout_s, token=token, ca_cert=ca_cert)
         self._stub = replay_pb2_grpc.ReplayServiceStub(self._channel)
-        self._requests: "queue.Queue" = queue.Queue()
-        self._responses = None
         self._next_id = 1
         self._lock = threading.Lock()
         self._clear()
@@ -168,15 +167,6 @@ class ReplayWriter:
             policy_version=self._ver,
         )
 
-    @staticmethod
-    def _request_iter(q: "queue.Queue"):
-        # Bound to one stream's queue: a dead stream's reader must not take a later request.
-        while True:
-            r = q.get()
-            if r is _END:
-                return
-            yield r
-
     def flush(self) -> int:
         """Ships whatever is buffered and waits for its ack; returns the transitions stored.
 
@@ -198,9 +188,6 @@ class ReplayWriter:
             return n
 
     def _send(self, batch: common_pb2.TransitionBatch) -> int:
-        if self._responses is None:
-            self._requests = queue.Queue()
-            self._responses = self._stub.Insert(self._request_iter(self._requests))
         req = replay_pb2.InsertRequest(
             table=self.table,
             batch=batch,
@@ -211,17 +198,16 @@ class ReplayWriter:
             producer_seq=self._seq if self.producer else 0,
         )
         self._next_id += 1
-        self._requests.put(req)
         try:
-            ack = next(self._responses)
-        except grpc.RpcError:
-            self._responses = None
+            ack = self._stub.InsertBatch(req, timeout=self.timeout_s)
+        except grpc.RpcError as e:
+            if e.code() == grpc.StatusCode.UNIMPLEMENTED:
+                raise ConnectionError(
+                    f"the replay service at {self.addr} has no InsertBatch (a maxent older than this client): "
+                    "upgrade the service"
+                ) from e
             raise
-        except StopIteration:
-            self._responses = None
-            raise ConnectionError("replay closed the insert stream before acking") from None
         if ack.request_id != req.request_id:
-            self._responses = None
             raise RuntimeError(f"ack for request {ack.request_id}, expected {req.request_id}")
         self.inserted += int(ack.inserted)
         self.duplicates += int(ack.duplicate)
@@ -230,15 +216,10 @@ class ReplayWriter:
         return int(ack.inserted)
 
     def close(self) -> None:
-        """Flushes, ends the insert stream and closes the channel."""
+        """Flushes and closes the channel."""
         try:
             self.flush()
         finally:
-            self._requests.put(_END)
-            if self._responses is not None:
-                for _ in self._responses:  # drain until the server ends the stream
-                    pass
-                self._responses = None
             self._channel.close()
 
     def __enter__(self) -> "ReplayWriter":

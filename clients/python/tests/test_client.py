@@ -78,20 +78,18 @@ class FakeReplay(replay_pb2_grpc.ReplayServiceServicer):
                                          inserted=sum(b.n for b in self.batches))]
         )
 
-    def Insert(self, request_iterator, context):
-        for r in request_iterator:
-            self.requests.append(r)
-            key = (r.producer, r.epoch, r.producer_seq)
-            if r.producer and key in self.stored:
-                yield replay_pb2.InsertResponse(request_id=r.request_id, duplicate=True)
-                continue
-            self.batches.append(r.batch)
-            self.stored.add(key)
-            if self.lose_acks > 0:
-                # Stored, but the ack never arrives: the crash that duplicates at-least-once data.
-                self.lose_acks -= 1
-                context.abort(grpc.StatusCode.UNAVAILABLE, "replay went away")
-            yield replay_pb2.InsertResponse(request_id=r.request_id, seq=len(self.batches), inserted=r.batch.n)
+    def InsertBatch(self, r, context):
+        self.requests.append(r)
+        key = (r.producer, r.epoch, r.producer_seq)
+        if r.producer and key in self.stored:
+            return replay_pb2.InsertResponse(request_id=r.request_id, duplicate=True)
+        self.batches.append(r.batch)
+        self.stored.add(key)
+        if self.lose_acks > 0:
+            # Stored, but the ack never arrives: the crash that duplicates at-least-once data.
+            self.lose_acks -= 1
+            context.abort(grpc.StatusCode.UNAVAILABLE, "replay went away")
+        return replay_pb2.InsertResponse(request_id=r.request_id, seq=len(self.batches), inserted=r.batch.n)
 
 
 def serve(servicer, add, uds=None):
@@ -271,8 +269,24 @@ class PolicyClientTest(unittest.TestCase):
         self.assertAlmostEqual(r["mean_return"], sum(want) / 3, places=6)
 
 
+# A client program that acts and exits without closing anything (or after closing it all): it
+# must exit at once, and no thread but the main one may exist once it has connected and acted.
+LEFT_OPEN = r"""
+import sys, threading
+sys.path.insert(0, sys.argv[1])
+from maxent_client import PolicyClient
+pi = PolicyClient(sys.argv[2])
+pi.spec()
+for _ in range(50):
+    pi.act([0.0, 1.0, 0.5])
+print(threading.active_count(), [t.name for t in threading.enumerate()], flush=True)
+if sys.argv[3] == "close":
+    pi.close()
+"""
+
+
 class StreamingPolicyClientTest(PolicyClientTest):
-    """The same client against a server with ActStream: every act goes over one stream."""
+    """The same client against a server with ActStream: it still acts with unary calls only."""
 
     fake_class = StreamingFakePolicy
 
@@ -286,11 +300,11 @@ class StreamingPolicyClientTest(PolicyClientTest):
                 pi.act(np.zeros((2, 2), np.float32))
             self.assertEqual(e.exception.code(), grpc.StatusCode.INVALID_ARGUMENT)
             self.assertIn("4 floats for 2 rows of 3", e.exception.details())
-            np.testing.assert_allclose(pi.act([0, 1, -2]).actions[:, 0], [1.0])  # the stream goes on
-        self.assertEqual((self.fake.calls, self.fake.streams), (0, 1))
-        self.assertEqual(self.fake.stream_auth, ["Bearer tok"])
+            np.testing.assert_allclose(pi.act([0, 1, -2]).actions[:, 0], [1.0])  # and acts on
+        self.assertEqual((self.fake.calls, self.fake.streams), (2, 0))
+        self.assertEqual(self.fake.auth, ["Bearer tok"])
 
-    def test_threads_share_one_stream_and_get_their_own_answers(self):
+    def test_threads_share_one_client_and_get_their_own_answers(self):
         errors = []
         with PolicyClient(self.url) as pi:
             def worker(w):
@@ -305,35 +319,22 @@ class StreamingPolicyClientTest(PolicyClientTest):
             for t in threads:
                 t.join()
         self.assertEqual(errors, [])
-        self.assertEqual((self.fake.calls, self.fake.streams, self.fake.rows), (0, 1, 240))
+        self.assertEqual((self.fake.calls, self.fake.streams, self.fake.rows), (240, 0, 240))
 
-    def test_close_waits_for_the_stream_reader_and_exit_closes_open_streams(self):
-        # A daemon reader left inside grpc's iterator at interpreter exit can hold the call's
-        # lock while the call's finalizer waits for it: close() and the atexit hook must leave
-        # no reader running.
-        from maxent_client import policy
-        with PolicyClient(self.url) as pi:
-            pi.act([1, 0, 2])
-            reader = pi._stream._reader
-            self.assertTrue(reader.is_alive())
-        self.assertFalse(reader.is_alive())
-        left_open = PolicyClient(self.url)
-        left_open.act([1, 0, 2])
-        stream = left_open._stream
-        self.assertIn(stream, set(policy._OPEN_STREAMS))
-        policy._close_open_streams()
-        self.assertFalse(stream._reader.is_alive())
-        self.assertNotIn(stream, set(policy._OPEN_STREAMS))
-        left_open.close()
-
-    def test_unary_when_asked(self):
-        with PolicyClient(self.url, stream=False) as pi:
-            pi.act([1, 0, 2])
-        self.assertEqual((self.fake.calls, self.fake.streams), (1, 0))
+    def test_a_program_exits_at_once_with_no_client_thread_left(self):
+        # grpcio runs streams and channel_ready_future on daemon threads; one frozen at exit
+        # holding a call's lock hung programs in that call's finalizer. The client starts none.
+        for how in ("close", "left-open"):
+            t0 = time.monotonic()
+            out = subprocess.run([sys.executable, "-X", "faulthandler", "-c", LEFT_OPEN, ROOT, self.url, how],
+                                 capture_output=True, text=True, timeout=60)
+            self.assertEqual(out.returncode, 0, out.stderr)
+            self.assertEqual(out.stdout.split()[0], "1", f"{how}: threads besides the main one: {out.stdout}")
+            self.assertLess(time.monotonic() - t0, 30, how)
 
 
 class UnixSocketPolicyClientTest(StreamingPolicyClientTest):
-    """The same streaming tests with the server on a Unix socket and the client given unix:PATH."""
+    """The same tests with the server on a Unix socket and the client given unix:PATH."""
 
     def setUp(self):
         import tempfile

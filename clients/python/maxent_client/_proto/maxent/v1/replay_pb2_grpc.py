@@ -19,6 +19,11 @@ class ReplayServiceStub(object):
                 request_serializer=maxent_dot_v1_dot_replay__pb2.InsertRequest.SerializeToString,
                 response_deserializer=maxent_dot_v1_dot_replay__pb2.InsertResponse.FromString,
                 )
+        self.InsertBatch = channel.unary_unary(
+                '/maxent.v1.ReplayService/InsertBatch',
+                request_serializer=maxent_dot_v1_dot_replay__pb2.InsertRequest.SerializeToString,
+                response_deserializer=maxent_dot_v1_dot_replay__pb2.InsertResponse.FromString,
+                )
         self.Sample = channel.unary_unary(
                 '/maxent.v1.ReplayService/Sample',
                 request_serializer=maxent_dot_v1_dot_replay__pb2.SampleRequest.SerializeToString,
@@ -59,6 +64,16 @@ class ReplayServiceServicer(object):
         (in the write-ahead log). Acks come back in request order. RESOURCE_EXHAUSTED: a batch over
         the size limit, too many inserts in flight, or the data dir's free space under the
         service's reserve (retry later; sampling goes on).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def InsertBatch(self, request, context):
+        """One insert as a unary call: the same request, the same ack and the same statuses as one
+        message of `Insert`. For clients whose gRPC runtime runs a stream on background threads
+        (Python's grpcio does): a unary call completes in the caller's thread, so nothing is left
+        running when the program exits.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -110,6 +125,11 @@ def add_ReplayServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
             'Insert': grpc.stream_stream_rpc_method_handler(
                     servicer.Insert,
+                    request_deserializer=maxent_dot_v1_dot_replay__pb2.InsertRequest.FromString,
+                    response_serializer=maxent_dot_v1_dot_replay__pb2.InsertResponse.SerializeToString,
+            ),
+            'InsertBatch': grpc.unary_unary_rpc_method_handler(
+                    servicer.InsertBatch,
                     request_deserializer=maxent_dot_v1_dot_replay__pb2.InsertRequest.FromString,
                     response_serializer=maxent_dot_v1_dot_replay__pb2.InsertResponse.SerializeToString,
             ),
@@ -165,6 +185,23 @@ class ReplayService(object):
             timeout=None,
             metadata=None):
         return grpc.experimental.stream_stream(request_iterator, target, '/maxent.v1.ReplayService/Insert',
+            maxent_dot_v1_dot_replay__pb2.InsertRequest.SerializeToString,
+            maxent_dot_v1_dot_replay__pb2.InsertResponse.FromString,
+            options, channel_credentials,
+            insecure, call_credentials, compression, wait_for_ready, timeout, metadata)
+
+    @staticmethod
+    def InsertBatch(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(request, target, '/maxent.v1.ReplayService/InsertBatch',
             maxent_dot_v1_dot_replay__pb2.InsertRequest.SerializeToString,
             maxent_dot_v1_dot_replay__pb2.InsertResponse.FromString,
             options, channel_credentials,
