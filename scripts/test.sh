@@ -24,9 +24,10 @@ cargo test --release --workspace "$@"
 # more than a second after a run's last output fails. The long version: --runs 500 (bench/README).
 clients/python/.venv/bin/python scripts/exit_stress.py --bin target/release/maxent --runs 60 \
   --parallel 4 --load 1 --out target/exit-stress-ci
-# The chaos soak at CI length (one to three minutes): a 14000-step `maxent up` run with a random
-# process SIGKILLed every 8-20 s (at least 3 kills, or it fails: a run that outpaces its kills
-# tests nothing), then exactly-once, memory, disk and learning checks (its report is in
+# The chaos soak at CI length (one to four minutes): a 30000-step `maxent up` run with a random
+# process SIGKILLed every 8-15 s (at least 3 kills, or it fails: a run that outpaces its kills
+# tests nothing; 14000 steps took only 34 s on a 2-vCPU machine with AVX-512, too short for 3
+# kills 8-20 s apart), then exactly-once, memory, disk and learning checks (its report is in
 # target/soak-ci/report.md). The 30-minute run: python3 scripts/soak.py (see the README).
-python3 scripts/soak.py --bin target/release/maxent --duration 180 --steps 14000 \
-  --kill-min 8 --kill-max 20 --min-kills 3 --min-return -300 --out target/soak-ci
+python3 scripts/soak.py --bin target/release/maxent --duration 180 --steps 30000 \
+  --kill-min 8 --kill-max 15 --min-kills 3 --min-return -300 --out target/soak-ci
