@@ -57,7 +57,10 @@ free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",
 
 # 1. The image alone, published on a loopback port, against a host outside any container.
 port=$(free_port)
-docker run -d --name "$project-host" -p "127.0.0.1:$port:50061" maxent-envhost:latest >/dev/null
+# The image listens on 0.0.0.0 inside its container, which it refuses to do without a token.
+host_token=$(python3 -c 'import secrets; print(secrets.token_hex(32))')
+docker run -d --name "$project-host" -p "127.0.0.1:$port:50061" -e MAXENT_AUTH_TOKEN="$host_token" \
+  maxent-envhost:latest >/dev/null
 PYTHONPATH=clients/python "$MAXENT_PYTHON" -m maxent_client.env_host --listen 127.0.0.1:0 \
   --log-level WARNING > "$work/local.ready" 2>/dev/null &
 local_host=$!
@@ -68,7 +71,8 @@ done
 "$bin" health --addr "http://127.0.0.1:$port" >&2
 local_addr=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["listening"])' "$work/local.ready")
 python3 -c 'import random; r=random.Random(0); print("\n".join(str([round(r.uniform(-1,1),3) for _ in range(6)]) for _ in range(1100)))' > "$work/actions"
-"$bin" env step --env "grpc://127.0.0.1:$port/HalfCheetah-v5" --seed 3 < "$work/actions" > "$work/container.jsonl"
+MAXENT_AUTH_TOKEN="$host_token" "$bin" env step --env "grpc://127.0.0.1:$port/HalfCheetah-v5" --seed 3 \
+  < "$work/actions" > "$work/container.jsonl"
 "$bin" env step --env "grpc://$local_addr/HalfCheetah-v5" --seed 3 < "$work/actions" > "$work/local.jsonl"
 lines=$(wc -l < "$work/container.jsonl")
 [ "$lines" -eq 1102 ] || { log "FAIL: $lines lines from the container, 1102 expected (reset, 1000 steps, truncation, reset, 99)"; exit 1; }

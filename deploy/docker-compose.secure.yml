@@ -7,7 +7,8 @@
 # Each maxent process reads the file named by MAXENT_AUTH_TOKEN_FILE at start: the servers
 # (replay, learner, reward learner) then require the token on every call but Info, health and
 # reflection (so the health checks need none), and the clients (actors, the learner's replay
-# and reward connections) send it.
+# and reward connections, remote envs) send it. The env host (profile gym) requires it on
+# every call but health's; its token must have at least 32 characters.
 x-token: &token
   secrets: [maxent_token]
   environment:
@@ -18,6 +19,7 @@ services:
   learner: *token
   actor: *token
   reward: *token
+  envhost: *token
 
 secrets:
   maxent_token:

@@ -153,7 +153,9 @@ services:
     image: ${MAXENT_ENVHOST_IMAGE:-maxent-envhost:latest}
     restart: unless-stopped
     init: true
-    command: ["--listen", "0.0.0.0:50061"]
+    # Inside compose's private network, without a token unless docker-compose.secure.yml
+    # gives one (then --insecure has no effect): the host refuses 0.0.0.0 otherwise.
+    command: ["--listen", "0.0.0.0:50061", "--insecure"]
     healthcheck:
       test: ["CMD", "python", "-c", "import grpc, sys; from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g; s = g.HealthStub(grpc.insecure_channel('127.0.0.1:50061')).Check(h.HealthCheckRequest(), timeout=2); sys.exit(0 if s.status == h.HealthCheckResponse.SERVING else 1)"]
       interval: 2s

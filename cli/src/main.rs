@@ -170,6 +170,18 @@ enum Cmd {
         #[command(subcommand)]
         cmd: demos_cmd::DemosCmd,
     },
+    /// Bearer tokens for the servers' --auth-token-file, MAXENT_AUTH_TOKEN and the env host.
+    Token {
+        #[command(subcommand)]
+        cmd: TokenCmd,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum TokenCmd {
+    /// Print a fresh random token (32 bytes from the kernel's CSPRNG, 64 hex digits), e.g.
+    /// `maxent token new > deploy/token && chmod 600 deploy/token`.
+    New,
 }
 
 /// glibc's malloc serves blocks from 128 KiB up with fresh `mmap`s and gives freed memory at
@@ -227,6 +239,9 @@ fn main() {
         Cmd::Irl { cmd } => irl_cmd::run(cmd),
         Cmd::Demos { cmd } => demos_cmd::run(cmd),
         Cmd::Reward(args) => reward_cmd::run(args),
+        Cmd::Token { cmd: TokenCmd::New } => maxent_proto::serving::new_token()
+            .map(|t| println!("{t}"))
+            .map_err(|e| anyhow::anyhow!("cannot read /dev/urandom: {e}")),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

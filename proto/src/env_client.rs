@@ -11,6 +11,7 @@
 //! ended, the final observation of that episode (the copy is already reset: same-step autoreset).
 
 use crate::convert::{f32_from_bytes as f32s, f32_to_bytes as f32_bytes};
+use crate::serving::{BearerToken, ClientSecurity};
 use crate::v1::env_service_client::EnvServiceClient;
 use crate::v1::{
     CloseSessionRequest, CreateSessionRequest, EnvRenderRequest, EnvResetRequest, EnvSessionSpec,
@@ -19,6 +20,7 @@ use crate::v1::{
 use crate::weights_grpc::{self, GrpcError};
 use maxent_core::space::Space;
 use std::time::Duration;
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
 /// The largest message either side sends (a batch of large observations).
@@ -44,6 +46,9 @@ pub enum EnvClientError {
     /// The host's answer does not fit the session.
     #[error("environment host {url}: malformed response: {why}")]
     BadResponse { url: String, why: String },
+    /// The token to send is unusable.
+    #[error("environment host {url}: {why}")]
+    Security { url: String, why: String },
 }
 
 impl EnvClientError {
@@ -125,7 +130,7 @@ pub use maxent_core::env::VecStep as StepBatch;
 pub struct EnvSession {
     url: String,
     rt: tokio::runtime::Runtime,
-    client: EnvServiceClient<Channel>,
+    client: EnvServiceClient<InterceptedService<Channel, BearerToken>>,
     id: String,
     spec: EnvSpec,
     obs_dim: usize,
@@ -228,7 +233,7 @@ impl EnvSession {
     }
 
     /// [`EnvSession::create`], with `render`: the copies render `rgb_array` frames
-    /// ([`EnvSession::render`]).
+    /// ([`EnvSession::render`]). Every call carries `MAXENT_AUTH_TOKEN` when it is set.
     pub fn create_with(
         url: &EnvUrl,
         kwargs_json: &str,
@@ -237,10 +242,38 @@ impl EnvSession {
         timeout: Duration,
         render: bool,
     ) -> Result<Self, EnvClientError> {
+        let token = ClientSecurity::from_env().token;
+        Self::create_authed(
+            url,
+            kwargs_json,
+            num_envs,
+            seed,
+            timeout,
+            render,
+            token.as_deref(),
+        )
+    }
+
+    /// [`EnvSession::create_with`] with `token` (not `MAXENT_AUTH_TOKEN`) as the bearer token
+    /// of every call: a host this process started has a token of its own.
+    #[allow(clippy::too_many_arguments)]
+    pub fn create_authed(
+        url: &EnvUrl,
+        kwargs_json: &str,
+        num_envs: usize,
+        seed: u64,
+        timeout: Duration,
+        render: bool,
+        token: Option<&str>,
+    ) -> Result<Self, EnvClientError> {
         let endpoint = url.endpoint.clone();
         let (rt, channel) = weights_grpc::lazy_channel(&endpoint)
             .map_err(|e| EnvClientError::from_grpc(&endpoint, e))?;
-        let mut client = EnvServiceClient::new(channel)
+        let bearer = BearerToken::new(token).map_err(|e| EnvClientError::Security {
+            url: endpoint.clone(),
+            why: e.to_string(),
+        })?;
+        let mut client = EnvServiceClient::with_interceptor(channel, bearer)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
         let req = CreateSessionRequest {

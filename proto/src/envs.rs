@@ -230,20 +230,21 @@ fn connect(
                 }
             }
             if host.is_none() {
-                *host = Some(GymHost::start(&opts.python)?);
+                *host = Some(GymHost::start(&opts.python, id)?);
             }
             let h = host.as_ref().expect("started above");
             let url = EnvUrl {
                 endpoint: format!("http://{}", h.addr),
                 env_id: id.clone(),
             };
-            let mut s = EnvSession::create_with(
+            let mut s = EnvSession::create_authed(
                 &url,
                 &opts.kwargs_json,
                 k,
                 seed,
                 opts.timeout,
                 opts.render,
+                Some(&h.token),
             )
             .map_err(remote_err)?;
             // Steps go over the host's local socket when it has one (env.proto's local step
@@ -376,23 +377,47 @@ pub struct GymHost {
     pub addr: String,
     /// Its local step socket (in `socket_dir`), if it opened one.
     pub step_socket: Option<PathBuf>,
-    /// A private directory (mode 0700) for the socket, removed on drop.
+    /// A private directory (mode 0700) for the socket and the token file, removed on drop.
     socket_dir: Option<PathBuf>,
+    /// The bearer token of this host alone, made when it started: never the user's.
+    pub token: String,
     stderr_tail: Arc<Mutex<VecDeque<String>>>,
 }
 
 const STDERR_LINES: usize = 30;
 
 impl GymHost {
-    /// Starts a host under `python` on a free loopback port and waits for its ready line.
-    pub fn start(python: &Path) -> Result<Self, EnvError> {
+    /// Starts a host for `env_id` under `python` on a free loopback port and waits for its
+    /// ready line. The host gets a fresh token of its own (in a file in its private directory;
+    /// the user's `MAXENT_AUTH_TOKEN` is not passed on), may import the module of a
+    /// `module:EnvId` id and nothing else, and takes any constructor kwargs: its one client,
+    /// this process, passes the user's own `--env-kwargs`.
+    pub fn start(python: &Path, env_id: &str) -> Result<Self, EnvError> {
         let fail = |message: String| EnvError::Remote {
             message,
             transient: false,
         };
+        let token = crate::serving::new_token()
+            .map_err(|e| fail(format!("cannot make a token for the env host: {e}")))?;
         let mut cmd = Command::new(python);
-        cmd.args(["-m", "maxent_client.env_host", "--listen", "127.0.0.1:0"]);
+        cmd.args(["-m", "maxent_client.env_host", "--listen", "127.0.0.1:0"])
+            .args(["--allow-kwarg", "*"])
+            .env_remove(crate::serving::TOKEN_ENV);
+        if let Some((module, _)) = env_id.rsplit_once(':') {
+            cmd.args(["--allow-module", module]);
+        }
         let socket_dir = private_dir();
+        let token_file = socket_dir
+            .as_ref()
+            .and_then(|dir| write_private(&dir.join("token"), &token));
+        match &token_file {
+            Some(f) => {
+                cmd.arg("--auth-token-file").arg(f);
+            }
+            None => {
+                cmd.env(crate::serving::TOKEN_ENV, &token);
+            }
+        }
         if let Some(dir) = &socket_dir {
             cmd.arg("--step-socket").arg(dir.join("step.sock"));
             cmd.arg("--spin-us")
@@ -452,6 +477,7 @@ impl GymHost {
             addr: String::new(),
             step_socket: None,
             socket_dir,
+            token,
             stderr_tail: tail,
         };
         let line = match rx.recv_timeout(HOST_START_TIMEOUT) {
@@ -525,6 +551,21 @@ fn private_dir() -> Option<PathBuf> {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::DirBuilder::new().mode(0o700).create(&dir).ok()?;
     Some(dir)
+}
+
+/// Writes `text` to a new file only this user can read (0600, not following a link at `path`);
+/// the path, or `None` if it could not be written.
+fn write_private(path: &Path, text: &str) -> Option<PathBuf> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .ok()?;
+    f.write_all(text.as_bytes()).ok()?;
+    Some(path.to_path_buf())
 }
 
 /// HOST:PORT from the host's ready line, `{"listening": "HOST:PORT", "pid": N}`.
@@ -619,7 +660,7 @@ mod tests {
 
     #[test]
     fn a_missing_interpreter_is_a_clear_error() {
-        let e = GymHost::start(Path::new("/nonexistent/python3"))
+        let e = GymHost::start(Path::new("/nonexistent/python3"), "Pendulum-v1")
             .err()
             .unwrap();
         let m = e.to_string();
@@ -627,8 +668,69 @@ mod tests {
         assert!(m.contains("MAXENT_PYTHON"), "{m}");
         // An interpreter without the package: the host's own words come back.
         if Path::new("/bin/sh").exists() {
-            let e = GymHost::start(Path::new("/bin/false")).err().unwrap();
+            let e = GymHost::start(Path::new("/bin/false"), "Pendulum-v1")
+                .err()
+                .unwrap();
             assert!(e.to_string().contains("exited before it served"), "{e}");
         }
+    }
+
+    /// A host gets a fresh token of its own in a 0600 file, never the user's
+    /// MAXENT_AUTH_TOKEN, and may import the env id's module alone.
+    #[test]
+    fn a_started_host_gets_its_own_token_and_only_its_module() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("maxent-fakehost-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (args, env) = (dir.join("args"), dir.join("env"));
+        // A stand-in interpreter: records its arguments, environment and token file, then
+        // prints the ready line and waits to be killed.
+        let fake = dir.join("python");
+        std::fs::write(
+            &fake,
+            format!(
+                "#!/bin/sh\nfor a in \"$@\"; do echo \"$a\"; done > {a}\nenv > {e}\n\
+                 prev=; for a in \"$@\"; do [ \"$prev\" = --auth-token-file ] && \
+                 {{ cat \"$a\"; echo; stat -c %a \"$a\"; }} > {a}.token; prev=$a; done\n\
+                 echo '{{\"listening\": \"127.0.0.1:9\", \"pid\": 1}}'\nsleep 30\n",
+                a = args.display(),
+                e = env.display()
+            ),
+        )
+        .unwrap();
+        std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o700)).unwrap();
+        std::env::set_var(crate::serving::TOKEN_ENV, "the-users-own-token");
+        let host = GymHost::start(&fake, "my_pkg.envs:Thing-v0").unwrap();
+        std::env::remove_var(crate::serving::TOKEN_ENV);
+        let argv: Vec<String> = std::fs::read_to_string(&args)
+            .unwrap()
+            .lines()
+            .map(String::from)
+            .collect();
+        let after = |flag: &str| {
+            argv.iter()
+                .position(|a| a == flag)
+                .map(|i| argv[i + 1].clone())
+        };
+        assert_eq!(
+            after("--allow-module").as_deref(),
+            Some("my_pkg.envs"),
+            "{argv:?}"
+        );
+        assert_eq!(argv.iter().filter(|a| *a == "--allow-module").count(), 1);
+        assert!(after("--auth-token-file").is_some(), "{argv:?}");
+        let token_file = std::fs::read_to_string(args.with_extension("token")).unwrap();
+        let mut lines = token_file.lines();
+        assert_eq!(lines.next(), Some(host.token.as_str()));
+        assert_eq!(lines.next(), Some("600"), "the token file's mode");
+        assert_eq!(host.token.len(), 64);
+        let environ = std::fs::read_to_string(&env).unwrap();
+        assert!(!environ.contains("the-users-own-token"), "{environ}");
+        let other = GymHost::start(&fake, "Pendulum-v1").unwrap();
+        assert_ne!(other.token, host.token);
+        let argv = std::fs::read_to_string(&args).unwrap();
+        assert!(!argv.contains("--allow-module"), "{argv}");
+        drop((host, other));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -109,6 +109,14 @@ fn valid_token(t: &str) -> Result<(), SecurityError> {
     Ok(())
 }
 
+/// A fresh random token: 32 bytes from the kernel's CSPRNG (`/dev/urandom`), as 64 hex digits.
+pub fn new_token() -> std::io::Result<String> {
+    use std::io::Read;
+    let mut b = [0u8; 32];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut b)?;
+    Ok(b.iter().map(|x| format!("{x:02x}")).collect())
+}
+
 /// Reads a token file: its content without surrounding whitespace.
 pub fn read_token_file(path: &Path) -> Result<String, SecurityError> {
     let bytes = read(path)?;

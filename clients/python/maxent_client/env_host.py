@@ -27,6 +27,15 @@ out, no gRPC at all. ``maxent --env gym:ID`` starts its hosts that way, in a pri
 directory. The socket thread polls for the next request for ``--spin-us`` (yielding the core)
 before it blocks: on a virtual machine a woken thread costs more than the step it waited for.
 
+Security: with ``--auth-token-file FILE`` (or ``MAXENT_AUTH_TOKEN``) every call but health's
+needs ``authorization: Bearer TOKEN``, checked before the request is decoded; ``--tls-cert`` and
+``--tls-key`` serve TLS; listening beyond loopback without a token is refused unless
+``--insecure``. A ``module:EnvId`` id imports its module only if the operator named it with
+``--allow-module``, and clients pass only the constructor kwargs named with ``--allow-kwarg``
+(PERMISSION_DENIED otherwise, before anything is imported or made). Sessions are capped
+(``--max-sessions``, RESOURCE_EXHAUSTED past it; ``--max-envs`` copies each) and closed after
+``--session-idle-s`` without a call; requests are bounded (``--max-request-bytes``).
+
 Besides EnvService it serves the standard gRPC health service (``grpc.health.v1``: SERVING for
 "" and "maxent.v1.EnvService") and server reflection, so generic clients (grpcurl and the like)
 can list and call it.
@@ -59,6 +68,7 @@ from typing import Callable, Dict, List, Optional
 import grpc
 import numpy as np
 
+from maxent_client import security
 from maxent_client._proto.maxent.v1 import env_pb2, env_pb2_grpc
 
 try:
@@ -81,7 +91,11 @@ INSTALL_HINT = (
     "pip install 'maxent-client[gymnasium]' (or 'maxent-client[mujoco]' for the MuJoCo "
     "environments; from a checkout: pip install './clients/python[mujoco]')"
 )
+# Answers may be large (K copies of a big observation); requests are actions, seeds and ids.
 MAX_MESSAGE_BYTES = 256 << 20
+DEFAULT_MAX_REQUEST_BYTES = 4 << 20
+MAX_ID_CHARS = 256
+MAX_KWARGS_CHARS = 64 << 10
 
 
 def require_host_packages() -> None:
@@ -191,16 +205,26 @@ def make_env(env_id: str, render: bool, kwargs: dict):
     return gymnasium.make(env_id, **kwargs)
 
 
-def resolve_env_id(env_id: str):
+def resolve_env_id(env_id: str, allowed_modules=frozenset()):
     """The registered EnvSpec of ``env_id``, importing the module of a ``module:EnvId`` id.
 
-    Raises RpcFailure(INVALID_ARGUMENT) for an id that does not resolve, with Gymnasium's own
-    hint and the closest registered ids.
+    The module must be one of ``allowed_modules`` (the operator's ``--allow-module``): else
+    RpcFailure(PERMISSION_DENIED), before anything is imported. Raises
+    RpcFailure(INVALID_ARGUMENT) for an id that does not resolve, with Gymnasium's own hint and
+    the closest registered ids.
     """
     if not env_id:
         raise _invalid("env_id is empty")
+    if len(env_id) > MAX_ID_CHARS:
+        raise _invalid(f"env_id has {len(env_id)} characters, more than {MAX_ID_CHARS}")
     module, _, name = env_id.rpartition(":")
     if module:
+        if module not in allowed_modules:
+            raise RpcFailure(
+                grpc.StatusCode.PERMISSION_DENIED,
+                f"env id {env_id!r} names the module {module!r}, which this host does not import: "
+                f"a host imports only the modules its operator named (start it with --allow-module {module})",
+            )
         try:
             importlib.import_module(module)
         except Exception as e:
@@ -227,9 +251,13 @@ def resolve_env_id(env_id: str):
     raise _invalid(f"unknown env id {env_id!r}: {hint} ({near})")
 
 
-def _parse_kwargs(kwargs_json: str) -> dict:
+def _parse_kwargs(kwargs_json: str, allowed=frozenset()) -> dict:
+    """The constructor kwargs of a CreateSession: a JSON object whose every key the operator
+    allowed (``--allow-kwarg NAME``; ``*`` allows any)."""
     if not kwargs_json.strip():
         return {}
+    if len(kwargs_json) > MAX_KWARGS_CHARS:
+        raise _invalid(f"kwargs_json has {len(kwargs_json)} characters, more than {MAX_KWARGS_CHARS}")
     try:
         kwargs = json.loads(kwargs_json)
     except ValueError as e:
@@ -238,6 +266,14 @@ def _parse_kwargs(kwargs_json: str) -> dict:
         raise _invalid(f"kwargs_json must be a JSON object, got a JSON {type(kwargs).__name__}: {kwargs_json[:200]!r}")
     if "render_mode" in kwargs:
         raise _invalid("kwargs_json sets render_mode: use CreateSessionRequest.render instead")
+    refused = sorted(k for k in kwargs if k not in allowed) if "*" not in allowed else []
+    if refused:
+        raise RpcFailure(
+            grpc.StatusCode.PERMISSION_DENIED,
+            f"kwargs_json sets {', '.join(map(repr, refused))}, which this host does not pass to environments: "
+            f"its operator allows constructor arguments by name (--allow-kwarg NAME; allowed now: "
+            f"{', '.join(sorted(allowed)) or 'none'})",
+        )
     return kwargs
 
 
@@ -279,6 +315,7 @@ class Session:
         self.obs_codec = None
         self.act_codec = None
         self.max_episode_steps = 0
+        self.last_used = time.monotonic()
 
     # The copies: a probe env checks the id, kwargs and spaces before K copies are made.
     def build(self) -> None:
@@ -366,14 +403,22 @@ class Session:
 class EnvHost(env_pb2_grpc.EnvServiceServicer):
     """The EnvService: sessions by id, each a vector env of K copies."""
 
-    def __init__(self, vector_mode: str = "sync", max_envs: int = 4096):
+    def __init__(self, vector_mode: str = "sync", max_envs: int = 256, max_sessions: int = 32,
+                 allow_modules=(), allow_kwargs=(), session_idle_s: float = 3600.0):
         require_host_packages()
         if vector_mode not in ("sync", "async"):
             raise ValueError(f"vector_mode must be 'sync' or 'async', not {vector_mode!r}")
+        if max_envs < 1 or max_sessions < 1:
+            raise ValueError("max_envs and max_sessions must be at least 1")
         self.vector_mode = vector_mode
         self.max_envs = max_envs
+        self.max_sessions = max_sessions
+        self.allow_modules = frozenset(allow_modules)
+        self.allow_kwargs = frozenset(allow_kwargs)
+        self.session_idle_s = session_idle_s
         self._sessions: Dict[str, Session] = {}
         self._lock = threading.Lock()
+        self._creating = 0  # sessions being built, counted against max_sessions
         self.description = (
             f"gymnasium {gymnasium.__version__} (python {platform.python_version()}), "
             f"{vector_mode} vector env"
@@ -382,6 +427,8 @@ class EnvHost(env_pb2_grpc.EnvServiceServicer):
     def _session(self, session_id: str) -> Session:
         with self._lock:
             s = self._sessions.get(session_id)
+            if s is not None:
+                s.last_used = time.monotonic()
         if s is None:
             raise RpcFailure(
                 grpc.StatusCode.NOT_FOUND,
@@ -398,8 +445,24 @@ class EnvHost(env_pb2_grpc.EnvServiceServicer):
                 grpc.StatusCode.RESOURCE_EXHAUSTED,
                 f"num_envs {request.num_envs} is more than this host's limit of {self.max_envs} copies per session (--max-envs)",
             )
-        kwargs = _parse_kwargs(request.kwargs_json)
-        spec = resolve_env_id(request.env_id)
+        kwargs = _parse_kwargs(request.kwargs_json, self.allow_kwargs)
+        with self._lock:
+            if len(self._sessions) + self._creating >= self.max_sessions:
+                raise RpcFailure(
+                    grpc.StatusCode.RESOURCE_EXHAUSTED,
+                    f"this host has {len(self._sessions) + self._creating} sessions, its limit (--max-sessions "
+                    f"{self.max_sessions}): close one (CloseSession), or wait for idle ones to expire "
+                    f"(--session-idle-s {self.session_idle_s:g})",
+                )
+            self._creating += 1
+        try:
+            return self._create(request, kwargs)
+        finally:
+            with self._lock:
+                self._creating -= 1
+
+    def _create(self, request, kwargs):
+        spec = resolve_env_id(request.env_id, self.allow_modules)
         s = Session(
             session_id=uuid.uuid4().hex,
             env_id=spec.id,
@@ -428,9 +491,9 @@ class EnvHost(env_pb2_grpc.EnvServiceServicer):
     def Reset(self, request):
         s = self._session(request.session_id)
         k = s.num_envs
+        if len(request.seeds) not in (0, k):  # before any conversion: the list may be huge
+            raise _invalid(f"{len(request.seeds)} seeds for {k} copies: give one per copy, or none")
         seeds: Optional[List[int]] = [int(x) for x in request.seeds]
-        if seeds and len(seeds) != k:
-            raise _invalid(f"{len(seeds)} seeds for {k} copies: give one per copy, or none")
         with s.lock:
             if s.vec is None:
                 raise RpcFailure(grpc.StatusCode.NOT_FOUND, f"session {s.id} is closed")
@@ -550,6 +613,19 @@ class EnvHost(env_pb2_grpc.EnvServiceServicer):
         for s in sessions:
             with s.lock:
                 s.close()
+
+    def expire_idle(self, now: Optional[float] = None) -> int:
+        """Closes the sessions no call has touched for ``session_idle_s``; how many it closed."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            idle = [s for s in self._sessions.values() if now - s.last_used > self.session_idle_s]
+            for s in idle:
+                del self._sessions[s.id]
+        for s in idle:
+            with s.lock:
+                s.close()
+            log.info("session %s (%s) closed after %.0f s idle", s.id, s.env_id, now - s.last_used)
+        return len(idle)
 
 
 # --- the local step channel -------------------------------------------------------------------
@@ -694,21 +770,47 @@ class StepSocket:
 
 
 class HostServer:
-    """A running host: the gRPC server, its EnvService, health and reflection."""
+    """A running host: the gRPC server, its EnvService, health and reflection.
 
-    def __init__(self, listen: str, vector_mode: str = "sync", workers: int = 64, max_envs: int = 4096,
-                 step_socket: Optional[str] = None, spin_us: int = 2000):
-        self.env_host = EnvHost(vector_mode, max_envs)
+    ``token``: every call but health's must carry it (checked before the handler, see
+    :mod:`maxent_client.security`). ``tls``: ``(cert_pem_path, key_pem_path)`` to serve TLS.
+    Listening beyond loopback without a token is refused unless ``insecure``. The limits and
+    allow-lists are :class:`EnvHost`'s.
+    """
+
+    def __init__(self, listen: str, vector_mode: str = "sync", workers: int = 64, max_envs: int = 256,
+                 step_socket: Optional[str] = None, spin_us: int = 2000, token: Optional[str] = None,
+                 tls=None, insecure: bool = False, allow_modules=(), allow_kwargs=(),
+                 max_sessions: int = 32, session_idle_s: float = 3600.0,
+                 max_request_bytes: int = DEFAULT_MAX_REQUEST_BYTES):
+        host, sep, port = listen.rpartition(":")
+        if not sep or not port.isdigit():
+            raise ValueError(f"--listen wants HOST:PORT (port 0 picks a free one), not {listen!r}")
+        if token is None and not insecure and not security.is_loopback(host):
+            raise ValueError(
+                f"refusing to listen on {listen} without a token: anyone who reaches it could run "
+                f"environments here. Give one (--auth-token-file FILE or {security.TOKEN_ENV}; make it with "
+                "`maxent token new`), listen on 127.0.0.1, or say --insecure"
+            )
+        if token is not None:
+            token = security.check_token(token)
+        self.env_host = EnvHost(vector_mode, max_envs, max_sessions, allow_modules, allow_kwargs, session_idle_s)
         self.step_socket_path = step_socket
         self.spin_us = spin_us
         self.step_socket: Optional[StepSocket] = None
+        self._stop_reaper = threading.Event()
+        self._reaper: Optional[threading.Thread] = None
         self.server = grpc.server(
             futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="env-host"),
+            interceptors=[security.BearerAuth(token)] if token is not None else [],
             options=[
-                ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
+                ("grpc.max_receive_message_length", int(max_request_bytes)),
                 ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
                 ("grpc.so_reuseport", 0),
+                # Each open stream holds a handler thread: no more of them than threads.
+                ("grpc.max_concurrent_streams", max(1, workers)),
             ],
+            maximum_concurrent_rpcs=max(1, 4 * workers),
         )
         env_pb2_grpc.add_EnvServiceServicer_to_server(self.env_host, self.server)
         self.health = health.HealthServicer()
@@ -721,21 +823,31 @@ class HostServer:
             ),
             self.server,
         )
-        host, sep, port = listen.rpartition(":")
-        if not sep or not port.isdigit():
-            raise ValueError(f"--listen wants HOST:PORT (port 0 picks a free one), not {listen!r}")
         try:
-            bound = self.server.add_insecure_port(listen)
+            if tls is not None:
+                cert, key = tls
+                with open(cert, "rb") as c, open(key, "rb") as k:
+                    creds = grpc.ssl_server_credentials([(k.read(), c.read())])
+                bound = self.server.add_secure_port(listen, creds)
+            else:
+                bound = self.server.add_insecure_port(listen)
         except RuntimeError as e:
             raise OSError(f"cannot listen on {listen}: {e}") from e
         if bound == 0:
             raise OSError(f"cannot listen on {listen}")
         self.address = f"{host}:{bound}"
 
+    def _reap(self) -> None:
+        every = min(60.0, max(0.05, self.env_host.session_idle_s / 4))
+        while not self._stop_reaper.wait(every):
+            self.env_host.expire_idle()
+
     def start(self) -> "HostServer":
         self.server.start()
         if self.step_socket_path:
             self.step_socket = StepSocket(self.env_host, self.step_socket_path, self.spin_us)
+        self._reaper = threading.Thread(target=self._reap, name="session-reaper", daemon=True)
+        self._reaper.start()
         for name in ("", SERVICE_NAME):
             self.health.set(name, health_pb2.HealthCheckResponse.SERVING)
         return self
@@ -743,6 +855,9 @@ class HostServer:
     def stop(self, grace_s: float = 2.0) -> None:
         """NOT_SERVING, then the calls in flight finish (up to ``grace_s``), then sessions close."""
         self.health.enter_graceful_shutdown()
+        self._stop_reaper.set()
+        if self._reaper is not None:
+            self._reaper.join(5.0)
         if self.step_socket is not None:
             self.step_socket.stop()
         self.server.stop(grace_s).wait()
@@ -759,7 +874,28 @@ def _parse_args(argv):
                    help="gymnasium.vector SyncVectorEnv (one process) or AsyncVectorEnv (a worker process per copy); default %(default)s")
     p.add_argument("--workers", type=int, default=64,
                    help="gRPC handler threads: calls served at once, each open StepStream holding one; default %(default)s")
-    p.add_argument("--max-envs", type=int, default=4096, help="most copies one session may ask for; default %(default)s")
+    p.add_argument("--max-envs", type=int, default=256, help="most copies one session may ask for; default %(default)s")
+    p.add_argument("--max-sessions", type=int, default=32,
+                   help="most sessions open at once (RESOURCE_EXHAUSTED past it); default %(default)s")
+    p.add_argument("--session-idle-s", type=float, default=3600.0,
+                   help="close a session no call has touched for this long; default %(default)s")
+    p.add_argument("--max-request-bytes", type=int, default=DEFAULT_MAX_REQUEST_BYTES,
+                   help="largest request message accepted (answers may be larger); default %(default)s")
+    p.add_argument("--allow-module", action="append", default=[], metavar="NAME",
+                   help="a module that 'NAME:EnvId' ids may import to register their envs (repeatable); "
+                        "ids naming any other module are refused with PERMISSION_DENIED. Default: none")
+    p.add_argument("--allow-kwarg", action="append", default=[], metavar="NAME",
+                   help="a constructor keyword argument clients may pass in kwargs_json (repeatable; '*' allows "
+                        "any: only for a host whose every client you trust, since kwargs such as MuJoCo's xml_file "
+                        "name files). Default: none")
+    p.add_argument("--auth-token-file", metavar="FILE",
+                   help=f"require 'authorization: Bearer TOKEN' on every call but health's, TOKEN read from FILE "
+                        f"(else from {security.TOKEN_ENV} when set). At least {security.MIN_TOKEN_LEN} characters: "
+                        "`maxent token new` makes one")
+    p.add_argument("--tls-cert", metavar="PEM", help="serve TLS with this certificate chain (with --tls-key)")
+    p.add_argument("--tls-key", metavar="PEM", help="the private key of --tls-cert")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow listening beyond loopback without a token (anyone who reaches the port can run envs)")
     p.add_argument("--step-socket", metavar="PATH",
                    help="also step sessions over a Unix socket at PATH (the local step channel of env.proto; "
                         "for a client on this machine, e.g. the maxent process that started this host)")
@@ -784,7 +920,15 @@ def main(argv=None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda signum, frame: stop.set())
     try:
-        host = HostServer(args.listen, args.vector, args.workers, args.max_envs, args.step_socket, args.spin_us).start()
+        if (args.tls_cert is None) != (args.tls_key is None):
+            raise ValueError("--tls-cert and --tls-key go together")
+        token = security.load_token(args.auth_token_file)
+        host = HostServer(
+            args.listen, args.vector, args.workers, args.max_envs, args.step_socket, args.spin_us,
+            token=token, tls=(args.tls_cert, args.tls_key) if args.tls_cert else None, insecure=args.insecure,
+            allow_modules=args.allow_module, allow_kwargs=args.allow_kwarg, max_sessions=args.max_sessions,
+            session_idle_s=args.session_idle_s, max_request_bytes=args.max_request_bytes,
+        ).start()
     except (OSError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -796,7 +940,9 @@ def main(argv=None) -> int:
     # That line is the only thing on stdout: whatever prints later (an environment, MuJoCo's C
     # code) lands on stderr, and a supervisor that stops reading stdout can never block us.
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
-    log.info("serving %s on %s (%s)", SERVICE_NAME, host.address, host.env_host.description)
+    log.info("serving %s on %s (%s; %s, %s; modules allowed: %s)", SERVICE_NAME, host.address,
+             host.env_host.description, "token required" if token else "no token",
+             "TLS" if args.tls_cert else "plain TCP", ", ".join(args.allow_module) or "none")
     while not stop.wait(3600):
         pass
     log.info("stopping: closing %d session(s)", len(host.env_host._sessions))

@@ -41,6 +41,10 @@ logging.getLogger("maxent_client.env_host").setLevel(logging.ERROR)
 COUNTDOWN = "maxent_test_envs:MaxentTestCountdown-v0"
 RAISING = "maxent_test_envs:MaxentTestRaising-v0"
 F32 = np.dtype("<f4")
+# The test hosts' allow-lists (the tests' own env module, one missing module, two kwargs) and a
+# session cap above what a test class opens before its cleanups run.
+TEST_HOST = dict(max_sessions=1000, allow_modules=["maxent_test_envs", "no_such_module_xyz"],
+                 allow_kwargs=["g", "no_such_kwarg"])
 
 
 def f32(data: bytes, k: int) -> np.ndarray:
@@ -84,7 +88,7 @@ class HostTestCase(unittest.TestCase):
 
     @classmethod
     def setUpClass(cls):
-        cls.host = HostServer("127.0.0.1:0", vector_mode=cls.vector_mode).start()
+        cls.host = HostServer("127.0.0.1:0", vector_mode=cls.vector_mode, **TEST_HOST).start()
         cls.channel = grpc.insecure_channel(cls.host.address)
         cls.env = env_pb2_grpc.EnvServiceStub(cls.channel)
         cls.health = health_pb2_grpc.HealthStub(cls.channel)
@@ -229,11 +233,22 @@ class ErrorTest(HostTestCase):
                           "no_such_module_xyz", "could not be imported")
         self.assertStatus(self.INVALID, lambda: self.create("", 1), "env_id")
 
+    def test_only_allowed_modules_are_imported(self):
+        # os.path would import fine; the host must refuse before importing anything.
+        self.assertStatus(grpc.StatusCode.PERMISSION_DENIED, lambda: self.create("this:Pendulum-v1", 1),
+                          "'this'", "--allow-module this")
+        self.assertNotIn("this", sys.modules, "the refused module was imported")
+        self.assertStatus(grpc.StatusCode.PERMISSION_DENIED, lambda: self.create("os.path:Pendulum-v1", 1),
+                          "--allow-module os.path")
+
     def test_kwargs_must_be_a_json_object(self):
         self.assertStatus(self.INVALID, lambda: self.create("Pendulum-v1", 1, kwargs="[1, 2]"), "JSON object")
         self.assertStatus(self.INVALID, lambda: self.create("Pendulum-v1", 1, kwargs="{g: 9"), "not valid JSON")
         self.assertStatus(self.INVALID, lambda: self.create("Pendulum-v1", 1, kwargs='{"no_such_kwarg": 1}'),
                           "no_such_kwarg")
+        self.assertStatus(grpc.StatusCode.PERMISSION_DENIED,
+                          lambda: self.create("HalfCheetah-v5", 1, kwargs='{"xml_file": "/etc/passwd"}'),
+                          "'xml_file'", "--allow-kwarg")
         spec = self.create("Pendulum-v1", 1, kwargs='{"g": 9.81}')  # a good one works
         self.assertEqual(spec.num_envs, 1)
 
@@ -371,7 +386,7 @@ class SocketSteps:
     def setUpClass(cls):
         cls._dir = tempfile.TemporaryDirectory()
         cls.host = HostServer("127.0.0.1:0", vector_mode=cls.vector_mode,
-                              step_socket=os.path.join(cls._dir.name, "step.sock"), spin_us=200).start()
+                              step_socket=os.path.join(cls._dir.name, "step.sock"), spin_us=200, **TEST_HOST).start()
         cls.channel = grpc.insecure_channel(cls.host.address)
         cls.env = env_pb2_grpc.EnvServiceStub(cls.channel)
         cls.health = health_pb2_grpc.HealthStub(cls.channel)
@@ -451,6 +466,99 @@ class AsyncVectorTest(HostTestCase):
         self.assertStatus(grpc.StatusCode.FAILED_PRECONDITION, lambda: self.step(spec, [0.0, 0.0]), "must be reset")
         self.reset(spec)  # new workers
         self.step(spec, [0.0, 0.0])
+
+
+TOKEN = "t" * 8 + "0123456789abcdef0123456789abcdef"
+
+
+class HostileClientTest(unittest.TestCase):
+    """A host with a token, and clients that should not get what they ask for."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.host = HostServer("127.0.0.1:0", token=TOKEN, max_sessions=3, session_idle_s=0.5).start()
+        cls.channel = grpc.insecure_channel(cls.host.address)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.channel.close()
+        cls.host.stop(grace_s=0.5)
+
+    def env(self, token=TOKEN):
+        md = [("authorization", f"Bearer {token}")] if token is not None else []
+        stub = env_pb2_grpc.EnvServiceStub(self.channel)
+        return stub, md
+
+    def refused(self, code, call, *needles):
+        with self.assertRaises(grpc.RpcError) as cm:
+            call()
+        self.assertEqual(cm.exception.code(), code, cm.exception.details())
+        for n in needles:
+            self.assertIn(n, cm.exception.details())
+
+    def test_no_token_or_a_wrong_one_is_refused_and_health_stays_open(self):
+        stub, md = self.env()
+        req = env_pb2.CreateSessionRequest(env_id="Pendulum-v1", num_envs=1)
+        self.refused(grpc.StatusCode.UNAUTHENTICATED, lambda: stub.CreateSession(req, timeout=10), "missing bearer")
+        self.refused(grpc.StatusCode.UNAUTHENTICATED,
+                     lambda: stub.CreateSession(req, metadata=[("authorization", "Bearer " + "x" * 40)], timeout=10),
+                     "bad bearer token")
+        self.refused(grpc.StatusCode.UNAUTHENTICATED,
+                     lambda: list(stub.StepStream(iter([env_pb2.EnvStepRequest(session_id="x")]), timeout=10)))
+        r = health_pb2_grpc.HealthStub(self.channel).Check(health_pb2.HealthCheckRequest(service=""), timeout=10)
+        self.assertEqual(r.status, health_pb2.HealthCheckResponse.SERVING)
+        spec = stub.CreateSession(req, metadata=md, timeout=60)
+        stub.CloseSession(env_pb2.CloseSessionRequest(session_id=spec.session_id), metadata=md, timeout=10)
+
+    def test_a_refused_call_is_not_decoded(self):
+        # Garbage bytes on CreateSession: with no token the answer is UNAUTHENTICATED, not the
+        # INTERNAL of a message that failed to parse, so the body was never decoded.
+        raw = self.channel.unary_unary("/maxent.v1.EnvService/CreateSession")
+        self.refused(grpc.StatusCode.UNAUTHENTICATED, lambda: raw(b"\xff" * 1000, timeout=10))
+
+    def test_session_flood_gets_resource_exhausted_and_idle_sessions_expire(self):
+        stub, md = self.env()
+        req = env_pb2.CreateSessionRequest(env_id="Pendulum-v1", num_envs=1)
+        made = [stub.CreateSession(req, metadata=md, timeout=60) for _ in range(3)]
+        self.refused(grpc.StatusCode.RESOURCE_EXHAUSTED, lambda: stub.CreateSession(req, metadata=md, timeout=60),
+                     "--max-sessions 3")
+        time.sleep(2.0)  # past the 0.5 s idle expiry and the reaper's next round
+        self.refused(grpc.StatusCode.NOT_FOUND,
+                     lambda: stub.Reset(env_pb2.EnvResetRequest(session_id=made[0].session_id), metadata=md, timeout=10))
+        spec = stub.CreateSession(req, metadata=md, timeout=60)  # room again
+        stub.CloseSession(env_pb2.CloseSessionRequest(session_id=spec.session_id), metadata=md, timeout=10)
+
+    def test_a_huge_seed_list_is_refused_before_conversion(self):
+        stub, md = self.env()
+        spec = stub.CreateSession(env_pb2.CreateSessionRequest(env_id="Pendulum-v1", num_envs=1), metadata=md, timeout=60)
+        self.addCleanup(stub.CloseSession, env_pb2.CloseSessionRequest(session_id=spec.session_id), metadata=md)
+        t0 = time.monotonic()
+        self.refused(grpc.StatusCode.INVALID_ARGUMENT,
+                     lambda: stub.Reset(env_pb2.EnvResetRequest(session_id=spec.session_id, seeds=range(300_000)),
+                                        metadata=md, timeout=30),
+                     "300000 seeds for 1 copies")
+        self.assertLess(time.monotonic() - t0, 10)
+
+    def test_oversize_requests_are_refused(self):
+        stub, md = self.env()
+        big = env_pb2.EnvStepRequest(session_id="x", actions=bytes(5 << 20))
+        self.refused(grpc.StatusCode.RESOURCE_EXHAUSTED, lambda: stub.Step(big, metadata=md, timeout=30))
+        self.refused(grpc.StatusCode.RESOURCE_EXHAUSTED, lambda: stub.Step(big, timeout=30))
+
+
+class ExposureTest(unittest.TestCase):
+    def test_beyond_loopback_needs_a_token_or_insecure(self):
+        with self.assertRaises(ValueError) as cm:
+            HostServer("0.0.0.0:0")
+        self.assertIn("--insecure", str(cm.exception))
+        self.assertIn("maxent token new", str(cm.exception))
+        HostServer("0.0.0.0:0", insecure=True).server.stop(None)
+        HostServer("0.0.0.0:0", token=TOKEN).server.stop(None)
+
+    def test_short_and_placeholder_tokens_are_refused(self):
+        for bad in ("a", "x" * 31, "replace-me-with-a-random-token", "has a space" + "x" * 40):
+            with self.assertRaises(ValueError, msg=bad):
+                HostServer("127.0.0.1:0", token=bad)
 
 
 class CommandLineTest(unittest.TestCase):
