@@ -547,6 +547,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             run.log(&serde_json::json!({
                 "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
                 "eval_return_mean": r.mean, "eval_return_std": r.std,
+            "eval_length_mean": r.mean_length,
                 "wall_s": t0.elapsed().as_secs_f64(),
             }))?;
             let eval = [
@@ -617,7 +618,8 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     let wall = t0.elapsed().as_secs_f64();
     run.log(&serde_json::json!({
         "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
-        "eval_return_mean": r.mean, "eval_return_std": r.std, "final": true, "wall_s": wall,
+        "eval_return_mean": r.mean, "eval_return_std": r.std,
+            "eval_length_mean": r.mean_length, "final": true, "wall_s": wall,
     }))?;
     let eval = [
         ("eval/mean_reward", r.mean),

@@ -760,7 +760,8 @@ impl EvalOutputs<'_> {
             .or(*env_steps);
         self.run.log(&serde_json::json!({
             "kind": "eval", "step": *env_steps, "updates": updates,
-            "eval_return_mean": r.mean, "eval_return_std": r.std, "final": last,
+            "eval_return_mean": r.mean, "eval_return_std": r.std,
+            "eval_length_mean": r.mean_length, "final": last,
             "wall_s": t0.elapsed().as_secs_f64(),
             "unix_s": std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
