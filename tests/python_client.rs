@@ -885,9 +885,22 @@ fn a_users_env_trains_evaluates_and_renders_to_a_gif() {
     let s = common::stdout_lines(&o).pop().unwrap();
     assert_eq!(s["env"], "gym:point_mass:PointMass-v0");
     let gif = dir.path().join("episode.gif");
+    // The checkpoint alone may not make maxent import the module it names.
     let o = maxent_with(&py)
         .env("PYTHONPATH", &user)
         .args(["eval", "--checkpoint"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        common::stderr(&o).contains("pass --env gym:point_mass:PointMass-v0"),
+        "{}",
+        common::stderr(&o)
+    );
+    let o = maxent_with(&py)
+        .env("PYTHONPATH", &user)
+        .args(["eval", "--env", "gym:point_mass:PointMass-v0", "--checkpoint"])
         .arg(&run)
         .args(["--episodes", "3", "--json", "--video"])
         .arg(&gif)

@@ -84,13 +84,7 @@ fn record(a: RecordArgs) -> Result<()> {
     }
     let t0 = Instant::now();
     let loaded = crate::serve_cmd::load_policy(&a.checkpoint)?;
-    let env_id = match (a.env, loaded.env) {
-        (Some(e), _) | (None, Some(e)) => e,
-        (None, None) => bail!(
-            "{} names no env in its metadata: pass --env ID",
-            a.checkpoint.display()
-        ),
-    };
+    let env_id = crate::serve_cmd::env_to_run(a.env, loaded.env, &a.checkpoint)?;
     let mut env = maxent_proto::envs::open_default(&env_id, 1)?;
     let source = DemoSource {
         checkpoint: crate::serve_cmd::checkpoint_file(&a.checkpoint)

@@ -39,13 +39,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     let loaded = crate::serve_cmd::load_policy(&a.checkpoint)?;
-    let env = match (a.env, loaded.env) {
-        (Some(e), _) | (None, Some(e)) => e,
-        (None, None) => bail!(
-            "{} names no env in its metadata: pass --env ID",
-            a.checkpoint.display()
-        ),
-    };
+    let env = crate::serve_cmd::env_to_run(a.env, loaded.env, &a.checkpoint)?;
     if let Some(path) = &a.video {
         record_video(
             &loaded.sac,

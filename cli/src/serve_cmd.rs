@@ -123,6 +123,39 @@ pub fn serve_policy(
     Ok(h)
 }
 
+/// The env to run a checkpoint's policy on: `--env` when given, else the one its metadata
+/// names, unless running it would import a module or dial a host that only the file names
+/// (`gym:module:ID`, `grpc://…`): a checkpoint is data, and data does not choose code to run
+/// or hosts to reach. Those need `--env` said by the user.
+pub fn env_to_run(
+    flag: Option<String>,
+    named: Option<String>,
+    checkpoint: &Path,
+) -> Result<String> {
+    let e = match (flag, named) {
+        (Some(e), _) => return Ok(e),
+        (None, Some(e)) => e,
+        (None, None) => bail!(
+            "{} names no env in its metadata: pass --env ID",
+            checkpoint.display()
+        ),
+    };
+    let imports = e.strip_prefix("gym:").is_some_and(|id| id.contains(':'));
+    if imports || e.starts_with("grpc://") || e.starts_with("grpcs://") {
+        bail!(
+            "{} names the env {e:?}, which {} only because the file says so: pass --env {e} to \
+             run it",
+            checkpoint.display(),
+            if imports {
+                "would import a Python module"
+            } else {
+                "would connect to a host"
+            }
+        );
+    }
+    Ok(e)
+}
+
 pub fn run(a: ServeArgs) -> Result<()> {
     let stop = maxent_proto::stop::Stop::on_signals();
     let loaded = load_policy(&a.checkpoint)?;
@@ -245,5 +278,38 @@ mod tests {
         assert_eq!(parse_row("1.0, 0,-2.5").unwrap(), vec![1.0, 0.0, -2.5]);
         let e = parse_row("1.0,x").unwrap_err().to_string();
         assert!(e.contains("\"x\""), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod env_choice_tests {
+    use super::env_to_run;
+    use std::path::Path;
+
+    #[test]
+    fn a_checkpoint_alone_cannot_name_a_module_or_a_host() {
+        let ck = Path::new("run/checkpoint.safetensors");
+        let named = |e: &str| env_to_run(None, Some(e.to_string()), ck);
+        assert_eq!(named("Pendulum-v1").unwrap(), "Pendulum-v1");
+        assert_eq!(named("gym:HalfCheetah-v5").unwrap(), "gym:HalfCheetah-v5");
+        let e = named("gym:evil_mod:Pendulum-v1").unwrap_err().to_string();
+        assert!(
+            e.contains("import a Python module") && e.contains("--env gym:evil_mod:Pendulum-v1"),
+            "{e}"
+        );
+        let e = named("grpc://10.0.0.1:50061/Pendulum-v1")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("connect to a host"), "{e}");
+        // Said by the user, it runs.
+        let flag = Some("gym:my_pkg:Thing-v0".to_string());
+        assert_eq!(
+            env_to_run(flag, Some("grpc://h:1/X".into()), ck).unwrap(),
+            "gym:my_pkg:Thing-v0"
+        );
+        assert!(env_to_run(None, None, ck)
+            .unwrap_err()
+            .to_string()
+            .contains("pass --env"));
     }
 }

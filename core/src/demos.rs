@@ -470,6 +470,11 @@ impl Demos {
         let (n, od) = (obs.shape()[0], obs.shape()[1]);
         let act = get("actions", Dtype::F32, 2)?;
         let ad = act.shape()[1];
+        // An empty tensor may declare any width: bound it before networks are sized from it.
+        for (what, d) in [("observation", od), ("action", ad)] {
+            crate::limits::at_most(&format!("the {what} dimension"), d, crate::limits::MAX_DIM)
+                .map_err(DemosError::Invalid)?;
+        }
         let next = get("next_observations", Dtype::F32, 2)?;
         let rew = get("rewards", Dtype::F32, 1)?;
         let term = get("terminated", Dtype::U8, 1)?;

@@ -11,12 +11,14 @@
 //! | [`explore`] | ε-greedy schedules, Ape-X ε, UCB1, Thompson, sliding-window UCB, bandit testbeds, the `--explore` spec grammar |
 //! | [`irl`] | maximum-entropy inverse RL: tabular (Ziebart, causal) and the AIRL discriminator |
 //! | [`demos`] | expert demonstrations in a documented safetensors layout |
+//! | [`limits`] | bounds on the sizes that blobs from outside declare, checked before allocating |
 
 pub mod batch;
 pub mod demos;
 pub mod env;
 pub mod explore;
 pub mod irl;
+pub mod limits;
 pub mod nn;
 pub mod rng;
 pub mod sac;

@@ -404,6 +404,10 @@ impl RewardNet {
                 .ok_or_else(|| invalid(format!("metadata {k:?} missing or not a number")))
         };
         let (obs_dim, act_dim, nl) = (num("obs_dim")?, num("act_dim")?, num("layers")?);
+        use crate::limits::{at_most, MAX_DIM, MAX_LAYERS};
+        at_most("obs_dim", obs_dim, MAX_DIM).map_err(invalid)?;
+        at_most("act_dim", act_dim, MAX_DIM).map_err(invalid)?;
+        at_most("layers", nl, MAX_LAYERS).map_err(invalid)?;
         let clip: f32 = meta
             .get("reward_clip")
             .and_then(|v| v.parse().ok())
@@ -969,6 +973,21 @@ mod tests {
         .unwrap();
         let e = RewardNet::from_bytes(&other).unwrap_err().to_string();
         assert!(e.contains(FORMAT), "{e}");
+        // Metadata declaring absurd sizes: refused before anything is allocated from them.
+        for (k, v) in [
+            ("layers", "1000000000000"),
+            ("obs_dim", "99999999999"),
+            ("act_dim", "99999999999"),
+        ] {
+            let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+            let mut meta = header.metadata().clone().unwrap();
+            meta.insert(k.into(), v.into());
+            let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+            let views: Vec<(String, TensorView<'_>)> = st.tensors();
+            let crafted = safetensors::serialize(views, Some(meta)).unwrap();
+            let e = RewardNet::from_bytes(&crafted).unwrap_err().to_string();
+            assert!(e.contains(k) && e.contains("over the limit"), "{k}: {e}");
+        }
     }
 
     /// The `maxent-reward-v1` layout, pinned by a file built by hand: `layer{i}.w` is

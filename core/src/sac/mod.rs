@@ -133,7 +133,10 @@ impl Sac {
         let r = checkpoint::MetaReader(meta);
         let cfg: SacConfig = serde_json::from_str(r.get("sac_config")?)
             .map_err(|e| SacError::Checkpoint(format!("sac_config: {e}")))?;
+        let limit = |e: String| SacError::Checkpoint(e);
         let obs_dim: usize = checkpoint::parse_meta(&r, "obs_dim")?;
+        crate::limits::at_most("obs_dim", obs_dim, crate::limits::MAX_DIM).map_err(limit)?;
+
         let obs_space = Space::Box {
             low: vec![f32::NEG_INFINITY; obs_dim],
             high: vec![f32::INFINITY; obs_dim],
@@ -143,12 +146,20 @@ impl Sac {
                 .map_err(|e| SacError::Checkpoint(format!("{key}: {e}")))
         };
         let act_space = match r.get("kind")? {
-            "continuous" => Space::Box {
-                low: bounds("action_low")?,
-                high: bounds("action_high")?,
-            },
+            "continuous" => {
+                // serde has already read the lists: their length is bounded by the metadata's.
+                let (low, high) = (bounds("action_low")?, bounds("action_high")?);
+                crate::limits::at_most("the action dimension", low.len(), crate::limits::MAX_DIM)
+                    .map_err(limit)?;
+                Space::Box { low, high }
+            }
             "discrete" => Space::Discrete {
-                n: checkpoint::parse_meta(&r, "n_actions")?,
+                n: crate::limits::at_most(
+                    "n_actions",
+                    checkpoint::parse_meta(&r, "n_actions")?,
+                    crate::limits::MAX_ACTIONS,
+                )
+                .map_err(limit)?,
             },
             other => {
                 return Err(SacError::Checkpoint(format!(
@@ -156,6 +167,16 @@ impl Sac {
                 )))
             }
         };
+        // The largest network either kind builds from these sizes (inputs s and a, outputs 2 per
+        // action dimension or one per discrete action), checked before anything is built.
+        let act = act_space.flat_dim().max(match act_space {
+            Space::Discrete { n } => n,
+            _ => 0,
+        });
+        let mut sizes = vec![obs_dim + act];
+        sizes.extend(&cfg.hidden);
+        sizes.push(2 * act);
+        crate::limits::mlp("the checkpoint's networks", &sizes).map_err(limit)?;
         Sac::new(cfg, &obs_space, &act_space, &mut Rng::seed(0), device)
     }
 
@@ -614,6 +635,41 @@ mod tests {
             }
         }
         assert!(Sac::from_policy_bytes(b"not safetensors", &Device::Cpu).is_err());
+    }
+
+    /// Metadata that declares absurd sizes is refused before anything is allocated from it.
+    #[test]
+    fn absurd_sizes_in_metadata_are_refused() {
+        let cfg = SacConfig {
+            hidden: vec![16, 8],
+            ..Default::default()
+        };
+        let obs = Space::Box {
+            low: vec![-1.0; 3],
+            high: vec![1.0; 3],
+        };
+        let act = Space::Discrete { n: 3 };
+        let s = Sac::new(cfg, &obs, &act, &mut Rng::seed(4), &Device::Cpu).unwrap();
+        let meta = policy_metadata(&s.policy_bytes().unwrap()).unwrap();
+        assert!(Sac::from_metadata(&meta, &Device::Cpu).is_ok());
+        let with = |k: &str, v: String| {
+            let mut m = meta.clone();
+            m.insert(k.into(), v);
+            Sac::from_metadata(&m, &Device::Cpu)
+                .err()
+                .map(|e| e.to_string())
+        };
+        let e = with("obs_dim", (1u64 << 40).to_string()).unwrap();
+        assert!(e.contains("obs_dim") && e.contains("over the limit"), "{e}");
+        let e = with("n_actions", (1u64 << 40).to_string()).unwrap();
+        assert!(e.contains("n_actions"), "{e}");
+        let mut c: serde_json::Value = serde_json::from_str(&meta["sac_config"]).unwrap();
+        c["hidden"] = serde_json::json!([1 << 20, 1 << 20]);
+        let e = with("sac_config", c.to_string()).unwrap();
+        assert!(e.contains("over the limit"), "{e}");
+        c["hidden"] = serde_json::json!(vec![8; 500]);
+        let e = with("sac_config", c.to_string()).unwrap();
+        assert!(e.contains("layers"), "{e}");
     }
 
     #[test]
