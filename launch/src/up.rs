@@ -94,6 +94,10 @@ pub struct UpConfig {
     /// 0: the whole history.
     #[arg(long, default_value_t = 10_000)]
     pub irl_recent: u64,
+    /// The reward learner's spectral bound on each weight matrix (`maxent reward
+    /// --spectral-bound`; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub irl_spectral_bound: f64,
 }
 
 /// Whether the discriminator has AIRL's shaping term: as asked, else on for a state-only reward.
@@ -164,6 +168,8 @@ struct IrlSpec {
     shaping_gamma: Option<f64>,
     /// The reward learner's recency window (0: all).
     recent: u64,
+    /// The reward learner's spectral bound (0: off).
+    spectral_bound: f64,
 }
 
 /// Why `maxent up` stopped.
@@ -317,6 +323,9 @@ impl Spec {
                 }
                 if irl.recent > 0 {
                     c.args(["--recent", &irl.recent.to_string()]);
+                }
+                if irl.spectral_bound > 0.0 {
+                    c.args(["--spectral-bound", &irl.spectral_bound.to_string()]);
                 }
                 c.arg("--out").arg(self.dir.join("reward"));
             }
@@ -554,6 +563,9 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             if a.irl_steps_per_update == 0 {
                 invalid!("--irl-steps-per-update must be at least 1");
             }
+            if !(a.irl_spectral_bound.is_finite() && a.irl_spectral_bound >= 0.0) {
+                invalid!("--irl-spectral-bound must be a number >= 0 (0: off)");
+            }
             // An absolute path: the reward process may not share our working directory.
             let abs = std::fs::canonicalize(path)?;
             Some((abs, demos.return_stats().0))
@@ -644,6 +656,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             ent_coef: a.irl_ent_coef.clone(),
             shaping_gamma: irl_shaping(a).then_some(sac.gamma),
             recent: a.irl_recent,
+            spectral_bound: a.irl_spectral_bound,
         }),
         reward_file,
         metrics,
@@ -832,6 +845,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         summary["irl"] = serde_json::json!({
             "demos": path.display().to_string(), "form": a.irl_form, "inputs": a.irl_inputs,
             "shaping": irl_shaping(a), "recent": a.irl_recent,
+            "spectral_bound": a.irl_spectral_bound,
             "expert_return": expert, "random_return": random,
             "normalized_return": score.map(|s| (s - random) / (expert - random)),
             "reward_restarts": by_name("reward"),

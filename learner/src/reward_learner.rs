@@ -103,6 +103,11 @@ pub struct RewardConfig {
     /// The published reward is f clipped to ± this.
     #[arg(long, default_value_t = 10.0)]
     pub reward_clip: f32,
+    /// Bound every weight matrix's largest singular value to this after each step (0: off):
+    /// a Lipschitz bound on f (and h) in the normalized inputs, so the discriminator cannot
+    /// separate expert from agent with an arbitrarily steep wall.
+    #[arg(long, default_value_t = 0.0)]
+    pub spectral_bound: f64,
     /// Stop after this many discriminator steps (0: until SIGINT/SIGTERM).
     #[arg(long, default_value_t = 0)]
     pub updates: u64,
@@ -132,6 +137,7 @@ fn config(a: &RewardConfig) -> DiscriminatorConfig {
         weight_decay: a.weight_decay,
         reward_clip: a.reward_clip,
         state_only: a.inputs == "state",
+        spectral_bound: a.spectral_bound,
     }
 }
 

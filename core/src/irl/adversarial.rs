@@ -83,6 +83,12 @@ pub struct DiscriminatorConfig {
     /// `f(s)` instead of `f(s, a)`: AIRL's state-only reward. It cannot tell the agent's
     /// exploration noise from the expert's actions, only where each goes.
     pub state_only: bool,
+    /// After every step, each weight matrix of `f` (and `h`) whose largest singular value is
+    /// above this is scaled down to it (0: off). With tanh layers this bounds `f`'s Lipschitz
+    /// constant in the normalized inputs by `bound^layers`, so the discriminator cannot draw
+    /// an arbitrarily steep wall between expert and agent data: its logit, the reward, then
+    /// grows smoothly with the distance from the expert's data instead of saturating at once.
+    pub spectral_bound: f64,
 }
 
 /// AIRL's shaping potential `h(s)` with its optimizer (same learning rate and decay as `f`).
@@ -101,6 +107,7 @@ impl Default for DiscriminatorConfig {
             weight_decay: 1e-3,
             reward_clip: 10.0,
             state_only: false,
+            spectral_bound: 0.0,
         }
     }
 }
@@ -534,6 +541,7 @@ pub struct Discriminator {
     opt: Adam,
     adam: AdamConfig,
     shaping: Option<Shaping>,
+    spectral_bound: f64,
 }
 
 impl Clone for Discriminator {
@@ -547,8 +555,44 @@ impl Clone for Discriminator {
                 opt: s.opt.deep_clone().expect("copying CPU tensors"),
                 gamma: s.gamma,
             }),
+            spectral_bound: self.spectral_bound,
         }
     }
+}
+
+/// The largest singular value of the `rows × cols` row-major matrix `w`: power iteration on
+/// `wᵀw` from a fixed start (deterministic), enough rounds for the small layers here.
+fn spectral_norm(w: &[f32], rows: usize, cols: usize) -> f64 {
+    let mut v = vec![1.0 / (cols as f64).sqrt(); cols];
+    let mut sigma = 0.0;
+    for _ in 0..50 {
+        let u: Vec<f64> = (0..rows)
+            .map(|r| (0..cols).map(|c| w[r * cols + c] as f64 * v[c]).sum())
+            .collect();
+        let mut next: Vec<f64> = (0..cols)
+            .map(|c| (0..rows).map(|r| w[r * cols + c] as f64 * u[r]).sum())
+            .collect();
+        let norm = next.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm == 0.0 {
+            return 0.0;
+        }
+        next.iter_mut().for_each(|x| *x /= norm);
+        v = next;
+        sigma = norm.sqrt(); // ‖wᵀw v‖ → σ² for the top singular vector v
+    }
+    sigma
+}
+
+/// Scales each weight matrix of `mlp` whose spectral norm is above `bound` down to `bound`.
+fn bound_spectral_norms(mlp: &mut Mlp, bound: f64) -> Result<()> {
+    for l in mlp.layers.iter_mut() {
+        let (rows, cols) = (l.w.dims()[0], l.w.dims()[1]);
+        let sigma = spectral_norm(&host(&l.w)?, rows, cols);
+        if sigma > bound {
+            l.w = (&l.w * (bound / sigma))?;
+        }
+    }
+    Ok(())
 }
 
 fn softplus(x: f64) -> f64 {
@@ -578,6 +622,7 @@ impl Discriminator {
             opt,
             adam,
             shaping: None,
+            spectral_bound: cfg.spectral_bound,
         }
     }
 
@@ -618,6 +663,12 @@ impl Discriminator {
         self.opt.step(self.net.mlp.params_mut(), &grads)?;
         if let (Some(sh), Some(g)) = (self.shaping.as_mut(), h_grads) {
             sh.opt.step(sh.h.mlp.params_mut(), &g)?;
+        }
+        if self.spectral_bound > 0.0 {
+            bound_spectral_norms(&mut self.net.mlp, self.spectral_bound)?;
+            if let Some(sh) = self.shaping.as_mut() {
+                bound_spectral_norms(&mut sh.h.mlp, self.spectral_bound)?;
+            }
         }
         Ok(stats)
     }
@@ -945,6 +996,44 @@ mod tests {
         let r = d.net.reward(&obs, &[0.9, -0.9]).unwrap();
         assert!(r[0] > r[1] + 1.0, "{r:?}");
         assert_eq!(d.updates(), 300);
+    }
+
+    #[test]
+    fn spectral_bound_holds_after_every_step() {
+        assert!((spectral_norm(&[3.0, 0.0, 0.0, 1.0], 2, 2) - 3.0).abs() < 1e-9);
+        // A rank-one matrix u vᵀ has σ = ‖u‖‖v‖.
+        let (u, v) = ([1.0f32, 2.0, 2.0], [3.0f32, 4.0]);
+        let w: Vec<f32> = u
+            .iter()
+            .flat_map(|a| v.iter().map(move |b| a * b))
+            .collect();
+        assert!((spectral_norm(&w, 3, 2) - 15.0).abs() < 1e-6);
+        let mut rng = Rng::seed(9);
+        let cfg = DiscriminatorConfig {
+            hidden: vec![16, 16],
+            lr: 0.05,
+            spectral_bound: 0.5,
+            ..Default::default()
+        };
+        let n = RewardNet::new(2, 1, vec![0.0; 3], vec![1.0; 3], &cfg, &mut rng).unwrap();
+        let mut d = Discriminator::new(n, cfg);
+        let (eo, ea) = (rng.normal_vec_f32(64), rng.normal_vec_f32(32));
+        let ao: Vec<f32> = rng.normal_vec_f32(64).iter().map(|x| x + 3.0).collect();
+        let aa = rng.normal_vec_f32(32);
+        for _ in 0..50 {
+            d.step(Samples::new(&eo, &ea, None), Samples::new(&ao, &aa, None))
+                .unwrap();
+            for l in &d.net.mlp.layers {
+                let (r, c) = (l.w.dims()[0], l.w.dims()[1]);
+                let sigma = spectral_norm(&host(&l.w).unwrap(), r, c);
+                assert!(sigma <= 0.5 + 1e-4, "σ = {sigma}");
+            }
+        }
+        // Bounded, it still learns which side is the expert's.
+        let s = d
+            .step(Samples::new(&eo, &ea, None), Samples::new(&ao, &aa, None))
+            .unwrap();
+        assert!(s.expert_f > s.agent_f, "{s:?}");
     }
 
     #[test]
