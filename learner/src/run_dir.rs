@@ -18,7 +18,21 @@ pub fn default_path(kind: &str, env: &str, seed: u64) -> PathBuf {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs())
         .unwrap_or(0);
-    PathBuf::from(format!("runs/{kind}-{env}-s{seed}-{t}"))
+    PathBuf::from(format!("runs/{kind}-{}-s{seed}-{t}", path_safe(env)))
+}
+
+/// `name` as one path component: every character but ASCII letters, digits, `-`, `_` and `.`
+/// becomes `_`, and a leading `.` too, so an env id such as `grpc://h/../../x` cannot climb
+/// out of `runs/` or hide the directory (`gym:Hopper-v5` becomes `gym_Hopper-v5`).
+pub fn path_safe(name: &str) -> String {
+    name.chars()
+        .enumerate()
+        .map(|(i, c)| match c {
+            'a'..='z' | 'A'..='Z' | '0'..='9' | '-' | '_' => c,
+            '.' if i > 0 => c,
+            _ => '_',
+        })
+        .collect()
 }
 
 /// An open run directory.
@@ -29,11 +43,18 @@ pub struct RunDir {
 
 impl RunDir {
     /// Creates (or reopens, appending metrics) the directory at `path`.
+    /// The directory (and any parent it makes) is 0700 and the metrics file 0600: a run holds
+    /// checkpoints and configs that are nobody else's business.
     pub fn open(path: &Path) -> std::io::Result<Self> {
-        std::fs::create_dir_all(path)?;
+        use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
+        std::fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o700)
+            .create(path)?;
         let metrics = OpenOptions::new()
             .create(true)
             .append(true)
+            .mode(0o600)
             .open(path.join(METRICS))?;
         Ok(Self {
             path: path.to_path_buf(),
@@ -61,5 +82,30 @@ impl RunDir {
         serde_json::to_writer(&mut self.metrics, record).map_err(std::io::Error::other)?;
         self.metrics.write_all(b"\n")?;
         self.metrics.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn default_names_stay_inside_runs_and_directories_are_private() {
+        assert_eq!(path_safe("Pendulum-v1"), "Pendulum-v1");
+        assert_eq!(path_safe("gym:Hopper-v5"), "gym_Hopper-v5");
+        assert_eq!(path_safe("grpc://h:1/../../x"), "grpc___h_1_.._.._x");
+        assert_eq!(path_safe(".hidden"), "_hidden");
+        let p = default_path("train", "grpc://h/../../etc", 3);
+        assert_eq!(p.components().count(), 2, "{p:?}");
+        assert!(p.starts_with("runs"));
+        let dir = std::env::temp_dir().join(format!("maxent-rundir-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut r = RunDir::open(&dir.join("a/b")).unwrap();
+        r.log(&serde_json::json!({"kind": "x"})).unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&dir.join("a/b")), 0o700);
+        assert_eq!(mode(&dir.join("a/b").join(METRICS)), 0o600);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
