@@ -249,14 +249,27 @@ pub fn write_snapshot(
             });
         }
     }
-    fs::create_dir_all(dir).map_err(io_err(dir))?;
+    crate::wal::private_dir(dir).map_err(io_err(dir))?;
     let existing = list_snapshots(dir)?;
     let generation = existing.last().map_or(1, |(g, _)| g + 1);
     let path = dir.join(snapshot_name(generation));
     let tmp = dir.join(format!("{}.tmp", snapshot_name(generation)));
 
     let write = || -> io::Result<()> {
-        let file = File::create(&tmp)?;
+        // A stale temporary file (a crash mid-write) goes first; the new one is created
+        // exclusively (never through a link planted at the name) and private.
+        match fs::remove_file(&tmp) {
+            Err(e) if e.kind() != io::ErrorKind::NotFound => return Err(e),
+            _ => {}
+        }
+        let file = {
+            use std::os::unix::fs::OpenOptionsExt;
+            fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .mode(0o600)
+                .open(&tmp)?
+        };
         let mut w = BufWriter::with_capacity(
             1 << 20,
             HashingWriter {
@@ -549,7 +562,7 @@ impl Snapshotter {
     /// Starts the writer thread for snapshots in `dir` (created if needed).
     pub fn new(dir: impl Into<PathBuf>) -> Result<Self, SnapshotError> {
         let dir = dir.into();
-        fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        crate::wal::private_dir(&dir).map_err(io_err(&dir))?;
         let shared = Arc::new(SnapShared {
             dir,
             state: Mutex::new(SnapState::default()),

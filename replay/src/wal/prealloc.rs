@@ -36,6 +36,7 @@
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -173,6 +174,7 @@ fn fill(path: &Path, bytes: u64, stopped: impl Fn() -> bool) -> io::Result<Optio
         .read(true)
         .write(true)
         .create_new(true)
+        .mode(0o600)
         .open(path)?;
     let zeros = vec![0u8; CHUNK];
     let mut done = 0u64;

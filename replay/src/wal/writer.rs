@@ -7,6 +7,7 @@ use std::fmt;
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Write};
 use std::os::unix::fs::FileExt;
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard};
@@ -63,6 +64,7 @@ impl Active {
         let mut file = OpenOptions::new()
             .write(true)
             .create_new(true)
+            .mode(0o600)
             .open(&path)
             .map_err(io_err(&path))?;
         file.write_all(&segment_header(first_seq))
@@ -214,7 +216,7 @@ impl Wal {
         on_record: impl FnMut(WalRecord),
     ) -> Result<(Wal, Recovery), WalError> {
         let dir = dir.as_ref().to_path_buf();
-        fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        super::private_dir(&dir).map_err(io_err(&dir))?;
         let after = opts.recover_after.unwrap_or(0);
         let (valid, mut recovery) = recover(&dir, after, on_record)?;
 
