@@ -70,19 +70,21 @@ pub struct UpConfig {
     /// E[Σ γᵗ (f − α log π)] AIRL's E[Σ γᵗ (f − log π)] (see ARCHITECTURE.md); `preset` keeps
     /// the preset's (Pendulum-v1: α tuned automatically, what runs before this flag did);
     /// `auto`, `auto_INIT` or another number as `train --ent-coef`.
-    #[arg(long, default_value = "1")]
-    pub irl_ent_coef: String,
+    /// Default: the preset's `[irl] ent_coef`, else 1.
+    #[arg(long)]
+    pub irl_ent_coef: Option<String>,
     /// The reward learner's discriminator logit: `airl` (f − log π with the learner's
-    /// policy) or `logit` (f alone).
-    #[arg(long, default_value = "airl", value_parser = ["airl", "logit"])]
-    pub irl_form: String,
+    /// policy) or `logit` (f alone). Default: the preset's `[irl] form`, else `airl`.
+    #[arg(long, value_parser = ["airl", "logit"])]
+    pub irl_form: Option<String>,
     /// What the learned reward sees: `state` (f(s)) or `state-action` (f(s, a)); see `maxent
-    /// reward --help`.
-    #[arg(long, default_value = "state", value_parser = ["state", "state-action"])]
-    pub irl_inputs: String,
-    /// Env steps per reward-learner step (`maxent reward --steps-per-update`).
-    #[arg(long, default_value_t = 4)]
-    pub irl_steps_per_update: u64,
+    /// reward --help`. Default: the preset's `[irl] inputs`, else `state`.
+    #[arg(long, value_parser = ["state", "state-action"])]
+    pub irl_inputs: Option<String>,
+    /// Env steps per reward-learner step (`maxent reward --steps-per-update`). Default: the
+    /// preset's, else 4.
+    #[arg(long)]
+    pub irl_steps_per_update: Option<u64>,
     /// AIRL's shaping term in the discriminator, f(s) + γh(s′) − h(s) with γ the learner's
     /// (`maxent reward --shaping`): the reward given to the learner is still f. On by default
     /// with --irl-inputs state (the learned rewards then teach a fresh agent: README, Inverse
@@ -92,17 +94,53 @@ pub struct UpConfig {
     /// The reward learner draws the agent's transitions from the newest N in replay only
     /// (`maxent reward --recent`), so the discriminator scores what the current policy does;
     /// 0: the whole history.
-    #[arg(long, default_value_t = 10_000)]
-    pub irl_recent: u64,
+    /// Default: the preset's, else 10000.
+    #[arg(long)]
+    pub irl_recent: Option<u64>,
     /// The reward learner's spectral bound on each weight matrix (`maxent reward
-    /// --spectral-bound`; 0: off).
-    #[arg(long, default_value_t = 0.0)]
-    pub irl_spectral_bound: f64,
+    /// --spectral-bound`; 0: off). Default: the preset's, else 0.
+    #[arg(long)]
+    pub irl_spectral_bound: Option<f64>,
 }
 
-/// Whether the discriminator has AIRL's shaping term: as asked, else on for a state-only reward.
-fn irl_shaping(a: &UpConfig) -> bool {
-    a.irl_shaping.unwrap_or(a.irl_inputs == "state")
+/// The inverse-RL settings of a run: each `--irl-*` flag given, else the preset's `[irl]`
+/// field, else the built-in default (what Pendulum-v1 was tuned with).
+#[derive(Clone, Debug, PartialEq)]
+struct IrlChoice {
+    form: String,
+    inputs: String,
+    /// AIRL's shaping term: as asked, else on for a state-only reward.
+    shaping: bool,
+    ent_coef: String,
+    recent: u64,
+    steps_per_update: u64,
+    spectral_bound: f64,
+}
+
+fn irl_choice(a: &UpConfig, preset: Option<&maxent_learner::preset::IrlPreset>) -> IrlChoice {
+    let p = preset.cloned().unwrap_or_default();
+    let inputs = a
+        .irl_inputs
+        .clone()
+        .or(p.inputs)
+        .unwrap_or_else(|| "state".into());
+    IrlChoice {
+        form: a
+            .irl_form
+            .clone()
+            .or(p.form)
+            .unwrap_or_else(|| "airl".into()),
+        shaping: a.irl_shaping.or(p.shaping).unwrap_or(inputs == "state"),
+        inputs,
+        ent_coef: a
+            .irl_ent_coef
+            .clone()
+            .or(p.ent_coef)
+            .unwrap_or_else(|| "1".into()),
+        recent: a.irl_recent.or(p.recent).unwrap_or(10_000),
+        steps_per_update: a.irl_steps_per_update.or(p.steps_per_update).unwrap_or(4),
+        spectral_bound: a.irl_spectral_bound.or(p.spectral_bound).unwrap_or(0.0),
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Debug)]
@@ -508,6 +546,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             maxent_learner::preset::generic(&a.env, &act),
         )
     };
+    let choice = irl_choice(a, preset.as_ref().and_then(|p| p.irl.as_ref()));
     let (steps, sac) = match preset {
         Some(p) => (a.steps.unwrap_or(p.steps), p.sac),
         None => (a.steps.unwrap_or(generic.steps), generic.sac),
@@ -552,18 +591,19 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
                      --irl hides; use policy, eps:… or apex"
                 );
             }
-            if a.irl_ent_coef != "preset" {
-                a.irl_ent_coef
+            if choice.ent_coef != "preset" {
+                choice
+                    .ent_coef
                     .parse::<maxent_core::sac::EntCoef>()
                     .map_err(|e| UpError::Invalid(format!("--irl-ent-coef {e}")))?;
             }
-            if a.irl_shaping == Some(true) && a.irl_inputs != "state" {
+            if choice.shaping && choice.inputs != "state" {
                 invalid!("--irl-shaping needs --irl-inputs state (a state-only reward)");
             }
-            if a.irl_steps_per_update == 0 {
+            if choice.steps_per_update == 0 {
                 invalid!("--irl-steps-per-update must be at least 1");
             }
-            if !(a.irl_spectral_bound.is_finite() && a.irl_spectral_bound >= 0.0) {
+            if !(choice.spectral_bound.is_finite() && choice.spectral_bound >= 0.0) {
                 invalid!("--irl-spectral-bound must be a number >= 0 (0: off)");
             }
             // An absolute path: the reward process may not share our working directory.
@@ -632,7 +672,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         // The reward learner's samples share the limiter: one batch per its steps per update.
         samples_per_insert: sac.batch_size
             + if irl.is_some() {
-                REWARD_BATCH.div_ceil(a.irl_steps_per_update as usize)
+                REWARD_BATCH.div_ceil(choice.steps_per_update as usize)
             } else {
                 0
             },
@@ -650,13 +690,13 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         explore: explore.to_string(),
         irl: irl.as_ref().map(|(p, _)| IrlSpec {
             demos: p.clone(),
-            form: a.irl_form.clone(),
-            inputs: a.irl_inputs.clone(),
-            steps_per_update: a.irl_steps_per_update,
-            ent_coef: a.irl_ent_coef.clone(),
-            shaping_gamma: irl_shaping(a).then_some(sac.gamma),
-            recent: a.irl_recent,
-            spectral_bound: a.irl_spectral_bound,
+            form: choice.form.clone(),
+            inputs: choice.inputs.clone(),
+            steps_per_update: choice.steps_per_update,
+            ent_coef: choice.ent_coef.clone(),
+            shaping_gamma: choice.shaping.then_some(sac.gamma),
+            recent: choice.recent,
+            spectral_bound: choice.spectral_bound,
         }),
         reward_file,
         metrics,
@@ -843,9 +883,9 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         .mean;
         let score = learner["eval_return_mean"].as_f64();
         summary["irl"] = serde_json::json!({
-            "demos": path.display().to_string(), "form": a.irl_form, "inputs": a.irl_inputs,
-            "shaping": irl_shaping(a), "recent": a.irl_recent,
-            "spectral_bound": a.irl_spectral_bound,
+            "demos": path.display().to_string(), "form": choice.form, "inputs": choice.inputs,
+            "shaping": choice.shaping, "recent": choice.recent, "ent_coef": choice.ent_coef,
+            "steps_per_update": choice.steps_per_update, "spectral_bound": choice.spectral_bound,
             "expert_return": expert, "random_return": random,
             "normalized_return": score.map(|s| (s - random) / (expert - random)),
             "reward_restarts": by_name("reward"),
@@ -875,14 +915,51 @@ mod tests {
     /// can be turned off.
     #[test]
     fn irl_shaping_and_window_are_on_by_default() {
-        let d = parse(&[]);
-        assert!(irl_shaping(&d));
-        assert_eq!(d.irl_recent, 10_000);
-        assert!(!irl_shaping(&parse(&["--irl-inputs", "state-action"])));
-        assert!(!irl_shaping(&parse(&["--irl-shaping", "false"])));
-        assert!(irl_shaping(&parse(&["--irl-shaping"])));
-        assert!(irl_shaping(&parse(&["--irl-shaping", "--irl-recent", "0"])));
-        assert_eq!(parse(&["--irl-recent", "0"]).irl_recent, 0);
+        let shaping = |args: &[&str]| irl_choice(&parse(args), None).shaping;
+        let d = irl_choice(&parse(&[]), None);
+        assert!(d.shaping);
+        assert_eq!(
+            (d.recent, d.form.as_str(), d.ent_coef.as_str()),
+            (10_000, "airl", "1")
+        );
+        assert!(!shaping(&["--irl-inputs", "state-action"]));
+        assert!(!shaping(&["--irl-shaping", "false"]));
+        assert!(shaping(&["--irl-shaping"]));
+        assert!(shaping(&["--irl-shaping", "--irl-recent", "0"]));
+        assert_eq!(irl_choice(&parse(&["--irl-recent", "0"]), None).recent, 0);
+    }
+
+    /// A preset's `[irl]` sets the defaults; flags override them field by field.
+    #[test]
+    fn irl_defaults_come_from_the_preset_and_flags_win() {
+        let mujoco = maxent_learner::preset::embedded("HalfCheetah-v5")
+            .unwrap()
+            .unwrap()
+            .irl
+            .expect("the MuJoCo presets carry [irl]");
+        let c = irl_choice(&parse(&[]), Some(&mujoco));
+        assert_eq!(
+            (
+                c.form.as_str(),
+                c.inputs.as_str(),
+                c.shaping,
+                c.ent_coef.as_str()
+            ),
+            ("logit", "state-action", false, "preset")
+        );
+        let c = irl_choice(
+            &parse(&["--irl-form", "airl", "--irl-ent-coef", "1"]),
+            Some(&mujoco),
+        );
+        assert_eq!(
+            (c.form.as_str(), c.ent_coef.as_str(), c.inputs.as_str()),
+            ("airl", "1", "state-action")
+        );
+        assert!(maxent_learner::preset::embedded("Pendulum-v1")
+            .unwrap()
+            .unwrap()
+            .irl
+            .is_none());
     }
 
     /// The learner's twin critics: `auto` by default, plain `--parallel-critics` is `on`.

@@ -19,6 +19,54 @@ pub struct Preset {
     pub explore: Option<String>,
     #[serde(default)]
     pub sac: SacConfig,
+    /// The defaults of `maxent up --irl` for this env (each `--irl-*` flag overrides its
+    /// field; a field left out keeps the built-in default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub irl: Option<IrlPreset>,
+}
+
+/// Inverse-RL settings of a preset: the reward learner's discriminator and the learner's
+/// temperature under `up --irl`, as its `--irl-*` flags name them.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IrlPreset {
+    /// `airl` (f − log π) or `logit` (f alone).
+    pub form: Option<String>,
+    /// `state` or `state-action`.
+    pub inputs: Option<String>,
+    /// AIRL's shaping term (needs `inputs = "state"`).
+    pub shaping: Option<bool>,
+    /// The learner's `--ent-coef` under IRL, or `preset` for the preset's own.
+    pub ent_coef: Option<String>,
+    /// The reward learner's recency window (0: the whole history).
+    pub recent: Option<u64>,
+    /// Env steps per reward-learner step.
+    pub steps_per_update: Option<u64>,
+    /// The reward learner's spectral bound (0: off).
+    pub spectral_bound: Option<f64>,
+}
+
+impl IrlPreset {
+    fn validate(&self) -> Result<(), String> {
+        let one_of = |what: &str, v: &Option<String>, ok: &[&str]| match v {
+            Some(x) if !ok.contains(&x.as_str()) => {
+                Err(format!("irl.{what} is {x:?}, not one of {ok:?}"))
+            }
+            _ => Ok(()),
+        };
+        one_of("form", &self.form, &["airl", "logit"])?;
+        one_of("inputs", &self.inputs, &["state", "state-action"])?;
+        if self.steps_per_update == Some(0) {
+            return Err("irl.steps_per_update must be at least 1".into());
+        }
+        if self
+            .spectral_bound
+            .is_some_and(|b| !(b.is_finite() && b >= 0.0))
+        {
+            return Err("irl.spectral_bound must be a number >= 0".into());
+        }
+        Ok(())
+    }
 }
 
 impl Preset {
@@ -143,6 +191,7 @@ pub fn generic(env: &str, action_space: &maxent_core::space::Space) -> Preset {
         steps: 1_000_000,
         explore: None,
         sac,
+        irl: None,
     }
 }
 
@@ -150,6 +199,9 @@ pub fn generic(env: &str, action_space: &maxent_core::space::Space) -> Preset {
 pub fn parse(text: &str) -> Result<Preset, PresetError> {
     let p: Preset = toml::from_str(text)?;
     p.sac.validate().map_err(|e| PresetError::Invalid(e.0))?;
+    if let Some(irl) = &p.irl {
+        irl.validate().map_err(PresetError::Invalid)?;
+    }
     if let Some(e) = &p.explore {
         e.parse::<ExplorationSpec>()
             .map_err(|e| PresetError::Invalid(format!("explore: {e}")))?;
