@@ -285,4 +285,72 @@ fn irl_input_errors_are_clear() {
         .unwrap();
     assert!(!o.status.success());
     assert!(stderr(&o).contains("cannot be used with"), "{}", stderr(&o));
+    // Demos files that do not fit, each refused before any process starts or any run
+    // directory is made, with a message that says what is wrong.
+    let crafted = |name: &str, env: &str, od: usize, ad: usize, rows: usize, nan: bool| {
+        let mut d = maxent_core::demos::Demos::new(env, od, ad, None);
+        for i in 0..rows {
+            let v = vec![if i == 0 { 12345.0 } else { 0.5 }; od];
+            d.push(&v, &vec![0.1; ad], &v, -1.0, false, i + 1 == rows)
+                .unwrap();
+        }
+        let mut bytes = d.to_bytes().unwrap();
+        if nan {
+            // to_bytes refuses NaN: swap the bytes of the first row's marker for NaN's.
+            let marker = 12345.0f32.to_le_bytes();
+            let at = bytes.windows(4).position(|w| w == marker).unwrap();
+            bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+        }
+        let path = tmp.path().join(name);
+        std::fs::write(&path, bytes).unwrap();
+        path
+    };
+    let not_demos = tmp.path().join("not-demos.safetensors");
+    std::fs::write(&not_demos, b"{\"hello\": 1}").unwrap();
+    let cases = [
+        (
+            crafted("dims.st", "Pendulum-v1", 4, 2, 3, false),
+            "4 observation and 2 action values, Pendulum-v1 has 3 and 1",
+        ),
+        (
+            crafted("empty.st", "Pendulum-v1", 3, 1, 0, false),
+            "no transitions",
+        ),
+        (
+            crafted("nan.st", "Pendulum-v1", 3, 1, 3, true),
+            "non-finite",
+        ),
+        (not_demos, "not-demos.safetensors"),
+    ];
+    for (i, (path, want)) in cases.iter().enumerate() {
+        let out = tmp.path().join(format!("bad-{i}"));
+        let o = maxent()
+            .args(["up", "--steps", "5000", "--irl"])
+            .arg(path)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{}", path.display());
+        let err = stderr(&o);
+        assert!(err.contains(want), "{}: {err}", path.display());
+        assert_eq!(
+            err.matches(path.to_str().unwrap()).count(),
+            1,
+            "the path once: {err}"
+        );
+        assert!(!out.exists(), "{} left a run directory", path.display());
+    }
+    // A discrete-action env: said plainly, before anything starts.
+    let cart = crafted("cart.st", "CartPole-v1", 4, 1, 3, false);
+    let o = maxent()
+        .args(["up", "--env", "CartPole-v1", "--steps", "5000", "--irl"])
+        .arg(&cart)
+        .arg("--out")
+        .arg(tmp.path().join("cart"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("discrete actions"), "{}", stderr(&o));
+    assert!(!tmp.path().join("cart").exists());
 }

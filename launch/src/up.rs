@@ -222,11 +222,10 @@ pub enum UpError {
     Env(#[from] maxent_core::env::EnvError),
     #[error("preset: {0}")]
     Preset(#[from] maxent_learner::preset::PresetError),
-    #[error("--irl {path}: {source}")]
-    Demos {
-        path: PathBuf,
-        source: maxent_core::demos::DemosError,
-    },
+    /// The demos file could not be used; `why` names the file (no source chain, so the path
+    /// and the reason are printed once).
+    #[error("--irl: {why}")]
+    Demos { path: PathBuf, why: String },
     #[error("starting {name}: {source}")]
     Spawn {
         name: String,
@@ -535,7 +534,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         .explore
         .clone()
         .unwrap_or_else(|| preset.as_ref().map(|p| p.exploration()).unwrap_or_default());
-    let (obs_dim, act_dim, generic) = {
+    let (obs_dim, act_dim, discrete, generic) = {
         let env = maxent_proto::envs::open_default(&a.env, 1)?;
         let act = env.action_space();
         maxent_actor::check_exploration_space(&explore, &act)
@@ -543,6 +542,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         (
             env.observation_space().flat_dim(),
             act.flat_dim(),
+            act.is_discrete(),
             maxent_learner::preset::generic(&a.env, &act),
         )
     };
@@ -566,22 +566,42 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         .out
         .clone()
         .unwrap_or_else(|| maxent_learner::run_dir::default_path("up", &a.env, a.seed));
-    std::fs::create_dir_all(&dir)?;
     let tag = format!("up-{}", std::process::id());
     if a.envs == 0 {
         return Err(UpError::Invalid("--envs must be at least 1".into()));
     }
     let irl = match &a.irl {
         Some(path) => {
-            let demos = maxent_core::demos::Demos::load(path).map_err(|source| UpError::Demos {
+            let demos = maxent_core::demos::Demos::load(path).map_err(|e| UpError::Demos {
                 path: path.clone(),
-                source,
+                why: e.to_string(),
             })?;
             if demos.env_id != a.env {
                 invalid!(
                     "--irl {}: demos of {}, the cluster runs {}",
                     path.display(),
                     demos.env_id,
+                    a.env
+                );
+            }
+            if (demos.obs_dim, demos.act_dim) != (obs_dim, act_dim) {
+                invalid!(
+                    "--irl {}: the demos hold transitions of {} observation and {} action \
+                     values, {} has {obs_dim} and {act_dim}",
+                    path.display(),
+                    demos.obs_dim,
+                    demos.act_dim,
+                    a.env
+                );
+            }
+            if demos.is_empty() {
+                invalid!("--irl {}: the demos hold no transitions", path.display());
+            }
+            if discrete {
+                invalid!(
+                    "--irl: {} has discrete actions, and the reward learner is for box actions \
+                     (its discriminator scores continuous (s, a)); for a discrete MDP with known \
+                     dynamics, `maxent irl` runs exact tabular MaxEnt IRL",
                     a.env
                 );
             }
@@ -627,6 +647,8 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
         }
         None => None,
     };
+    // Made only now: a run that fails its checks leaves no directory behind.
+    std::fs::create_dir_all(&dir)?;
     // Fails here, before any process starts, if an actor id would not fit the spec.
     for i in 0..a.actors {
         maxent_actor::Exploration::new(
