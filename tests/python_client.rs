@@ -900,7 +900,12 @@ fn a_users_env_trains_evaluates_and_renders_to_a_gif() {
     );
     let o = maxent_with(&py)
         .env("PYTHONPATH", &user)
-        .args(["eval", "--env", "gym:point_mass:PointMass-v0", "--checkpoint"])
+        .args([
+            "eval",
+            "--env",
+            "gym:point_mass:PointMass-v0",
+            "--checkpoint",
+        ])
         .arg(&run)
         .args(["--episodes", "3", "--json", "--video"])
         .arg(&gif)
@@ -966,4 +971,124 @@ fn a_users_env_trains_evaluates_and_renders_to_a_gif() {
         "{}",
         common::stderr(&o)
     );
+}
+
+/// Inverse RL on MuJoCo end to end through the Python env host: an expert of a few thousand
+/// steps (`train --env gym:HalfCheetah-v5`), demos recorded from it, then `up --irl` on
+/// `gym:HalfCheetah-v5` with the embedded preset (its `[irl]`: the logit on (s, a), α auto;
+/// only learning_starts lowered to fit CI), the reward learner SIGKILLed once. Learning bars
+/// are benchmarks (scripts/irl-mujoco.sh); this checks that the stage runs, recovers and
+/// reports.
+#[test]
+fn up_irl_on_halfcheetah_through_the_host_survives_a_reward_learner_kill() {
+    let Some(py) = python("up_irl_on_halfcheetah_through_the_host_survives_a_reward_learner_kill")
+    else {
+        return;
+    };
+    let dir = TempDir::new("irl-halfcheetah");
+    let expert = dir.path().join("expert");
+    let o = maxent_with(&py)
+        .args(["train", "--env", "gym:HalfCheetah-v5", "--steps", "2000"])
+        .args(["--learning-starts", "500", "--eval-episodes", "1", "--out"])
+        .arg(&expert)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let demos = dir.path().join("demos.safetensors");
+    let o = maxent_with(&py)
+        .args([
+            "demos",
+            "record",
+            "--env",
+            "gym:HalfCheetah-v5",
+            "--checkpoint",
+        ])
+        .arg(&expert)
+        .args(["--episodes", "2", "--out"])
+        .arg(&demos)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let embedded =
+        std::fs::read_to_string(repo_root().join("deploy/presets/HalfCheetah-v5.toml")).unwrap();
+    assert!(embedded.contains("learning_starts = 10000"));
+    let preset = dir.path().join("preset.toml");
+    std::fs::write(
+        &preset,
+        embedded.replace("learning_starts = 10000", "learning_starts = 1000"),
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    let child = maxent_with(&py)
+        .args([
+            "up",
+            "--env",
+            "gym:HalfCheetah-v5",
+            "--actors",
+            "2",
+            "--steps",
+            "6000",
+        ])
+        .args(["--seed", "1", "--eval-every", "3000", "--json", "--preset"])
+        .arg(&preset)
+        .arg("--irl")
+        .arg(&demos)
+        .arg("--out")
+        .arg(&run)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut up = common::Guard(child);
+    let t0 = Instant::now();
+    let killed = loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "the reward learner never got going"
+        );
+        if let Some(p) = common::pid(&run, "reward") {
+            let published = std::fs::metadata(run.join("reward/reward.safetensors")).is_ok();
+            if published {
+                assert!(Command::new("kill")
+                    .args(["-KILL", &p.to_string()])
+                    .status()
+                    .unwrap()
+                    .success());
+                break p;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(400),
+            "reward learner not restarted"
+        );
+        match common::pid(&run, "reward") {
+            Some(p) if p != killed => break,
+            _ => std::thread::sleep(Duration::from_millis(100)),
+        }
+    }
+    let child = std::mem::replace(&mut up.0, Command::new("true").spawn().unwrap());
+    let out = child.wait_with_output().unwrap();
+    let err = common::stderr(&out);
+    assert!(out.status.success(), "up --irl failed: {err}");
+    let s = common::stdout_lines(&out).pop().expect("a summary");
+    let irl = &s["irl"];
+    assert_eq!(irl["reward_restarts"].as_u64(), Some(1), "{s}");
+    assert_eq!(
+        (irl["form"].as_str(), irl["inputs"].as_str()),
+        (Some("logit"), Some("state-action")),
+        "{s}"
+    );
+    assert_eq!(irl["ent_coef"].as_str(), Some("preset"), "{s}");
+    assert!(
+        irl["normalized_return"]
+            .as_f64()
+            .is_some_and(f64::is_finite),
+        "{s}"
+    );
+    assert!(s["steps"].as_u64().is_some_and(|n| n >= 6000), "{s}");
+    let log = std::fs::read_to_string(run.join("reward.log")).unwrap();
+    assert!(log.contains("resumed the reward network"), "{log}");
 }
