@@ -225,6 +225,13 @@ pub(crate) fn crash_after_durable_if_asked() {
     }
 }
 
+/// The status of an insert refused because too many are in flight.
+fn overloaded() -> Status {
+    Status::resource_exhausted(format!(
+        "replay overloaded: {MAX_INFLIGHT_INSERTS} inserts in flight; retry with backoff"
+    ))
+}
+
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 
 #[tonic::async_trait]
@@ -247,9 +254,7 @@ impl ReplayService for ReplayGrpc {
                 let permit = inflight.clone().try_acquire_owned();
                 let result = match (msg, permit) {
                     (Err(e), _) => Err(e),
-                    (Ok(_), Err(_)) => Err(Status::resource_exhausted(format!(
-                        "replay overloaded: {MAX_INFLIGHT_INSERTS} inserts in flight; retry with backoff"
-                    ))),
+                    (Ok(_), Err(_)) => Err(overloaded()),
                     (Ok(r), Ok(_permit)) => {
                         let replay = replay.clone();
                         let timeout = effective_timeout(r.timeout_ms, grpc);
@@ -271,11 +276,11 @@ impl ReplayService for ReplayGrpc {
     ) -> Result<Response<InsertResponse>, Status> {
         self.authorize(&req)?;
         let timeout = effective_timeout(req.get_ref().timeout_ms, grpc_timeout(&req));
-        let _permit = self.inflight.clone().try_acquire_owned().map_err(|_| {
-            Status::resource_exhausted(format!(
-                "replay overloaded: {MAX_INFLIGHT_INSERTS} inserts in flight; retry with backoff"
-            ))
-        })?;
+        let _permit = self
+            .inflight
+            .clone()
+            .try_acquire_owned()
+            .map_err(|_| overloaded())?;
         let r = req.into_inner();
         let replay = self.replay.clone();
         Ok(Response::new(

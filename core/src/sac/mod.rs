@@ -604,9 +604,8 @@ pub(crate) mod test_nets {
 mod tests {
     use super::*;
 
-    /// An agent rebuilt from its policy bytes acts exactly as the original.
-    #[test]
-    fn from_policy_bytes_acts_like_the_original() {
+    /// A 3-observation agent with 16-8 networks and `act` actions.
+    fn small_agent(act: &Space) -> Sac {
         let cfg = SacConfig {
             hidden: vec![16, 8],
             ..Default::default()
@@ -615,6 +614,12 @@ mod tests {
             low: vec![-1.0; 3],
             high: vec![1.0; 3],
         };
+        Sac::new(cfg, &obs, act, &mut Rng::seed(4), &Device::Cpu).unwrap()
+    }
+
+    /// An agent rebuilt from its policy bytes acts exactly as the original.
+    #[test]
+    fn from_policy_bytes_acts_like_the_original() {
         for act in [
             Space::Box {
                 low: vec![-2.0],
@@ -622,7 +627,7 @@ mod tests {
             },
             Space::Discrete { n: 3 },
         ] {
-            let s = Sac::new(cfg.clone(), &obs, &act, &mut Rng::seed(4), &Device::Cpu).unwrap();
+            let s = small_agent(&act);
             let bytes = s.policy_bytes().unwrap();
             let t = Sac::from_policy_bytes(&bytes, &Device::Cpu).unwrap();
             assert_eq!((t.obs_dim(), t.act_dim()), (s.obs_dim(), s.act_dim()));
@@ -640,16 +645,7 @@ mod tests {
     /// Metadata that declares absurd sizes is refused before anything is allocated from it.
     #[test]
     fn absurd_sizes_in_metadata_are_refused() {
-        let cfg = SacConfig {
-            hidden: vec![16, 8],
-            ..Default::default()
-        };
-        let obs = Space::Box {
-            low: vec![-1.0; 3],
-            high: vec![1.0; 3],
-        };
-        let act = Space::Discrete { n: 3 };
-        let s = Sac::new(cfg, &obs, &act, &mut Rng::seed(4), &Device::Cpu).unwrap();
+        let s = small_agent(&Space::Discrete { n: 3 });
         let meta = policy_metadata(&s.policy_bytes().unwrap()).unwrap();
         assert!(Sac::from_metadata(&meta, &Device::Cpu).is_ok());
         let with = |k: &str, v: String| {
