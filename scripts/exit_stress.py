@@ -167,8 +167,7 @@ def run_one(i: int, kind: str, cfg: dict, a) -> dict:
         "run": i, "kind": kind, "rc": p.returncode, "hung": hung, "wall_s": round(end - t0, 3),
         "exit_lag_s": None if hung else round(end - last, 3),
     }
-    ok_rc = 0
-    r["failed"] = (not hung) and (p.returncode != ok_rc or bool(note))
+    r["failed"] = (not hung) and (p.returncode != 0 or bool(note))
     if hung or r["failed"]:
         os.makedirs(os.path.join(a.out, "hangs" if hung else "failures"), exist_ok=True)
         path = os.path.join(a.out, "hangs" if hung else "failures", f"{i:05d}-{kind}.txt")

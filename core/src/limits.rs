@@ -27,15 +27,16 @@ pub fn at_most(what: &str, value: usize, max: usize) -> Result<usize, String> {
 }
 
 /// Checks an MLP of layer sizes `sizes` (inputs, hidden…, outputs) against every bound; its
-/// parameter count.
+/// parameter count. The hidden widths are bounded by [`MAX_WIDTH`]; the inputs and outputs are
+/// dimensions the caller has bounded already.
 pub fn mlp(what: &str, sizes: &[usize]) -> Result<usize, String> {
     at_most(
         &format!("{what}: the number of layers"),
         sizes.len().saturating_sub(1),
         MAX_LAYERS,
     )?;
-    for &w in sizes {
-        at_most(&format!("{what}: a layer width"), w, MAX_WIDTH.max(MAX_DIM))?;
+    for &w in sizes.iter().skip(1).take(sizes.len().saturating_sub(2)) {
+        at_most(&format!("{what}: a layer width"), w, MAX_WIDTH)?;
     }
     let params = sizes
         .windows(2)

@@ -547,7 +547,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
             run.log(&serde_json::json!({
                 "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
                 "eval_return_mean": r.mean, "eval_return_std": r.std,
-            "eval_length_mean": r.mean_length,
+                "eval_length_mean": r.mean_length,
                 "wall_s": t0.elapsed().as_secs_f64(),
             }))?;
             let eval = [
@@ -619,7 +619,7 @@ pub fn train(cfg: &TrainConfig, dir: &Path, resume: bool, stop: &Stop) -> Result
     run.log(&serde_json::json!({
         "kind": "eval", "step": progress.env_steps, "updates": sac.updates(),
         "eval_return_mean": r.mean, "eval_return_std": r.std,
-            "eval_length_mean": r.mean_length, "final": true, "wall_s": wall,
+        "eval_length_mean": r.mean_length, "final": true, "wall_s": wall,
     }))?;
     let eval = [
         ("eval/mean_reward", r.mean),

@@ -222,10 +222,10 @@ pub enum UpError {
     Env(#[from] maxent_core::env::EnvError),
     #[error("preset: {0}")]
     Preset(#[from] maxent_learner::preset::PresetError),
-    /// The demos file could not be used; `why` names the file (no source chain, so the path
-    /// and the reason are printed once).
-    #[error("--irl: {why}")]
-    Demos { path: PathBuf, why: String },
+    /// The demos file could not be used; the message names the file (no source chain, so
+    /// the path and the reason are printed once).
+    #[error("--irl: {0}")]
+    Demos(String),
     #[error("starting {name}: {source}")]
     Spawn {
         name: String,
@@ -572,10 +572,8 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
     }
     let irl = match &a.irl {
         Some(path) => {
-            let demos = maxent_core::demos::Demos::load(path).map_err(|e| UpError::Demos {
-                path: path.clone(),
-                why: e.to_string(),
-            })?;
+            let demos =
+                maxent_core::demos::Demos::load(path).map_err(|e| UpError::Demos(e.to_string()))?;
             if demos.env_id != a.env {
                 invalid!(
                     "--irl {}: demos of {}, the cluster runs {}",

@@ -46,11 +46,8 @@ impl RunDir {
     /// The directory (and any parent it makes) is 0700 and the metrics file 0600: a run holds
     /// checkpoints and configs that are nobody else's business.
     pub fn open(path: &Path) -> std::io::Result<Self> {
-        use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
-        std::fs::DirBuilder::new()
-            .recursive(true)
-            .mode(0o700)
-            .create(path)?;
+        use std::os::unix::fs::OpenOptionsExt;
+        maxent_core::sac::checkpoint::create_private_dir(path)?;
         let metrics = OpenOptions::new()
             .create(true)
             .append(true)

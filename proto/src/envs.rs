@@ -407,9 +407,11 @@ impl GymHost {
             cmd.args(["--allow-module", module]);
         }
         let socket_dir = private_dir();
+        // write_atomic: a 0600 file made exclusively, then renamed into the private directory.
         let token_file = socket_dir
             .as_ref()
-            .and_then(|dir| write_private(&dir.join("token"), &token));
+            .map(|dir| dir.join("token"))
+            .filter(|f| maxent_core::sac::checkpoint::write_atomic(f, token.as_bytes()).is_ok());
         match &token_file {
             Some(f) => {
                 cmd.arg("--auth-token-file").arg(f);
@@ -551,21 +553,6 @@ fn private_dir() -> Option<PathBuf> {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::DirBuilder::new().mode(0o700).create(&dir).ok()?;
     Some(dir)
-}
-
-/// Writes `text` to a new file only this user can read (0600, not following a link at `path`);
-/// the path, or `None` if it could not be written.
-fn write_private(path: &Path, text: &str) -> Option<PathBuf> {
-    use std::io::Write;
-    use std::os::unix::fs::OpenOptionsExt;
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .mode(0o600)
-        .open(path)
-        .ok()?;
-    f.write_all(text.as_bytes()).ok()?;
-    Some(path.to_path_buf())
 }
 
 /// HOST:PORT from the host's ready line, `{"listening": "HOST:PORT", "pid": N}`.

@@ -249,7 +249,7 @@ pub fn write_snapshot(
             });
         }
     }
-    crate::wal::private_dir(dir).map_err(io_err(dir))?;
+    maxent_core::sac::checkpoint::create_private_dir(dir).map_err(io_err(dir))?;
     let existing = list_snapshots(dir)?;
     let generation = existing.last().map_or(1, |(g, _)| g + 1);
     let path = dir.join(snapshot_name(generation));
@@ -562,7 +562,7 @@ impl Snapshotter {
     /// Starts the writer thread for snapshots in `dir` (created if needed).
     pub fn new(dir: impl Into<PathBuf>) -> Result<Self, SnapshotError> {
         let dir = dir.into();
-        crate::wal::private_dir(&dir).map_err(io_err(&dir))?;
+        maxent_core::sac::checkpoint::create_private_dir(&dir).map_err(io_err(&dir))?;
         let shared = Arc::new(SnapShared {
             dir,
             state: Mutex::new(SnapState::default()),

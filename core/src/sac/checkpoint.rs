@@ -177,6 +177,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Creates `dir` and any missing parents with mode 0700: for run directories and replay data,
+/// which are nobody else's business.
+pub fn create_private_dir(dir: &Path) -> std::io::Result<()> {
+    use std::os::unix::fs::DirBuilderExt;
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(dir)
+}
+
 /// A new file `dir/.NAME.tmpPID-N-NANOS` opened with O_CREAT|O_EXCL and mode 0600, retried
 /// under another name if one exists.
 fn exclusive_temp(dir: &Path, name: &str) -> std::io::Result<(std::path::PathBuf, std::fs::File)> {

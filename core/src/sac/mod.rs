@@ -133,10 +133,9 @@ impl Sac {
         let r = checkpoint::MetaReader(meta);
         let cfg: SacConfig = serde_json::from_str(r.get("sac_config")?)
             .map_err(|e| SacError::Checkpoint(format!("sac_config: {e}")))?;
-        let limit = |e: String| SacError::Checkpoint(e);
         let obs_dim: usize = checkpoint::parse_meta(&r, "obs_dim")?;
-        crate::limits::at_most("obs_dim", obs_dim, crate::limits::MAX_DIM).map_err(limit)?;
-
+        crate::limits::at_most("obs_dim", obs_dim, crate::limits::MAX_DIM)
+            .map_err(SacError::Checkpoint)?;
         let obs_space = Space::Box {
             low: vec![f32::NEG_INFINITY; obs_dim],
             high: vec![f32::INFINITY; obs_dim],
@@ -150,7 +149,7 @@ impl Sac {
                 // serde has already read the lists: their length is bounded by the metadata's.
                 let (low, high) = (bounds("action_low")?, bounds("action_high")?);
                 crate::limits::at_most("the action dimension", low.len(), crate::limits::MAX_DIM)
-                    .map_err(limit)?;
+                    .map_err(SacError::Checkpoint)?;
                 Space::Box { low, high }
             }
             "discrete" => Space::Discrete {
@@ -159,7 +158,7 @@ impl Sac {
                     checkpoint::parse_meta(&r, "n_actions")?,
                     crate::limits::MAX_ACTIONS,
                 )
-                .map_err(limit)?,
+                .map_err(SacError::Checkpoint)?,
             },
             other => {
                 return Err(SacError::Checkpoint(format!(
@@ -169,14 +168,14 @@ impl Sac {
         };
         // The largest network either kind builds from these sizes (inputs s and a, outputs 2 per
         // action dimension or one per discrete action), checked before anything is built.
-        let act = act_space.flat_dim().max(match act_space {
+        let act = match act_space {
             Space::Discrete { n } => n,
-            _ => 0,
-        });
+            Space::Box { .. } => act_space.flat_dim(),
+        };
         let mut sizes = vec![obs_dim + act];
         sizes.extend(&cfg.hidden);
         sizes.push(2 * act);
-        crate::limits::mlp("the checkpoint's networks", &sizes).map_err(limit)?;
+        crate::limits::mlp("the checkpoint's networks", &sizes).map_err(SacError::Checkpoint)?;
         Sac::new(cfg, &obs_space, &act_space, &mut Rng::seed(0), device)
     }
 

@@ -147,13 +147,3 @@ fn sync_dir(dir: &Path) -> Result<(), WalError> {
         .and_then(|d| d.sync_all())
         .map_err(io_err(dir))
 }
-
-/// Creates `dir` (and missing parents) with mode 0700: the log and the snapshots hold every
-/// transition.
-pub(crate) fn private_dir(dir: &std::path::Path) -> std::io::Result<()> {
-    use std::os::unix::fs::DirBuilderExt;
-    std::fs::DirBuilder::new()
-        .recursive(true)
-        .mode(0o700)
-        .create(dir)
-}

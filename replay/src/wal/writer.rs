@@ -216,7 +216,7 @@ impl Wal {
         on_record: impl FnMut(WalRecord),
     ) -> Result<(Wal, Recovery), WalError> {
         let dir = dir.as_ref().to_path_buf();
-        super::private_dir(&dir).map_err(io_err(&dir))?;
+        maxent_core::sac::checkpoint::create_private_dir(&dir).map_err(io_err(&dir))?;
         let after = opts.recover_after.unwrap_or(0);
         let (valid, mut recovery) = recover(&dir, after, on_record)?;
 
