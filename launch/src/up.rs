@@ -101,6 +101,16 @@ pub struct UpConfig {
     /// --spectral-bound`; 0: off). Default: the preset's, else 0.
     #[arg(long)]
     pub irl_spectral_bound: Option<f64>,
+    /// The reward learner's gradient-penalty weight (`maxent reward --grad-penalty`; 0: off).
+    /// Default: the preset's, else 0.
+    #[arg(long)]
+    pub irl_grad_penalty: Option<f64>,
+    /// DAC's absorbing state in the reward (`maxent reward --absorbing`): ending an episode
+    /// leads to a state whose reward is learned too, so a reward that is negative where the
+    /// agent goes does not teach it to end episodes. For envs that terminate early; not with
+    /// --irl-shaping. Default: the preset's, else off.
+    #[arg(long, num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    pub irl_absorbing: Option<bool>,
 }
 
 /// The inverse-RL settings of a run: each `--irl-*` flag given, else the preset's `[irl]`
@@ -115,6 +125,8 @@ struct IrlChoice {
     recent: u64,
     steps_per_update: u64,
     spectral_bound: f64,
+    grad_penalty: f64,
+    absorbing: bool,
 }
 
 fn irl_choice(a: &UpConfig, preset: Option<&maxent_learner::preset::IrlPreset>) -> IrlChoice {
@@ -140,6 +152,8 @@ fn irl_choice(a: &UpConfig, preset: Option<&maxent_learner::preset::IrlPreset>) 
         recent: a.irl_recent.or(p.recent).unwrap_or(10_000),
         steps_per_update: a.irl_steps_per_update.or(p.steps_per_update).unwrap_or(4),
         spectral_bound: a.irl_spectral_bound.or(p.spectral_bound).unwrap_or(0.0),
+        grad_penalty: a.irl_grad_penalty.or(p.grad_penalty).unwrap_or(0.0),
+        absorbing: a.irl_absorbing.or(p.absorbing).unwrap_or(false),
     }
 }
 
@@ -208,6 +222,10 @@ struct IrlSpec {
     recent: u64,
     /// The reward learner's spectral bound (0: off).
     spectral_bound: f64,
+    /// The reward learner's gradient-penalty weight (0: off).
+    grad_penalty: f64,
+    /// DAC's absorbing state with this discount (the learner's γ).
+    absorbing_gamma: Option<f64>,
 }
 
 /// Why `maxent up` stopped.
@@ -363,6 +381,12 @@ impl Spec {
                 }
                 if irl.spectral_bound > 0.0 {
                     c.args(["--spectral-bound", &irl.spectral_bound.to_string()]);
+                }
+                if irl.grad_penalty > 0.0 {
+                    c.args(["--grad-penalty", &irl.grad_penalty.to_string()]);
+                }
+                if let Some(g) = irl.absorbing_gamma {
+                    c.args(["--absorbing", "--gamma", &g.to_string()]);
                 }
                 c.arg("--out").arg(self.dir.join("reward"));
             }
@@ -624,6 +648,14 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             if !(choice.spectral_bound.is_finite() && choice.spectral_bound >= 0.0) {
                 invalid!("--irl-spectral-bound must be a number >= 0 (0: off)");
             }
+            if !(choice.grad_penalty.is_finite() && choice.grad_penalty >= 0.0) {
+                invalid!("--irl-grad-penalty must be a number >= 0 (0: off)");
+            }
+            if choice.absorbing && choice.shaping {
+                invalid!(
+                    "--irl-absorbing does not go with --irl-shaping (give --irl-shaping false)"
+                );
+            }
             // An absolute path: the reward process may not share our working directory.
             let abs = std::fs::canonicalize(path)?;
             Some((abs, demos.return_stats().0))
@@ -717,6 +749,8 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             shaping_gamma: choice.shaping.then_some(sac.gamma),
             recent: choice.recent,
             spectral_bound: choice.spectral_bound,
+            grad_penalty: choice.grad_penalty,
+            absorbing_gamma: choice.absorbing.then_some(sac.gamma),
         }),
         reward_file,
         metrics,
@@ -906,6 +940,7 @@ pub fn run(a: &UpConfig, exe: &Path, stop: &Stop) -> Result<serde_json::Value> {
             "demos": path.display().to_string(), "form": choice.form, "inputs": choice.inputs,
             "shaping": choice.shaping, "recent": choice.recent, "ent_coef": choice.ent_coef,
             "steps_per_update": choice.steps_per_update, "spectral_bound": choice.spectral_bound,
+            "grad_penalty": choice.grad_penalty, "absorbing": choice.absorbing,
             "expert_return": expert, "random_return": random,
             "normalized_return": score.map(|s| (s - random) / (expert - random)),
             "reward_restarts": by_name("reward"),
@@ -967,6 +1002,14 @@ mod tests {
             ),
             ("logit", "state-action", false, "preset")
         );
+        assert_eq!((c.grad_penalty, c.absorbing), (10.0, false));
+        let c = irl_choice(
+            &parse(&["--irl-grad-penalty", "0", "--irl-absorbing"]),
+            Some(&mujoco),
+        );
+        assert_eq!((c.grad_penalty, c.absorbing), (0.0, true));
+        let d = irl_choice(&parse(&[]), None);
+        assert_eq!((d.grad_penalty, d.absorbing), (0.0, false));
         let c = irl_choice(
             &parse(&["--irl-form", "airl", "--irl-ent-coef", "1"]),
             Some(&mujoco),

@@ -44,6 +44,10 @@ pub struct IrlPreset {
     pub steps_per_update: Option<u64>,
     /// The reward learner's spectral bound (0: off).
     pub spectral_bound: Option<f64>,
+    /// The reward learner's gradient-penalty weight λ (0: off).
+    pub grad_penalty: Option<f64>,
+    /// DAC's absorbing state in the reward (for envs that terminate early).
+    pub absorbing: Option<bool>,
 }
 
 impl IrlPreset {
@@ -64,6 +68,12 @@ impl IrlPreset {
             .is_some_and(|b| !(b.is_finite() && b >= 0.0))
         {
             return Err("irl.spectral_bound must be a number >= 0".into());
+        }
+        if self
+            .grad_penalty
+            .is_some_and(|b| !(b.is_finite() && b >= 0.0))
+        {
+            return Err("irl.grad_penalty must be a number >= 0".into());
         }
         Ok(())
     }

@@ -97,7 +97,14 @@ pub struct RewardConfig {
     /// --inputs state. h is kept in --out as shaping.safetensors.
     #[arg(long)]
     pub shaping: bool,
-    /// The discount of the shaping term (the learner's γ).
+    /// DAC's absorbing state: f gets an absorbing-state input, every terminated transition
+    /// (expert's and agent's) adds an absorbing-state sample to its side, and the SAC learner
+    /// pays a terminated transition γ/(1 − γ)·f(absorbing). For envs that end episodes early
+    /// (Hopper, Walker): without it a reward that is negative where the agent goes teaches it
+    /// to end episodes. Not with --shaping.
+    #[arg(long)]
+    pub absorbing: bool,
+    /// The discount of the shaping term and of the absorbing state's value (the learner's γ).
     #[arg(long, default_value_t = 0.99)]
     pub gamma: f64,
     /// The published reward is f clipped to ± this.
@@ -108,6 +115,10 @@ pub struct RewardConfig {
     /// separate expert from agent with an arbitrarily steep wall.
     #[arg(long, default_value_t = 0.0)]
     pub spectral_bound: f64,
+    /// Weight λ of a gradient penalty on f (0: off): λ·(‖∇f‖ − 1)² at random points between
+    /// expert and agent inputs (WGAN-GP, as DAC uses it; DAC's λ is 10).
+    #[arg(long, default_value_t = 0.0)]
+    pub grad_penalty: f64,
     /// Stop after this many discriminator steps (0: until SIGINT/SIGTERM).
     #[arg(long, default_value_t = 0)]
     pub updates: u64,
@@ -138,6 +149,8 @@ fn config(a: &RewardConfig) -> DiscriminatorConfig {
         reward_clip: a.reward_clip,
         state_only: a.inputs == "state",
         spectral_bound: a.spectral_bound,
+        grad_penalty: a.grad_penalty,
+        absorbing_gamma: a.absorbing.then_some(a.gamma),
     }
 }
 
@@ -148,6 +161,8 @@ pub enum RewardLearnerError {
     ZeroKnob,
     #[error("--shaping needs --inputs state (AIRL's shaping is for a state-only reward)")]
     ShapingNeedsStateOnly,
+    #[error("--absorbing and --shaping do not go together (the potential has no absorbing state)")]
+    ShapingWithAbsorbing,
     #[error("--gamma {0} is not in [0, 1]")]
     Gamma(f64),
     #[error("demos {path}: {source}")]
@@ -212,6 +227,12 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
     if a.shaping && a.inputs != "state" {
         return Err(RewardLearnerError::ShapingNeedsStateOnly);
     }
+    if a.shaping && a.absorbing {
+        return Err(RewardLearnerError::ShapingWithAbsorbing);
+    }
+    if a.absorbing && !(0.0..1.0).contains(&a.gamma) {
+        return Err(RewardLearnerError::Gamma(a.gamma));
+    }
     if !(0.0..=1.0).contains(&a.gamma) {
         return Err(RewardLearnerError::Gamma(a.gamma));
     }
@@ -252,6 +273,16 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
             return Err(RewardLearnerError::ResumeMismatch {
                 path: file,
                 why: "it is for other dimensions".into(),
+            });
+        }
+        if net.absorbing_gamma() != cfg.absorbing_gamma {
+            return Err(RewardLearnerError::ResumeMismatch {
+                path: file,
+                why: format!(
+                    "its absorbing-state discount is {:?}, not {:?}",
+                    net.absorbing_gamma(),
+                    cfg.absorbing_gamma
+                ),
             });
         }
         if net.uses_action() == cfg.state_only {
@@ -361,6 +392,9 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
         }
         if a.recent > 0 {
             m.insert("recent".into(), a.recent.to_string());
+        }
+        if a.grad_penalty > 0.0 {
+            m.insert("grad_penalty".into(), a.grad_penalty.to_string());
         }
         m.insert("demos".into(), a.demos.display().to_string());
         m
@@ -478,10 +512,21 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
             ),
             None => (None, None),
         };
+        // Each terminated transition enters the absorbing state: one sample of it per
+        // terminated row, on that row's side.
+        let (abs_e, abs_a) = if a.absorbing {
+            let count = |t: &[bool]| t.iter().filter(|&&t| t).count();
+            (count(&et), count(&agent.terminated))
+        } else {
+            (0, 0)
+        };
         stats = disc.step(
-            Samples::new(&eo, &ea, lp_e.as_deref()).with_next(&en, &et),
+            Samples::new(&eo, &ea, lp_e.as_deref())
+                .with_next(&en, &et)
+                .with_absorbing(abs_e),
             Samples::new(&agent.obs, &agent.action, lp_a.as_deref())
-                .with_next(&agent.next_obs, &agent.terminated),
+                .with_next(&agent.next_obs, &agent.terminated)
+                .with_absorbing(abs_a),
         )?;
         steps_here += 1;
         version += 1;
@@ -511,6 +556,8 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
                 "kind": "reward", "version": version, "env_steps": inserted,
                 "loss": s.loss, "expert_acc": s.expert_acc, "agent_acc": s.agent_acc,
                 "expert_f": s.expert_f, "agent_f": s.agent_f, "form": form, "inputs": a.inputs,
+                "grad_penalty": s.grad_penalty, "grad_norm": s.grad_norm,
+                "absorbing_f": disc.net.absorbing_reward()?,
                 "recent": a.recent,
                 "wall_s": t0.elapsed().as_secs_f64(),
             }))?;

@@ -89,6 +89,20 @@ pub struct DiscriminatorConfig {
     /// an arbitrarily steep wall between expert and agent data: its logit, the reward, then
     /// grows smoothly with the distance from the expert's data instead of saturating at once.
     pub spectral_bound: f64,
+    /// Weight λ of a gradient penalty on `f` (0: off): `λ · mean (‖∇ₓf(x̃)‖ − 1)²` at points
+    /// `x̃` drawn uniformly on the segments between expert and agent inputs (WGAN-GP, as DAC
+    /// uses it). Unlike [`DiscriminatorConfig::spectral_bound`], which caps the slope
+    /// everywhere, it only asks for a unit slope between the two data sets, so the
+    /// discriminator stays free to separate them while its logit rises at a bounded rate.
+    pub grad_penalty: f64,
+    /// DAC's absorbing state, with the learner's discount: `f` gets one more input, 1 for the
+    /// absorbing state that every terminated episode enters and stays in (its other inputs
+    /// 0), 0 elsewhere. The discriminator sees each terminated transition's absorbing state
+    /// as one more sample of its side, and [`RewardNet::relabel`] gives a terminated
+    /// transition the absorbing state's discounted value, `γ/(1 − γ)·f(absorbing)`, so that
+    /// ending an episode costs what the expert's never ending earned (None: off, and a
+    /// terminated episode just stops collecting reward).
+    pub absorbing_gamma: Option<f64>,
 }
 
 /// AIRL's shaping potential `h(s)` with its optimizer (same learning rate and decay as `f`).
@@ -108,6 +122,8 @@ impl Default for DiscriminatorConfig {
             reward_clip: 10.0,
             state_only: false,
             spectral_bound: 0.0,
+            grad_penalty: 0.0,
+            absorbing_gamma: None,
         }
     }
 }
@@ -125,6 +141,9 @@ pub struct RewardNet {
     /// `inp → hidden… → 1`, tanh, f32 on the CPU.
     mlp: Mlp,
     clip: f32,
+    /// With an absorbing-state input ([`DiscriminatorConfig::absorbing_gamma`]): the discount
+    /// its value is summed with.
+    absorbing_gamma: Option<f64>,
 }
 
 /// A deep copy: Adam updates parameters in place, so a clone that shared storage would train
@@ -152,6 +171,7 @@ impl PartialEq for RewardNet {
         };
         (self.obs_dim, self.act_dim, self.use_action, self.clip)
             == (other.obs_dim, other.act_dim, other.use_action, other.clip)
+            && self.absorbing_gamma == other.absorbing_gamma
             && (&self.offset, &self.scale) == (&other.offset, &other.scale)
             && self.mlp.activation == other.mlp.activation
             && matches!((values(self), values(other)), (Some(a), Some(b)) if a == b)
@@ -222,7 +242,12 @@ impl RewardNet {
         if !(cfg.reward_clip.is_finite() && cfg.reward_clip > 0.0) {
             return Err(invalid("reward_clip must be finite and positive"));
         }
-        let mut sizes = vec![inp];
+        if let Some(g) = cfg.absorbing_gamma {
+            if !(0.0..1.0).contains(&g) {
+                return Err(invalid(format!("absorbing-state γ {g} is not in [0, 1)")));
+            }
+        }
+        let mut sizes = vec![inp + cfg.absorbing_gamma.is_some() as usize];
         sizes.extend(cfg.hidden.iter().copied().filter(|&h| h > 0));
         sizes.push(1);
         let mlp = Mlp::with_init(
@@ -241,6 +266,7 @@ impl RewardNet {
             scale,
             mlp,
             clip: cfg.reward_clip,
+            absorbing_gamma: cfg.absorbing_gamma,
         })
     }
 
@@ -277,8 +303,45 @@ impl RewardNet {
         self.use_action
     }
 
-    fn input_dim(&self) -> usize {
+    /// The discount of the absorbing state's value, if `f` has an absorbing-state input.
+    pub fn absorbing_gamma(&self) -> Option<f64> {
+        self.absorbing_gamma
+    }
+
+    /// Inputs that are observation or action values (normalized by `offset` and `scale`).
+    fn features(&self) -> usize {
         self.obs_dim + if self.use_action { self.act_dim } else { 0 }
+    }
+
+    /// The network's inputs: the features, and the absorbing-state flag if it has one.
+    fn input_dim(&self) -> usize {
+        self.features() + self.absorbing_gamma.is_some() as usize
+    }
+
+    /// `absorbing` more rows of normalized inputs for the absorbing state, appended to `x`:
+    /// every feature 0 and the flag 1.
+    fn push_absorbing(&self, x: &mut Vec<f32>, absorbing: usize) -> Result<()> {
+        if absorbing > 0 && self.absorbing_gamma.is_none() {
+            return Err(invalid(
+                "absorbing-state samples for a reward without that input",
+            ));
+        }
+        for _ in 0..absorbing {
+            x.extend(std::iter::repeat_n(0.0, self.features()));
+            x.push(1.0);
+        }
+        Ok(())
+    }
+
+    /// The reward of the absorbing state, clipped (None without that input).
+    pub fn absorbing_reward(&self) -> Result<Option<f32>> {
+        if self.absorbing_gamma.is_none() {
+            return Ok(None);
+        }
+        let mut x = Vec::new();
+        self.push_absorbing(&mut x, 1)?;
+        let f = host(&self.mlp.forward(&self.input_tensor(x, 1)?)?)?[0];
+        Ok(Some(f.clamp(-self.clip, self.clip)))
     }
 
     /// Scalar parameters in all.
@@ -302,14 +365,16 @@ impl RewardNet {
         let inp = self.input_dim();
         let mut x = Vec::with_capacity(n * inp);
         for r in 0..n {
+            let start = x.len();
             x.extend_from_slice(&obs[r * od..(r + 1) * od]);
             if self.use_action {
                 x.extend_from_slice(&act[r * ad..(r + 1) * ad]);
             }
-        }
-        for row in x.chunks_exact_mut(inp.max(1)) {
-            for ((v, o), s) in row.iter_mut().zip(&self.offset).zip(&self.scale) {
+            for ((v, o), s) in x[start..].iter_mut().zip(&self.offset).zip(&self.scale) {
                 *v = (*v - o) / s;
+            }
+            if self.absorbing_gamma.is_some() {
+                x.push(0.0);
             }
         }
         Ok((x, n))
@@ -340,7 +405,9 @@ impl RewardNet {
     }
 
     /// Replaces every reward of `batch` with this network's (the batch's own rewards are
-    /// neither read nor kept).
+    /// neither read nor kept). With an absorbing-state input, a terminated transition's
+    /// reward also carries the absorbing state's value, `γ/(1 − γ)·r(absorbing)`: the SAC
+    /// target stops bootstrapping there, so the value of staying in it forever is paid at once.
     pub fn relabel(&self, batch: &mut Batch) -> Result<()> {
         if batch.obs_dim != self.obs_dim || batch.act_dim != self.act_dim {
             return Err(invalid(format!(
@@ -349,6 +416,14 @@ impl RewardNet {
             )));
         }
         batch.reward = self.reward(&batch.obs, &batch.action)?;
+        if let (Some(g), Some(r)) = (self.absorbing_gamma, self.absorbing_reward()?) {
+            let value = (g / (1.0 - g)) as f32 * r;
+            for (rw, &t) in batch.reward.iter_mut().zip(&batch.terminated) {
+                if t {
+                    *rw += value;
+                }
+            }
+        }
         Ok(())
     }
 
@@ -389,6 +464,9 @@ impl RewardNet {
         };
         meta.insert("inputs".into(), inputs.into());
         meta.insert("reward_clip".into(), self.clip.to_string());
+        if let Some(g) = self.absorbing_gamma {
+            meta.insert("absorbing_gamma".into(), g.to_string());
+        }
         safetensors::serialize(views, Some(meta)).map_err(|e| invalid(e.to_string()))
     }
 
@@ -451,8 +529,17 @@ impl RewardNet {
         if nl == 0 {
             return Err(invalid("no layers"));
         }
+        let absorbing_gamma = match meta.get("absorbing_gamma") {
+            None => None,
+            Some(v) => Some(
+                v.parse::<f64>()
+                    .ok()
+                    .filter(|g| (0.0..1.0).contains(g))
+                    .ok_or_else(|| invalid(format!("metadata \"absorbing_gamma\" is {v:?}")))?,
+            ),
+        };
         let mut layers = Vec::with_capacity(nl);
-        let mut prev = inp;
+        let mut prev = inp + absorbing_gamma.is_some() as usize;
         for i in 0..nl {
             let (sw, w) = get(&format!("layer{i}.w"))?;
             let (sb, b) = get(&format!("layer{i}.b"))?;
@@ -478,6 +565,7 @@ impl RewardNet {
                 scale,
                 mlp: Mlp::from_layers(layers, Activation::Tanh)?,
                 clip,
+                absorbing_gamma,
             },
             meta,
         ))
@@ -494,6 +582,9 @@ pub struct Samples<'a> {
     pub log_pi: Option<&'a [f32]>,
     pub next_obs: &'a [f32],
     pub terminated: &'a [bool],
+    /// How many absorbing-state samples this side has besides its rows (for a reward with
+    /// that input; their log π is taken as 0).
+    pub absorbing: usize,
 }
 
 impl<'a> Samples<'a> {
@@ -505,6 +596,15 @@ impl<'a> Samples<'a> {
             log_pi,
             next_obs: &[],
             terminated: &[],
+            absorbing: 0,
+        }
+    }
+
+    /// With `n` absorbing-state samples more.
+    pub fn with_absorbing(self, n: usize) -> Self {
+        Self {
+            absorbing: n,
+            ..self
         }
     }
 
@@ -531,6 +631,10 @@ pub struct DiscStats {
     pub expert_f: f64,
     /// Mean `f` on agent transitions.
     pub agent_f: f64,
+    /// The gradient penalty's value (0 without one), not included in `loss`.
+    pub grad_penalty: f64,
+    /// Mean `‖∇ₓf‖` at the penalty's points (0 without a penalty).
+    pub grad_norm: f64,
 }
 
 /// The discriminator: a [`RewardNet`] and its Adam state (AdamW: the weights decay, the biases
@@ -542,6 +646,7 @@ pub struct Discriminator {
     adam: AdamConfig,
     shaping: Option<Shaping>,
     spectral_bound: f64,
+    grad_penalty: f64,
 }
 
 impl Clone for Discriminator {
@@ -556,6 +661,7 @@ impl Clone for Discriminator {
                 gamma: s.gamma,
             }),
             spectral_bound: self.spectral_bound,
+            grad_penalty: self.grad_penalty,
         }
     }
 }
@@ -623,6 +729,7 @@ impl Discriminator {
             adam,
             shaping: None,
             spectral_bound: cfg.spectral_bound,
+            grad_penalty: cfg.grad_penalty,
         }
     }
 
@@ -631,6 +738,11 @@ impl Discriminator {
     /// [`RewardNet::potential`] makes) and `gamma` the learner's discount. The reward stays
     /// `f`; `h` is trained along with it.
     pub fn with_shaping(mut self, h: RewardNet, gamma: f64) -> Result<Self> {
+        if self.net.absorbing_gamma.is_some() {
+            return Err(invalid(
+                "shaping with an absorbing-state input is not supported",
+            ));
+        }
         if h.uses_action() || h.act_dim != 0 || h.obs_dim != self.net.obs_dim {
             return Err(invalid(format!(
                 "a shaping potential must be h(s) of {} observation values, not ({}, {})",
@@ -726,8 +838,11 @@ impl Discriminator {
         expert: Samples<'_>,
         agent: Samples<'_>,
     ) -> Result<(DiscStats, Vec<Tensor>, Option<Vec<Tensor>>)> {
-        let (xe, ne) = self.net.inputs(expert.obs, expert.act)?;
-        let (xa, na) = self.net.inputs(agent.obs, agent.act)?;
+        let (mut xe, ne) = self.net.inputs(expert.obs, expert.act)?;
+        let (mut xa, na) = self.net.inputs(agent.obs, agent.act)?;
+        self.net.push_absorbing(&mut xe, expert.absorbing)?;
+        self.net.push_absorbing(&mut xa, agent.absorbing)?;
+        let (ne, na) = (ne + expert.absorbing, na + agent.absorbing);
         if ne == 0 || na == 0 {
             return Err(invalid(
                 "a discriminator step needs expert and agent samples",
@@ -735,18 +850,26 @@ impl Discriminator {
         }
         for (s, n) in [(&expert, ne), (&agent, na)] {
             if let Some(lp) = s.log_pi {
-                if lp.len() != n {
+                if lp.len() != n - s.absorbing {
                     return Err(invalid(format!("{} log π values for {n} rows", lp.len())));
                 }
             }
         }
+        let penalty = if self.grad_penalty > 0.0 {
+            let x = self.penalty_points(&xe, &xa, ne, na);
+            let x = self.net.input_tensor(x, ne.max(na))?;
+            Some(self.net.mlp.gradient_penalty(&x, self.grad_penalty, 1.0)?)
+        } else {
+            None
+        };
         let mut x = xe;
         x.extend_from_slice(&xa);
         let n = ne + na;
         let (out, cache) = self.net.mlp.forward_cached(&self.net.input_tensor(x, n)?)?;
         let f = host(&out)?;
         let shaping = self.shaping_terms(&expert, &agent)?;
-        let lp = |s: &Samples<'_>, i: usize| s.log_pi.map_or(0.0, |l| l[i] as f64);
+        let lp =
+            |s: &Samples<'_>, i: usize| s.log_pi.and_then(|l| l.get(i)).map_or(0.0, |&v| v as f64);
         let mut stats = DiscStats::default();
         // dL/dg per row (= dL/df).
         let mut delta = vec![0.0f32; n];
@@ -786,7 +909,31 @@ impl Discriminator {
         };
         let delta = Tensor::from_vec(delta, (n, 1), &Device::Cpu)?;
         let (grads, _) = self.net.mlp.backward(&cache, &delta, true, false)?;
-        Ok((stats, flatten_grads(grads), h_grads))
+        let mut grads = flatten_grads(grads);
+        if let Some((value, norm, gp)) = penalty {
+            stats.grad_penalty = value;
+            stats.grad_norm = norm;
+            for (g, p) in grads.iter_mut().zip(&gp) {
+                *g = (&*g + p)?;
+            }
+        }
+        Ok((stats, grads, h_grads))
+    }
+
+    /// The gradient penalty's points, in normalized inputs: row `i` is `ε·e_i + (1 − ε)·a_j`
+    /// with `j = i mod na` (the longer side's rows all used) and `ε ~ U(0, 1)` drawn from the
+    /// step count, so a step is reproducible.
+    fn penalty_points(&self, xe: &[f32], xa: &[f32], ne: usize, na: usize) -> Vec<f32> {
+        let inp = self.net.input_dim();
+        let rows = ne.max(na);
+        let mut rng = Rng::seed(0x6770_u64 ^ self.opt.t.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        let mut x = Vec::with_capacity(rows * inp);
+        for i in 0..rows {
+            let (e, a) = (&xe[(i % ne) * inp..][..inp], &xa[(i % na) * inp..][..inp]);
+            let eps = rng.uniform() as f32;
+            x.extend(e.iter().zip(a).map(|(e, a)| eps * e + (1.0 - eps) * a));
+        }
+        x
     }
 }
 
@@ -996,6 +1143,114 @@ mod tests {
         let r = d.net.reward(&obs, &[0.9, -0.9]).unwrap();
         assert!(r[0] > r[1] + 1.0, "{r:?}");
         assert_eq!(d.updates(), 300);
+    }
+
+    /// Trains on expert actions around +1 and agent actions around −1 (`penalty` λ), returns
+    /// the last step's statistics and `f` at the two class centres.
+    fn train_separable(penalty: f64, absorbing: Option<f64>) -> (Discriminator, DiscStats) {
+        let mut rng = Rng::seed(7);
+        let cfg = DiscriminatorConfig {
+            hidden: vec![32, 32],
+            lr: 3e-3,
+            grad_penalty: penalty,
+            absorbing_gamma: absorbing,
+            ..Default::default()
+        };
+        let n = RewardNet::new(2, 1, vec![0.0; 3], vec![1.0, 2.0, 0.5], &cfg, &mut rng).unwrap();
+        let mut d = Discriminator::new(n, cfg);
+        let mut last = DiscStats::default();
+        for _ in 0..300 {
+            let obs = rng.normal_vec_f32(2 * 64);
+            let ea: Vec<f32> = (0..64).map(|_| 1.0 + 0.2 * rng.normal() as f32).collect();
+            let aa: Vec<f32> = (0..64).map(|_| -1.0 + 0.2 * rng.normal() as f32).collect();
+            // With an absorbing state: the agent's episodes end (8 of 64), the expert's never.
+            let abs = if absorbing.is_some() { 8 } else { 0 };
+            last = d
+                .step(
+                    Samples::new(&obs, &ea, None),
+                    Samples::new(&obs, &aa, None).with_absorbing(abs),
+                )
+                .unwrap();
+        }
+        (d, last)
+    }
+
+    /// The gradient penalty holds the slope of `f` between the classes near 1 while the
+    /// classes still separate, so `f` differs less between them than without it.
+    #[test]
+    fn gradient_penalty_bounds_the_slope_and_still_separates() {
+        let centres = |d: &Discriminator| {
+            let r = d.net.f(&[0.3, -0.2, 0.3, -0.2], &[1.0, -1.0]).unwrap();
+            r[0] - r[1]
+        };
+        let (free, s_free) = train_separable(0.0, None);
+        let (held, s_held) = train_separable(10.0, None);
+        assert_eq!((s_free.grad_penalty, s_free.grad_norm), (0.0, 0.0));
+        assert!(
+            s_held.grad_norm > 0.5 && s_held.grad_norm < 1.5,
+            "{s_held:?}"
+        );
+        assert!(
+            s_held.expert_acc > 0.95 && s_held.agent_acc > 0.95,
+            "{s_held:?}"
+        );
+        let (gap_free, gap_held) = (centres(&free), centres(&held));
+        assert!(
+            gap_held > 0.5 && gap_held < 0.6 * gap_free,
+            "{gap_held} vs {gap_free}"
+        );
+    }
+
+    /// With an absorbing state only the agent enters, its reward is learned negative, a
+    /// terminated transition is paid γ/(1 − γ) of it on top of its own reward, and the input
+    /// survives the safetensors round trip.
+    #[test]
+    fn absorbing_state_is_learned_and_paid_at_termination() {
+        let (d, last) = train_separable(0.0, Some(0.9));
+        assert!(last.agent_acc > 0.95, "{last:?}");
+        let r_abs = d.net.absorbing_reward().unwrap().unwrap();
+        assert!(r_abs < -1.0, "absorbing reward {r_abs}");
+        let mut b = Batch::with_capacity(
+            crate::batch::BatchSpec {
+                obs_dim: 2,
+                act_dim: 1,
+            },
+            2,
+        );
+        for terminated in [false, true] {
+            b.push(&crate::batch::Transition {
+                obs: vec![0.5, 0.5],
+                action: vec![1.0],
+                reward: 0.0,
+                next_obs: vec![0.0, 0.0],
+                terminated,
+                truncated: false,
+                actor_id: 0,
+                episode_id: 0,
+                policy_version: 0,
+            });
+        }
+        d.net.relabel(&mut b).unwrap();
+        let f = d.net.reward(&b.obs[..2], &b.action[..1]).unwrap()[0];
+        assert_eq!(b.reward[0], f);
+        assert!(
+            (b.reward[1] - (f + 9.0 * r_abs)).abs() < 1e-4,
+            "{:?}",
+            b.reward
+        );
+        let (back, _) = RewardNet::from_bytes(&d.net.to_bytes(&HashMap::new()).unwrap()).unwrap();
+        assert_eq!(back, d.net);
+        assert_eq!(back.absorbing_gamma(), Some(0.9));
+        // A reward without the input refuses absorbing samples.
+        let (plain, _) = train_separable(0.0, None);
+        let mut plain = plain;
+        let (o, a) = ([0.0f32, 0.0], [0.0f32]);
+        assert!(plain
+            .step(
+                Samples::new(&o, &a, None),
+                Samples::new(&o, &a, None).with_absorbing(1)
+            )
+            .is_err());
     }
 
     #[test]

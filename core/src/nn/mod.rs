@@ -326,6 +326,98 @@ impl Mlp {
     }
 }
 
+impl Mlp {
+    /// The gradient penalty `λ · mean_i (‖∇ₓf(xᵢ)‖ − c)²` of a tanh network with one output
+    /// at the rows of `x: (B, in)`, with its gradient in the parameters (in the order of
+    /// [`Mlp::params`]), and the mean `‖∇ₓf‖`.
+    ///
+    /// A double backward pass by hand: `∇ₓf` is itself a backward pass (`G_top = W_outᵀ`,
+    /// `U_k = G_k ⊙ (1 − A_k²)`, `G_{k−1} = U_k W_{k−1}ᵀ`), and the penalty is differentiated
+    /// through it, then through the forward activations `A_k` that the tanh derivatives read.
+    pub fn gradient_penalty(
+        &self,
+        x: &Tensor,
+        lambda: f64,
+        center: f64,
+    ) -> Result<(f64, f64, Vec<Tensor>)> {
+        if self.activation != Activation::Tanh || self.out_dim() != 1 {
+            bail!("a gradient penalty needs a tanh network with one output");
+        }
+        let nl = self.layers.len();
+        let m = x.dims2()?.0;
+        let (_, cache) = self.forward_cached(x)?;
+        let a = &cache.inputs; // a[k]: the input of layer k (a[0] = x)
+        let d: Vec<Tensor> = (1..nl)
+            .map(|k| a[k].sqr()?.affine(-1.0, 1.0))
+            .collect::<Result<_>>()?; // d[k − 1] = 1 − a[k]²
+        let top = &self.layers[nl - 1].w; // (h, 1)
+        let h = top.dims()[0];
+        // g[k] = ∂f/∂a[k], u[k] = g[k] ⊙ d[k − 1] (k ≥ 1).
+        let mut g: Vec<Tensor> = vec![top.t()?.broadcast_as((m, h))?.contiguous()?; nl];
+        let mut u: Vec<Option<Tensor>> = vec![None; nl];
+        for k in (1..nl).rev() {
+            let uk = (&g[k] * &d[k - 1])?;
+            g[k - 1] = ops::matmul(&uk, &self.layers[k - 1].w.t()?)?;
+            u[k] = Some(uk);
+        }
+        let gx = host_rows(&g[0])?;
+        let cols = g[0].dims2()?.1;
+        let (mut value, mut norm_sum) = (0.0f64, 0.0f64);
+        let mut gbar = Vec::with_capacity(m * cols);
+        for row in gx.chunks_exact(cols) {
+            let norm = row.iter().map(|v| v * v).sum::<f64>().sqrt();
+            value += lambda * (norm - center).powi(2) / m as f64;
+            norm_sum += norm;
+            let c = 2.0 * lambda * (norm - center) / (m as f64 * norm.max(1e-12));
+            gbar.extend(row.iter().map(|v| c * v));
+        }
+        let mut gbar = Tensor::from_vec(gbar, (m, cols), x.device())?.to_dtype(x.dtype())?;
+        let zeros = |t: &Tensor| t.zeros_like();
+        let mut gw: Vec<Tensor> = self
+            .layers
+            .iter()
+            .map(|l| zeros(&l.w))
+            .collect::<Result<_>>()?;
+        let mut gb: Vec<Tensor> = self
+            .layers
+            .iter()
+            .map(|l| zeros(&l.b))
+            .collect::<Result<_>>()?;
+        // Back through the gradient's chain, bottom up; `abar[k]`: ∂P/∂a[k] through d[k − 1].
+        let mut abar: Vec<Option<Tensor>> = vec![None; nl];
+        for k in 1..nl {
+            let uk = u[k].as_ref().expect("set for k ≥ 1");
+            gw[k - 1] = (&gw[k - 1] + ops::matmul(&gbar.t()?, uk)?)?;
+            let ubar = ops::matmul(&gbar, &self.layers[k - 1].w)?;
+            let dbar = (&ubar * &g[k])?;
+            abar[k] = Some((&a[k] * &dbar)?.affine(-2.0, 0.0)?);
+            gbar = (&ubar * &d[k - 1])?;
+        }
+        gw[nl - 1] = (&gw[nl - 1] + gbar.sum_keepdim(0)?.t()?)?;
+        // Then back through the forward pass that made the a[k], top down.
+        let mut carried: Option<Tensor> = None;
+        for k in (1..nl).rev() {
+            let mut tot = abar[k].take().expect("set for k ≥ 1");
+            if let Some(c) = carried.take() {
+                tot = (tot + c)?;
+            }
+            let zbar = (&tot * &d[k - 1])?;
+            gw[k - 1] = (&gw[k - 1] + ops::matmul(&a[k - 1].t()?, &zbar)?)?;
+            gb[k - 1] = (&gb[k - 1] + zbar.sum(0)?)?;
+            if k > 1 {
+                carried = Some(ops::matmul(&zbar, &self.layers[k - 1].w.t()?)?);
+            }
+        }
+        let grads = gw.into_iter().zip(gb).flat_map(|(w, b)| [w, b]).collect();
+        Ok((value, norm_sum / m.max(1) as f64, grads))
+    }
+}
+
+/// A 2-D tensor's values as f64, row-major.
+fn host_rows(t: &Tensor) -> Result<Vec<f64>> {
+    t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()
+}
+
 /// Flattens [`LinearGrad`]s into the order of [`Mlp::params`].
 pub fn flatten_grads(grads: Vec<LinearGrad>) -> Vec<Tensor> {
     grads.into_iter().flat_map(|g| [g.w, g.b]).collect()
@@ -335,6 +427,66 @@ pub fn flatten_grads(grads: Vec<LinearGrad>) -> Vec<Tensor> {
 mod tests {
     use super::*;
     use candle_core::Var;
+
+    /// `Mlp::gradient_penalty`'s parameter gradient equals central differences of the penalty
+    /// recomputed from the single backward pass (`∇ₓf` by [`Mlp::backward`]), in f64, for one,
+    /// two and three layers.
+    #[test]
+    fn gradient_penalty_matches_finite_differences() {
+        let dev = Device::Cpu;
+        for sizes in [vec![4, 1], vec![4, 6, 1], vec![4, 5, 3, 1]] {
+            let mut rng = Rng::seed(5);
+            let mlp = Mlp::with_init(
+                &sizes,
+                Activation::Tanh,
+                Init::Torch,
+                DType::F64,
+                &mut rng,
+                &dev,
+            )
+            .unwrap();
+            let x: Vec<f64> = (0..7 * 4).map(|_| rng.normal()).collect();
+            let x = Tensor::from_vec(x, (7, 4), &dev).unwrap();
+            let (lambda, center) = (3.0, 1.0);
+            let penalty = |m: &Mlp| -> f64 {
+                let (out, cache) = m.forward_cached(&x).unwrap();
+                let (_, gx) = m
+                    .backward(&cache, &out.ones_like().unwrap(), false, true)
+                    .unwrap();
+                let gx = host_rows(&gx.unwrap()).unwrap();
+                gx.chunks_exact(4)
+                    .map(|r| (r.iter().map(|v| v * v).sum::<f64>().sqrt() - center).powi(2))
+                    .sum::<f64>()
+                    * lambda
+                    / 7.0
+            };
+            let (value, norm, grads) = mlp.gradient_penalty(&x, lambda, center).unwrap();
+            assert!((value - penalty(&mlp)).abs() < 1e-10, "{sizes:?}: value");
+            assert!(norm > 0.0);
+            let h = 1e-6;
+            let mut checked = 0;
+            for (k, g) in grads.iter().enumerate() {
+                let g = host_rows(&g.flatten_all().unwrap().unsqueeze(0).unwrap()).unwrap();
+                for (i, &ana) in g.iter().enumerate() {
+                    let moved = |dx: f64| {
+                        let mut c = mlp.deep_clone().unwrap();
+                        let p = &mut c.params_mut()[k];
+                        let mut v = p.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+                        v[i] += dx;
+                        **p = Tensor::from_vec(v, p.dims(), &dev).unwrap();
+                        penalty(&c)
+                    };
+                    let num = (moved(h) - moved(-h)) / (2.0 * h);
+                    assert!(
+                        (num - ana).abs() < 1e-6 * (1.0 + num.abs()),
+                        "{sizes:?} param {k} [{i}]: numeric {num} vs analytic {ana}"
+                    );
+                    checked += 1;
+                }
+            }
+            assert_eq!(checked, mlp.num_params());
+        }
+    }
 
     fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
         (a - b)
