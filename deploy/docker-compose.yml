@@ -56,6 +56,9 @@ services:
     command:
       - replay
       - --listen=0.0.0.0:50051
+      # Compose's private network without a token unless docker-compose.secure.yml gives one
+      # (then --insecure has no effect): servers refuse 0.0.0.0 without a token otherwise.
+      - --insecure
       - --env=${MAXENT_ENV:-Pendulum-v1}
       - --data-dir=/data/replay
       # One update (256 samples) per env step once 100 transitions are in, as `maxent up`
@@ -84,6 +87,9 @@ services:
       - learner
       - --replay=${MAXENT_SCHEME:-http}://replay:50051
       - --listen=0.0.0.0:7071
+      # Compose's private network without a token unless docker-compose.secure.yml gives one
+      # (then --insecure has no effect): servers refuse 0.0.0.0 without a token otherwise.
+      - --insecure
       - --env=${MAXENT_ENV:-Pendulum-v1}
       - --updates=${MAXENT_UPDATES:-19900}
       - --seed=${MAXENT_SEED:-0}
@@ -131,6 +137,9 @@ services:
       - --demos=/demos/${MAXENT_DEMOS_FILE:-demos.safetensors}
       - --replay=${MAXENT_SCHEME:-http}://replay:50051
       - --listen=0.0.0.0:7072
+      # Compose's private network without a token unless docker-compose.secure.yml gives one
+      # (then --insecure has no effect): servers refuse 0.0.0.0 without a token otherwise.
+      - --insecure
       # AIRL's structured discriminator f − log π needs the learner's policy.
       - --policy=${MAXENT_SCHEME:-http}://learner:7071
       - --seed=${MAXENT_SEED:-0}

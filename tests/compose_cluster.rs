@@ -388,7 +388,11 @@ fn compose_secure_override_requires_the_token() {
     let id = std::process::id();
     let dir = common::TempDir::new("compose-token");
     let token = dir.path().join("token");
-    std::fs::write(&token, format!("compose-token-{id}\n")).unwrap();
+    std::fs::write(
+        &token,
+        format!("compose-token-{id}-0123456789abcdef0123456789\n"),
+    )
+    .unwrap();
     // Containers run as uid 10001 and read the bind-mounted secret.
     std::fs::set_permissions(&token, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
     let mut compose = Compose::new("sec");

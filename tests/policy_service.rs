@@ -484,7 +484,7 @@ fn serve_with_a_token_refuses_calls_without_it() {
     let dir = TempDir::new("policy-token");
     let ckpt = train(dir.path());
     let token = dir.path().join("token");
-    std::fs::write(&token, "s3cret-token\n").unwrap();
+    std::fs::write(&token, "s3cret-token-for-tests-0123456789abcdef\n").unwrap();
     let port = free_port();
     let mut child = maxent()
         .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
@@ -538,7 +538,7 @@ fn serve_with_a_token_refuses_calls_without_it() {
         assert!(!o.status.success(), "act with {tok:?} was answered");
         assert!(err.contains("unauthenticated"), "{tok:?}: {err}");
     }
-    let o = act(Some("s3cret-token"));
+    let o = act(Some("s3cret-token-for-tests-0123456789abcdef"));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // ActStream: refused when it opens without the token, answered with it.
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -560,7 +560,7 @@ fn serve_with_a_token_refuses_calls_without_it() {
         }
         let (got, _, _) = act_stream(
             &url,
-            Some("s3cret-token"),
+            Some("s3cret-token-for-tests-0123456789abcdef"),
             vec![stream_request(1, &[1.0, 0.0, 0.0], 1, true)],
         )
         .await

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use tonic::transport::Channel;
 
 const T: Duration = Duration::from_secs(5);
-const TOKEN: &str = "tok-3f9a2c7e";
+const TOKEN: &str = "tok-3f9a2c7e-test-token-of-forty-characters";
 
 /// A `maxent replay` child process, killed on drop.
 struct Server {
@@ -364,4 +364,53 @@ fn bad_security_flags_fail_at_start_with_a_message() {
         "",
     );
     assert!(!o.status.success(), "--tls-cert alone is refused");
+    // A short token, and the Kubernetes example's placeholder: refused, saying how to make one.
+    for (name, text) in [
+        ("short-token", "abc123\n"),
+        ("placeholder", "replace-me-with-a-random-token\n"),
+    ] {
+        let f = dir.path().join(name);
+        std::fs::write(&f, text).unwrap();
+        let o = common::run(
+            &[
+                "replay",
+                "--listen",
+                &port,
+                "--data-dir",
+                &data,
+                "--auth-token-file",
+                &f.display().to_string(),
+            ],
+            "",
+        );
+        assert!(!o.status.success(), "{name} accepted");
+        assert!(
+            common::stderr(&o).contains("maxent token new"),
+            "{name}: {}",
+            common::stderr(&o)
+        );
+    }
+}
+
+/// A server refuses an address beyond loopback without a token, before it binds, and says
+/// what to do (the check is `serving::check_exposure`, which every gRPC server calls).
+#[test]
+fn servers_refuse_to_face_a_network_without_a_token() {
+    let dir = common::TempDir::new("security-exposed");
+    let data = dir.path().join("data").display().to_string();
+    let any = format!("0.0.0.0:{}", common::free_port());
+    let o = common::maxent()
+        .args(["replay", "--listen", &any, "--data-dir", &data])
+        .env_remove("MAXENT_AUTH_TOKEN")
+        .env_remove("MAXENT_AUTH_TOKEN_FILE")
+        .output()
+        .unwrap();
+    let err = common::stderr(&o);
+    assert!(!o.status.success(), "served on {any}: {err}");
+    assert!(
+        err.contains("refusing to serve")
+            && err.contains("--insecure")
+            && err.contains("token new"),
+        "{err}"
+    );
 }

@@ -116,16 +116,23 @@ pub struct SecurityFlags {
     /// PEM private key of --tls-cert.
     #[arg(long, requires = "tls_cert", env = "MAXENT_TLS_KEY")]
     pub tls_key: Option<std::path::PathBuf>,
+    /// Serve beyond loopback without a token (refused otherwise): only on a network that
+    /// something else guards.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 impl SecurityFlags {
     /// The server's [`Security`]: files read and checked now, so a bad path fails at start.
     pub fn security(&self) -> Result<Security, serving::SecurityError> {
-        Security::from_flags(
-            self.auth_token_file.as_deref(),
-            self.tls_cert.as_deref(),
-            self.tls_key.as_deref(),
-        )
+        Ok(Security {
+            insecure: self.insecure,
+            ..Security::from_flags(
+                self.auth_token_file.as_deref(),
+                self.tls_cert.as_deref(),
+                self.tls_key.as_deref(),
+            )?
+        })
     }
 }
 
@@ -262,6 +269,12 @@ impl LearnerServer {
             reason: e.to_string(),
         })?;
         let io = |source| ServerError::Io { addr, source };
+        serving::check_exposure(addr, &opts.security).map_err(|e| {
+            io(std::io::Error::new(
+                std::io::ErrorKind::PermissionDenied,
+                e.to_string(),
+            ))
+        })?;
         let std_listener = std::net::TcpListener::bind(addr).map_err(io)?;
         std_listener.set_nonblocking(true).map_err(io)?;
         let local = std_listener.local_addr().map_err(io)?;
@@ -321,7 +334,6 @@ impl LearnerServer {
             no_act: opts.no_act.clone(),
             security: opts.security.clone(),
         });
-        serving::warn_if_exposed(local, &opts.security);
         let thread = {
             let shared = Arc::clone(&shared);
             std::thread::Builder::new()
@@ -899,6 +911,7 @@ mod tests {
             security: Security {
                 token: Some("s3cret".into()),
                 tls: None,
+                insecure: false,
             },
             no_act: Some("not a policy".into()),
             ..Default::default()

@@ -6,7 +6,7 @@
 //!
 //! ```ignore
 //! let sec = Security::from_flags(token_file, tls_cert, tls_key)?; // or Security::default()
-//! warn_if_exposed(addr, &sec);
+//! check_exposure(addr, &sec)?;
 //! let (reporter, health) = health(&["maxent.v1.ReplayService"]).await;
 //! serving::builder(&sec)?              // a tonic Server, TLS configured when sec.tls is set
 //!     .add_service(health)             // grpc.health.v1.Health: "" and each name SERVING
@@ -25,8 +25,9 @@
 //!
 //! Where the token comes from: `--auth-token-file FILE` (the file's content, trimmed), else the
 //! environment variable `MAXENT_AUTH_TOKEN`. TLS from `--tls-cert FILE --tls-key FILE` (PEM).
-//! Servers bind to loopback by default; `warn_if_exposed` logs a warning when one binds another
-//! address without a token.
+//! Servers bind to loopback by default; `check_exposure` refuses another address without a
+//! token unless `--insecure` is given. A server's token has at least [`MIN_TOKEN_LEN`]
+//! characters and is not one of the [`PLACEHOLDER_TOKENS`].
 //!
 //! # Client side
 //!
@@ -96,6 +97,38 @@ fn read(path: &Path) -> Result<Vec<u8>, SecurityError> {
     })
 }
 
+/// The shortest token a server accepts (`maxent token new` makes 64 hex digits).
+pub const MIN_TOKEN_LEN: usize = 32;
+/// Tokens that appear in examples and manifests: a server refuses them whatever their length.
+pub const PLACEHOLDER_TOKENS: &[&str] = &[
+    "replace-me-with-a-random-token",
+    "changeme",
+    "change-me",
+    "secret",
+    "token",
+];
+
+/// Checks a token a server is to require: [`valid_token`], at least [`MIN_TOKEN_LEN`]
+/// characters, and not a placeholder. Clients only check the header form: the server they
+/// talk to decides what it accepts.
+fn valid_server_token(t: &str) -> Result<(), SecurityError> {
+    valid_token(t)?;
+    if PLACEHOLDER_TOKENS.contains(&t.to_ascii_lowercase().as_str()) {
+        return Err(SecurityError::Invalid(
+            "the auth token is a placeholder from an example: make one with `maxent token new`"
+                .into(),
+        ));
+    }
+    if t.len() < MIN_TOKEN_LEN {
+        return Err(SecurityError::Invalid(format!(
+            "the auth token has {} characters; a server needs at least {MIN_TOKEN_LEN}: make \
+             one with `maxent token new`",
+            t.len()
+        )));
+    }
+    Ok(())
+}
+
 /// Checks a token for use in an `authorization` header (visible ASCII, no spaces).
 fn valid_token(t: &str) -> Result<(), SecurityError> {
     if t.is_empty() {
@@ -141,6 +174,9 @@ pub struct Security {
     pub token: Option<String>,
     /// When set, the server speaks TLS only.
     pub tls: Option<TlsFiles>,
+    /// Allows binding beyond loopback without a token (`--insecure`): for a network that
+    /// something else guards. Without it [`check_exposure`] refuses.
+    pub insecure: bool,
 }
 
 impl std::fmt::Debug for Security {
@@ -148,6 +184,7 @@ impl std::fmt::Debug for Security {
         f.debug_struct("Security")
             .field("token", &self.token.as_ref().map(|_| "<set>"))
             .field("tls", &self.tls)
+            .field("insecure", &self.insecure)
             .finish()
     }
 }
@@ -162,11 +199,16 @@ impl Security {
         tls_key: Option<&Path>,
     ) -> Result<Self, SecurityError> {
         let token = match token_file {
-            Some(p) => Some(read_token_file(p)?),
+            Some(p) => {
+                let t = read_token_file(p)?;
+                valid_server_token(&t)
+                    .map_err(|e| SecurityError::Invalid(format!("{}: {e}", p.display())))?;
+                Some(t)
+            }
             None => match std::env::var(TOKEN_ENV) {
                 Ok(t) if !t.trim().is_empty() => {
                     let t = t.trim().to_string();
-                    valid_token(&t)
+                    valid_server_token(&t)
                         .map_err(|e| SecurityError::Invalid(format!("{TOKEN_ENV}: {e}")))?;
                     Some(t)
                 }
@@ -185,7 +227,11 @@ impl Security {
                 ))
             }
         };
-        let sec = Security { token, tls };
+        let sec = Security {
+            token,
+            tls,
+            insecure: false,
+        };
         sec.server_tls()?;
         Ok(sec)
     }
@@ -279,18 +325,29 @@ pub fn builder(sec: &Security) -> Result<tonic::transport::Server, SecurityError
     }
 }
 
-/// Logs a warning when `addr` is reachable from other hosts and no token protects it.
-pub fn warn_if_exposed(addr: SocketAddr, sec: &Security) {
+/// Refuses an `addr` reachable from other hosts that no token protects, unless
+/// [`Security::insecure`] (then it warns), as Redis's protected mode does; warns about a token
+/// sent in the clear beyond loopback.
+pub fn check_exposure(addr: SocketAddr, sec: &Security) -> Result<(), SecurityError> {
     if !addr.ip().is_loopback() && !sec.requires_token() {
+        if !sec.insecure {
+            return Err(SecurityError::Invalid(format!(
+                "refusing to serve on {addr} without an auth token: anyone who can reach it \
+                 could change state. Make a token with `maxent token new > token` and pass \
+                 --auth-token-file token (or set {TOKEN_ENV}), bind 127.0.0.1, or pass \
+                 --insecure if something else guards this network"
+            )));
+        }
         tracing::warn!(
             %addr,
-            "serving beyond loopback without an auth token: anyone who can reach it may change \
-             state (set --auth-token-file or {TOKEN_ENV})"
+            "serving beyond loopback without an auth token (--insecure): anyone who can reach \
+             it may change state"
         );
     }
     if !addr.ip().is_loopback() && sec.requires_token() && sec.tls.is_none() {
         tracing::warn!(%addr, "auth token over plain TCP beyond loopback: use --tls-cert/--tls-key");
     }
+    Ok(())
 }
 
 /// The standard health service with the whole server (`""`) and each of `services` (full
@@ -488,7 +545,58 @@ mod tests {
         Security {
             token: Some("s3cret".into()),
             tls: None,
+            insecure: false,
         }
+    }
+
+    /// A server refuses a token file with a short token or a placeholder, and takes a long one.
+    #[test]
+    fn server_tokens_are_long_and_not_placeholders() {
+        let dir = std::env::temp_dir().join(format!("maxent-serving-token-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = |name: &str, text: &str| {
+            let p = dir.join(name);
+            std::fs::write(&p, text).unwrap();
+            p
+        };
+        let err = |p: &Path| {
+            Security::from_flags(Some(p), None, None)
+                .unwrap_err()
+                .to_string()
+        };
+        let short = err(&file("short", "a\n"));
+        assert!(
+            short.contains("at least 32") && short.contains("maxent token new"),
+            "{short}"
+        );
+        let placeholder = err(&file("placeholder", "replace-me-with-a-random-token\n"));
+        assert!(placeholder.contains("placeholder"), "{placeholder}");
+        let good = new_token().unwrap();
+        let sec = Security::from_flags(Some(&file("good", &good)), None, None).unwrap();
+        assert_eq!(sec.token.as_deref(), Some(good.as_str()));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Beyond loopback without a token: refused, with how to fix it; allowed with --insecure or
+    /// a token; loopback always.
+    #[test]
+    fn exposure_without_a_token_is_refused_unless_insecure() {
+        let any: SocketAddr = "0.0.0.0:7071".parse().unwrap();
+        let lo: SocketAddr = "127.0.0.1:7071".parse().unwrap();
+        let lo6: SocketAddr = "[::1]:7071".parse().unwrap();
+        let open = Security::default();
+        let e = check_exposure(any, &open).unwrap_err().to_string();
+        assert!(
+            e.contains("--auth-token-file") && e.contains("--insecure"),
+            "{e}"
+        );
+        assert!(check_exposure(lo, &open).is_ok() && check_exposure(lo6, &open).is_ok());
+        let insecure = Security {
+            insecure: true,
+            ..Security::default()
+        };
+        assert!(check_exposure(any, &insecure).is_ok());
+        assert!(check_exposure(any, &secured()).is_ok());
     }
 
     fn with_header(v: &str) -> Request<()> {

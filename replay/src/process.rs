@@ -81,6 +81,10 @@ pub struct ReplayProcessConfig {
     /// PEM private key of --tls-cert.
     #[arg(long, requires = "tls_cert", env = "MAXENT_TLS_KEY")]
     pub tls_key: Option<PathBuf>,
+    /// Serve beyond loopback without a token (refused otherwise): only on a network that
+    /// something else guards.
+    #[arg(long)]
+    pub insecure: bool,
     /// Free space (MiB) the data dir's file system must keep: below it inserts get
     /// RESOURCE_EXHAUSTED while sampling goes on, and they resume once space is freed (so a full
     /// disk never cuts the log mid-write). 0 = no reserve. Default: the config's
@@ -221,11 +225,14 @@ pub fn run(a: &ReplayProcessConfig, stop: &Stop) -> Result<(), ReplayProcessErro
     if let Some(mb) = a.min_free_mb {
         cfg.min_free_bytes = mb << 20;
     }
-    let security = Security::from_flags(
-        a.auth_token_file.as_deref(),
-        a.tls_cert.as_deref(),
-        a.tls_key.as_deref(),
-    )?;
+    let security = Security {
+        insecure: a.insecure,
+        ..Security::from_flags(
+            a.auth_token_file.as_deref(),
+            a.tls_cert.as_deref(),
+            a.tls_key.as_deref(),
+        )?
+    };
     if security.requires_token() && a.shm.is_some() {
         tracing::info!("the auth token guards gRPC only; shm:// is same-host and unauthenticated");
     }

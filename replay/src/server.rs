@@ -131,7 +131,7 @@ pub async fn run_with_security(
         }
         None => (None, None),
     };
-    serving::warn_if_exposed(opts.listen, &sec);
+    serving::check_exposure(opts.listen, &sec).map_err(|e| e.to_string())?;
     let tls = sec.tls.is_some();
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let mut tasks = Vec::new();
