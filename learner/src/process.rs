@@ -650,7 +650,9 @@ pub fn run(cfg: &LearnerConfig, stop: &Stop) -> Result<Finished, LearnerError> {
                 tags.push(("rollout/ep_rew_mean", t.episode_return_mean));
                 tags.push(("rollout/ep_len_mean", t.episode_length_mean));
                 tags.push(("time/episodes", t.episodes as f64));
-                if t.episodes > episodes_plotted {
+                // Under a learned reward the actors hide the env's reward (replay holds 0s):
+                // such a line would say nothing, so the curve shows the evaluations alone.
+                if t.episodes > episodes_plotted && reward.is_none() {
                     episodes_plotted = t.episodes;
                     curve.push_train(step, t.episode_return_mean);
                 }
