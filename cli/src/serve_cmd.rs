@@ -54,12 +54,19 @@ pub struct ServeArgs {
     pub security: SecurityFlags,
 }
 
-/// The checkpoint file `path` names: the file itself, or `checkpoint.safetensors` in a directory.
+/// The checkpoint file `path` names: the file itself, or `checkpoint.safetensors` in a
+/// directory — a `train` run's, or in `learner/` of an `up` run's directory, which holds one
+/// run directory per process.
 pub fn checkpoint_file(path: &Path) -> PathBuf {
-    if path.is_dir() {
-        path.join(run_dir::CHECKPOINT)
+    if !path.is_dir() {
+        return path.to_path_buf();
+    }
+    let own = path.join(run_dir::CHECKPOINT);
+    let learner = path.join("learner").join(run_dir::CHECKPOINT);
+    if !own.exists() && learner.exists() {
+        learner
     } else {
-        path.to_path_buf()
+        own
     }
 }
 
@@ -283,8 +290,36 @@ mod tests {
 
 #[cfg(test)]
 mod env_choice_tests {
-    use super::env_to_run;
+    use super::{checkpoint_file, env_to_run};
     use std::path::Path;
+
+    /// A file is itself; a `train` run directory gives its checkpoint; an `up` run directory
+    /// (no checkpoint of its own) gives its learner's.
+    #[test]
+    fn checkpoint_file_finds_the_learner_of_an_up_run() {
+        let dir = std::env::temp_dir().join(format!("maxent-ckpt-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("up/learner")).unwrap();
+        std::fs::create_dir_all(dir.join("train")).unwrap();
+        std::fs::write(dir.join("up/learner/checkpoint.safetensors"), b"x").unwrap();
+        std::fs::write(dir.join("train/checkpoint.safetensors"), b"x").unwrap();
+        assert_eq!(
+            checkpoint_file(&dir.join("up")),
+            dir.join("up/learner/checkpoint.safetensors")
+        );
+        assert_eq!(
+            checkpoint_file(&dir.join("train")),
+            dir.join("train/checkpoint.safetensors")
+        );
+        let f = dir.join("train/checkpoint.safetensors");
+        assert_eq!(checkpoint_file(&f), f);
+        // A directory with neither still names its own (the error then says which file).
+        std::fs::create_dir_all(dir.join("empty")).unwrap();
+        assert_eq!(
+            checkpoint_file(&dir.join("empty")),
+            dir.join("empty/checkpoint.safetensors")
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn a_checkpoint_alone_cannot_name_a_module_or_a_host() {
