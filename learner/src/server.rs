@@ -371,10 +371,17 @@ async fn serve(
     let mut closed = shared.weights.subscribe();
     let mut closed_uds = shared.weights.subscribe();
     let mut closed_too = shared.weights.subscribe();
+    // The token is checked on the headers before a body is decoded, and again inside each
+    // handler; LearnerService.Info stays open.
     let policy = PolicyServiceServer::new(PolicyGrpc(Arc::clone(&shared)))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
-    let learner = LearnerServiceServer::new(LearnerGrpc(Arc::clone(&shared)));
+    let policy = serving::authenticated(policy, &shared.security, &[]);
+    let learner = serving::authenticated(
+        LearnerServiceServer::new(LearnerGrpc(Arc::clone(&shared))),
+        &shared.security,
+        &["Info"],
+    );
     drop(shared);
     // grpc.health.v1 ("" and both services SERVING) and server reflection, for generic tools.
     let (_health_reporter, health) =

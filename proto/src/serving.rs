@@ -269,13 +269,24 @@ impl Security {
     /// `UNAUTHENTICATED` saying what was wrong.
     #[allow(clippy::result_large_err)]
     pub fn check<T>(&self, req: &Request<T>) -> Result<(), Status> {
+        self.check_header(
+            req.metadata()
+                .get("authorization")
+                .map(|v| v.to_str().map_err(|_| ())),
+        )
+    }
+
+    /// [`Security::check`] on the `authorization` header's value: absent, not visible ASCII
+    /// (`Err`), or its text.
+    #[allow(clippy::result_large_err)]
+    fn check_header(&self, value: Option<Result<&str, ()>>) -> Result<(), Status> {
         let Some(want) = &self.token else {
             return Ok(());
         };
-        let Some(value) = req.metadata().get("authorization") else {
+        let Some(value) = value else {
             return Err(Status::unauthenticated(MISSING_TOKEN));
         };
-        let Ok(value) = value.to_str() else {
+        let Ok(value) = value else {
             return Err(Status::unauthenticated(MALFORMED_TOKEN));
         };
         let value = value.trim();
@@ -292,6 +303,72 @@ impl Security {
         } else {
             Err(Status::unauthenticated(BAD_TOKEN))
         }
+    }
+}
+
+/// A gRPC service behind the token check, done on the request's headers before its body is
+/// read, so a client without the token cannot make the server decode (and allocate for) a large
+/// message; the `open` methods (by name, e.g. `"Info"`) pass unchecked. Made by
+/// [`authenticated`]; add it to a tonic server like the service it wraps.
+#[derive(Clone)]
+pub struct Authenticated<S> {
+    inner: S,
+    sec: std::sync::Arc<Security>,
+    open: &'static [&'static str],
+}
+
+/// `inner` with every call but the `open` methods authenticated by `sec` before decoding
+/// (a pass-through when `sec` has no token).
+pub fn authenticated<S>(
+    inner: S,
+    sec: &Security,
+    open: &'static [&'static str],
+) -> Authenticated<S> {
+    Authenticated {
+        inner,
+        sec: std::sync::Arc::new(sec.clone()),
+        open,
+    }
+}
+
+impl<S: tonic::server::NamedService> tonic::server::NamedService for Authenticated<S> {
+    const NAME: &'static str = S::NAME;
+}
+
+impl<S> tonic::codegen::Service<tonic::codegen::http::Request<tonic::body::Body>>
+    for Authenticated<S>
+where
+    S: tonic::codegen::Service<
+            tonic::codegen::http::Request<tonic::body::Body>,
+            Response = tonic::codegen::http::Response<tonic::body::Body>,
+            Error = std::convert::Infallible,
+        > + Send
+        + 'static,
+    S::Future: Send + 'static,
+{
+    type Response = tonic::codegen::http::Response<tonic::body::Body>;
+    type Error = std::convert::Infallible;
+    type Future = tonic::codegen::BoxFuture<Self::Response, Self::Error>;
+
+    fn poll_ready(
+        &mut self,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, req: tonic::codegen::http::Request<tonic::body::Body>) -> Self::Future {
+        let method = req.uri().path().rsplit('/').next().unwrap_or("");
+        if !self.open.contains(&method) {
+            let header = req
+                .headers()
+                .get("authorization")
+                .map(|v| v.to_str().map_err(|_| ()));
+            if let Err(status) = self.sec.check_header(header) {
+                return Box::pin(async move { Ok(status.into_http()) });
+            }
+        }
+        Box::pin(self.inner.call(req))
     }
 }
 
@@ -314,9 +391,15 @@ pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     std::hint::black_box(diff) == 0
 }
 
-/// A tonic server builder, with TLS configured when `sec.tls` is set.
+/// Concurrent HTTP/2 streams one connection may open: a client cannot hold an unbounded number
+/// of calls (each a task, and for replay's `SampleStream` a blocking thread) on one connection.
+pub const MAX_CONCURRENT_STREAMS: u32 = 256;
+
+/// A tonic server builder, with TLS configured when `sec.tls` is set and at most
+/// [`MAX_CONCURRENT_STREAMS`] streams per connection.
 pub fn builder(sec: &Security) -> Result<tonic::transport::Server, SecurityError> {
-    let b = tonic::transport::Server::builder();
+    let b =
+        tonic::transport::Server::builder().max_concurrent_streams(Some(MAX_CONCURRENT_STREAMS));
     match sec.server_tls()? {
         Some(tls) => b
             .tls_config(tls)
@@ -547,6 +630,74 @@ mod tests {
             tls: None,
             insecure: false,
         }
+    }
+
+    /// The service the auth layer wraps: counts the calls that reach it.
+    #[derive(Clone)]
+    struct Counting(std::sync::Arc<std::sync::atomic::AtomicUsize>);
+
+    impl tonic::codegen::Service<tonic::codegen::http::Request<tonic::body::Body>> for Counting {
+        type Response = tonic::codegen::http::Response<tonic::body::Body>;
+        type Error = std::convert::Infallible;
+        type Future = std::future::Ready<Result<Self::Response, Self::Error>>;
+        fn poll_ready(
+            &mut self,
+            _: &mut std::task::Context<'_>,
+        ) -> std::task::Poll<Result<(), Self::Error>> {
+            std::task::Poll::Ready(Ok(()))
+        }
+        fn call(&mut self, _: tonic::codegen::http::Request<tonic::body::Body>) -> Self::Future {
+            self.0.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            std::future::ready(Ok(tonic::codegen::http::Response::new(Default::default())))
+        }
+    }
+
+    /// The auth layer answers UNAUTHENTICATED from the headers alone, without passing the
+    /// request (and its body) on; the open methods and calls with the token pass.
+    #[test]
+    fn the_auth_layer_refuses_before_the_service_sees_the_body() {
+        use tonic::codegen::Service;
+        let seen = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let mut svc = authenticated(Counting(seen.clone()), &secured(), &["Info"]);
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap();
+        let mut call = |path: &str, auth: Option<&str>| {
+            let mut b = tonic::codegen::http::Request::builder().uri(path);
+            if let Some(a) = auth {
+                b = b.header("authorization", a);
+            }
+            let res = rt
+                .block_on(svc.call(b.body(tonic::body::Body::default()).unwrap()))
+                .unwrap();
+            res.headers()
+                .get("grpc-status")
+                .map(|v| v.to_str().unwrap().to_string())
+        };
+        let unauthenticated = Some((tonic::Code::Unauthenticated as i32).to_string());
+        assert_eq!(
+            call("/maxent.v1.ReplayService/Insert", None),
+            unauthenticated
+        );
+        assert_eq!(
+            call("/maxent.v1.ReplayService/Sample", Some("Bearer nope")),
+            unauthenticated
+        );
+        assert_eq!(seen.load(std::sync::atomic::Ordering::SeqCst), 0);
+        assert_eq!(call("/maxent.v1.ReplayService/Info", None), None);
+        assert_eq!(
+            call("/maxent.v1.ReplayService/Insert", Some("Bearer s3cret")),
+            None
+        );
+        assert_eq!(seen.load(std::sync::atomic::Ordering::SeqCst), 2);
+        // Without a token configured, everything passes.
+        let mut open = authenticated(Counting(seen.clone()), &Security::default(), &[]);
+        let req = tonic::codegen::http::Request::builder()
+            .uri("/maxent.v1.ReplayService/Insert")
+            .body(tonic::body::Body::default())
+            .unwrap();
+        rt.block_on(open.call(req)).unwrap();
+        assert_eq!(seen.load(std::sync::atomic::Ordering::SeqCst), 3);
     }
 
     /// A server refuses a token file with a short token or a placeholder, and takes a long one.

@@ -175,9 +175,13 @@ pub async fn run_with_security(
         Some(name) => Some(crate::shm_server::spawn(replay.clone(), name)?),
         None => None,
     };
+    // The token is checked on the headers before a body is decoded (Info stays open), and
+    // again inside each handler.
+    let auth = sec.clone();
     let grpc = ReplayServiceServer::new(ReplayGrpc::new(replay.clone()).with_security(sec))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let grpc = serving::authenticated(grpc, &auth, &["Info"]);
     // TCP_NODELAY: without it, small acks wait for delayed ACKs (~40 ms per call on Linux).
     let incoming =
         tonic::transport::server::TcpIncoming::bind(opts.listen)?.with_nodelay(Some(true));
