@@ -5,7 +5,7 @@
 //! | [`rng`] | the seeded xoshiro256++ every random draw comes from |
 //! | [`space`] | observation and action spaces (a box, or n discrete actions) |
 //! | [`batch`] | transitions as structure-of-arrays batches |
-//! | [`env`] | the [`env::Env`] trait and the built-in environments (Pendulum-v1, MountainCarContinuous-v0, CartPole-v1) |
+//! | [`env`](mod@env) | the [`env::Env`] trait and the built-in environments (Pendulum-v1, MountainCarContinuous-v0, CartPole-v1) |
 //! | [`nn`] | the one MLP (hand-written backward on candle matmuls) and the one Adam |
 //! | [`sac`] | Soft Actor-Critic: config, squashed-Gaussian head, continuous and discrete updates, checkpoints |
 //! | [`explore`] | ε-greedy schedules, Ape-X ε, UCB1, Thompson, sliding-window UCB, bandit testbeds, the `--explore` spec grammar |

@@ -5,7 +5,7 @@
 //! [`Rng::fork`], which derives a child seed from the parent's state and a stream number.
 //!
 //! The generator is xoshiro256++ (Blackman & Vigna), seeded through splitmix64: small, fast,
-//! `Clone`, and its whole state is four words that a checkpoint can store ([`Rng::state`]).
+//! `Clone`, and its whole state is four words that a checkpoint can store (it is serde-serializable).
 
 use serde::{Deserialize, Serialize};
 

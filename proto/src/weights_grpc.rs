@@ -7,7 +7,7 @@
 //!
 //! # Ordering and restarts
 //!
-//! Every [`PolicyWeights`] message carries the serving learner's *epoch* (wall-clock
+//! Every [`PolicyWeights`](crate::v1::PolicyWeights) message carries the serving learner's *epoch* (wall-clock
 //! nanoseconds when its server started) and the version. The subscriber orders weights by
 //! `(epoch, version)`, as the shm subscriber does: within one learner versions rise; a
 //! restarted learner has a later epoch, so its weights count as newer even if it numbers its
