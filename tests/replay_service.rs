@@ -487,3 +487,62 @@ fn unary_insert_batch_acks_dedups_and_rejects_bad_input() {
     let mut c = ReplayClient::connect(&server.url).unwrap();
     assert_eq!(table_info(&mut c).size, 12, "the duplicate was stored once");
 }
+
+/// `SampleStream`s are capped (each holds a blocking thread): past the cap a new one gets
+/// RESOURCE_EXHAUSTED, the open ones keep streaming, and closing one makes room again.
+#[test]
+fn sample_streams_past_the_cap_are_refused_and_room_returns() {
+    use maxent_proto::v1::replay_service_client::ReplayServiceClient;
+    use maxent_proto::v1::SampleStreamRequest;
+    use maxent_replay::grpc::MAX_SAMPLE_STREAMS;
+    let dir = common::TempDir::new("replay-stream-cap");
+    let port = common::free_port();
+    let server = Server::start(port, dir.path(), &[]);
+    let mut w = ReplayClient::connect(&server.url).unwrap();
+    w.insert("replay", &batch(0, 64), Duration::from_secs(5))
+        .unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let mut c = ReplayServiceClient::connect(server.url.clone())
+            .await
+            .unwrap();
+        let req = || SampleStreamRequest {
+            table: "replay".into(),
+            batch_size: 4,
+            prefetch: 1,
+            ..Default::default()
+        };
+        let mut open = Vec::new();
+        for _ in 0..MAX_SAMPLE_STREAMS {
+            open.push(
+                c.sample_stream(req())
+                    .await
+                    .expect("under the cap")
+                    .into_inner(),
+            );
+        }
+        let e = c.sample_stream(req()).await.expect_err("past the cap");
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        assert!(e.message().contains("SampleStreams are open"), "{e}");
+        // The open ones still serve.
+        let first = open[0].message().await.unwrap().expect("a batch");
+        let got = maxent_proto::convert::from_wire(&first.batch.unwrap()).unwrap();
+        assert_eq!(got.reward.len(), 4);
+        drop(open.pop());
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            match c.sample_stream(req()).await {
+                Ok(_) => break,
+                Err(e)
+                    if e.code() == tonic::Code::ResourceExhausted && Instant::now() < deadline =>
+                {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Err(e) => panic!("after closing one: {e}"),
+            }
+        }
+    });
+}

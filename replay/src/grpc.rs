@@ -29,11 +29,16 @@ use tonic::{Request, Response, Status, Streaming};
 /// service answers RESOURCE_EXHAUSTED instead of queueing, so memory stays bounded.
 pub const MAX_INFLIGHT_INSERTS: usize = 256;
 
+/// `SampleStream`s open at once: each holds a blocking thread for its lifetime, so past this
+/// a new one gets RESOURCE_EXHAUSTED instead of another thread.
+pub const MAX_SAMPLE_STREAMS: usize = 64;
+
 /// The gRPC service over a shared [`Replay`].
 #[derive(Clone)]
 pub struct ReplayGrpc {
     replay: Arc<Replay>,
     inflight: Arc<tokio::sync::Semaphore>,
+    streams: Arc<tokio::sync::Semaphore>,
     security: Arc<Security>,
 }
 
@@ -43,6 +48,7 @@ impl ReplayGrpc {
         Self {
             replay,
             inflight: Arc::new(tokio::sync::Semaphore::new(MAX_INFLIGHT_INSERTS)),
+            streams: Arc::new(tokio::sync::Semaphore::new(MAX_SAMPLE_STREAMS)),
             security: Arc::new(Security::default()),
         }
     }
@@ -317,10 +323,17 @@ impl ReplayService for ReplayGrpc {
         if !self.replay.info().iter().any(|t| t.name == r.table) {
             return Err(ReplayError::UnknownTable(r.table).into());
         }
+        let permit = self.streams.clone().try_acquire_owned().map_err(|_| {
+            Status::resource_exhausted(format!(
+                "{MAX_SAMPLE_STREAMS} SampleStreams are open on this replay: close one, or use Sample"
+            ))
+        })?;
         let prefetch = r.prefetch.clamp(1, 64) as usize;
         let (tx, rx) = tokio::sync::mpsc::channel(prefetch);
         let replay = self.replay.clone();
         tokio::task::spawn_blocking(move || {
+            // Held until the stream's thread ends.
+            let _permit = permit;
             let mut sent = 0u64;
             while r.max_batches == 0 || sent < r.max_batches {
                 // Short waits, so a cancelled stream is noticed while the limiter blocks.
