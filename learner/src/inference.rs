@@ -83,7 +83,14 @@ struct Shared {
     rows: AtomicU64,
     forward_passes: AtomicU64,
     batches: AtomicU64,
+    /// Observation rows submitted and not yet taken into a batch: at most [`MAX_QUEUED_ROWS`].
+    queued_rows: AtomicU64,
 }
+
+/// Rows that may wait in the queue: past it `Act` gets RESOURCE_EXHAUSTED, so clients that
+/// send faster than the policy answers meet back-pressure instead of growing the server's
+/// memory without bound.
+pub const MAX_QUEUED_ROWS: u64 = 1 << 16;
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
@@ -139,6 +146,7 @@ impl Engine {
             rows: AtomicU64::new(0),
             forward_passes: AtomicU64::new(0),
             batches: AtomicU64::new(0),
+            queued_rows: AtomicU64::new(0),
         });
         let (tx, rx) = mpsc::channel();
         let thread = {
@@ -262,6 +270,15 @@ impl Engine {
     pub fn submit(&self, req: ActRequest, reply: Reply) {
         if let Err(s) = self.validate(&req) {
             return reply(Err(s));
+        }
+        let rows = req.batch_size as u64;
+        let queued = self.shared.queued_rows.fetch_add(rows, Ordering::Relaxed);
+        if queued + rows > MAX_QUEUED_ROWS {
+            self.shared.queued_rows.fetch_sub(rows, Ordering::Relaxed);
+            return reply(Err(Status::resource_exhausted(format!(
+                "{queued} observation rows are waiting for the policy (at most {MAX_QUEUED_ROWS}): \
+                 retry with backoff"
+            ))));
         }
         let job = Job {
             rows: req.batch_size as usize,
@@ -427,6 +444,8 @@ impl Worker {
 
     /// Answers every job of `batch` (and empties it).
     fn run_batch(&mut self, batch: &mut Vec<Job>) {
+        let taken: u64 = batch.iter().map(|j| j.rows as u64).sum();
+        self.shared.queued_rows.fetch_sub(taken, Ordering::Relaxed);
         self.shared.batches.fetch_add(1, Ordering::Relaxed);
         if let Err(s) = self.refresh() {
             for j in batch.drain(..) {
@@ -553,6 +572,36 @@ pub(crate) mod tests {
             .enable_all()
             .build()
             .unwrap()
+    }
+
+    /// Past [`MAX_QUEUED_ROWS`] waiting rows a request gets RESOURCE_EXHAUSTED at once; one
+    /// that fits is answered, and the count returns to what it was once its batch is taken.
+    #[test]
+    fn the_act_queue_is_bounded_in_rows() {
+        let sac = pendulum_policy();
+        let engine = Engine::start(InferenceConfig::default()).unwrap();
+        engine
+            .publish(1, Bytes::from(sac.policy_bytes().unwrap()))
+            .unwrap();
+        let rt = runtime();
+        // As if that many rows were already waiting.
+        engine
+            .shared
+            .queued_rows
+            .store(MAX_QUEUED_ROWS - 1, Ordering::Relaxed);
+        let two = request(vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0], 2, true);
+        let e = rt.block_on(engine.act(two)).unwrap_err();
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        assert!(e.message().contains("retry with backoff"), "{e}");
+        let one = request(vec![1.0, 0.0, 0.0], 1, true);
+        assert_eq!(rt.block_on(engine.act(one)).unwrap().actions.len(), 1);
+        assert_eq!(
+            engine.shared.queued_rows.load(Ordering::Relaxed),
+            MAX_QUEUED_ROWS - 1
+        );
+        engine.shared.queued_rows.store(0, Ordering::Relaxed);
+        let two = request(vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0], 2, true);
+        assert_eq!(rt.block_on(engine.act(two)).unwrap().actions.len(), 2);
     }
 
     /// Concurrent requests share forward passes, and each gets its own rows back: the
