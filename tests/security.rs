@@ -331,43 +331,16 @@ fn bad_security_flags_fail_at_start_with_a_message() {
         "{}",
         common::stderr(&o)
     );
-    let empty = dir.path().join("empty-token");
-    std::fs::write(&empty, "\n").unwrap();
-    let o = common::run(
-        &[
-            "replay",
-            "--listen",
-            &port,
-            "--data-dir",
-            &data,
-            "--auth-token-file",
-            &empty.display().to_string(),
-        ],
-        "",
-    );
-    assert!(!o.status.success());
-    assert!(
-        common::stderr(&o).contains("empty"),
-        "{}",
-        common::stderr(&o)
-    );
-    let o = common::run(
-        &[
-            "replay",
-            "--listen",
-            &port,
-            "--data-dir",
-            &data,
-            "--tls-cert",
-            "/x.pem",
-        ],
-        "",
-    );
-    assert!(!o.status.success(), "--tls-cert alone is refused");
-    // A short token, and the Kubernetes example's placeholder: refused, saying how to make one.
-    for (name, text) in [
-        ("short-token", "abc123\n"),
-        ("placeholder", "replace-me-with-a-random-token\n"),
+    // Token files that a server refuses, with what its message must say: an empty one, a
+    // short one, and the Kubernetes example's placeholder (the last two say how to make one).
+    for (name, text, says) in [
+        ("empty-token", "\n", "empty"),
+        ("short-token", "abc123\n", "maxent token new"),
+        (
+            "placeholder",
+            "replace-me-with-a-random-token\n",
+            "maxent token new",
+        ),
     ] {
         let f = dir.path().join(name);
         std::fs::write(&f, text).unwrap();
@@ -385,11 +358,24 @@ fn bad_security_flags_fail_at_start_with_a_message() {
         );
         assert!(!o.status.success(), "{name} accepted");
         assert!(
-            common::stderr(&o).contains("maxent token new"),
+            common::stderr(&o).contains(says),
             "{name}: {}",
             common::stderr(&o)
         );
     }
+    let o = common::run(
+        &[
+            "replay",
+            "--listen",
+            &port,
+            "--data-dir",
+            &data,
+            "--tls-cert",
+            "/x.pem",
+        ],
+        "",
+    );
+    assert!(!o.status.success(), "--tls-cert alone is refused");
 }
 
 /// A server refuses an address beyond loopback without a token, before it binds, and says
