@@ -838,11 +838,34 @@ impl Discriminator {
         expert: Samples<'_>,
         agent: Samples<'_>,
     ) -> Result<(DiscStats, Vec<Tensor>, Option<Vec<Tensor>>)> {
-        let (mut xe, ne) = self.net.inputs(expert.obs, expert.act)?;
-        let (mut xa, na) = self.net.inputs(agent.obs, agent.act)?;
+        let (mut xe, real_e) = self.net.inputs(expert.obs, expert.act)?;
+        let (mut xa, real_a) = self.net.inputs(agent.obs, agent.act)?;
+        if real_e == 0 || real_a == 0 {
+            return Err(invalid(
+                "a discriminator step needs expert and agent samples",
+            ));
+        }
+        // The penalty's points lie between real inputs only: the absorbing state is a flag,
+        // not a place on the continuum the penalty smooths, and tying its f to its neighbours
+        // would keep it near the agent's (where dying costs no more than living).
+        let penalty = if self.grad_penalty > 0.0 {
+            let x = self.penalty_points(&xe, &xa, real_e, real_a);
+            let x = self.net.input_tensor(x, real_e.max(real_a))?;
+            Some(self.net.mlp.gradient_penalty(&x, self.grad_penalty, 1.0)?)
+        } else {
+            None
+        };
         self.net.push_absorbing(&mut xe, expert.absorbing)?;
         self.net.push_absorbing(&mut xa, agent.absorbing)?;
-        let (ne, na) = (ne + expert.absorbing, na + agent.absorbing);
+        let (ne, na) = (real_e + expert.absorbing, real_a + agent.absorbing);
+        // In the discounted occupancy a terminated episode stays in the absorbing state for
+        // 1/(1 − γ) visits: each absorbing sample weighs that much in its side's mean.
+        let w_abs = self.net.absorbing_gamma.map_or(1.0, |g| 1.0 / (1.0 - g));
+        let weight = |i: usize, real: usize| if i < real { 1.0 } else { w_abs };
+        let (we, wa) = (
+            real_e as f64 + expert.absorbing as f64 * w_abs,
+            real_a as f64 + agent.absorbing as f64 * w_abs,
+        );
         if ne == 0 || na == 0 {
             return Err(invalid(
                 "a discriminator step needs expert and agent samples",
@@ -855,13 +878,6 @@ impl Discriminator {
                 }
             }
         }
-        let penalty = if self.grad_penalty > 0.0 {
-            let x = self.penalty_points(&xe, &xa, ne, na);
-            let x = self.net.input_tensor(x, ne.max(na))?;
-            Some(self.net.mlp.gradient_penalty(&x, self.grad_penalty, 1.0)?)
-        } else {
-            None
-        };
         let mut x = xe;
         x.extend_from_slice(&xa);
         let n = ne + na;
@@ -882,15 +898,17 @@ impl Discriminator {
                     lp(&agent, j)
                 };
             if is_expert {
-                stats.loss += 0.5 * softplus(-g) / ne as f64;
+                let w = weight(j, real_e) / we;
+                stats.loss += 0.5 * w * softplus(-g);
                 stats.expert_acc += (g > 0.0) as u8 as f64 / ne as f64;
                 stats.expert_f += f[i] as f64 / ne as f64;
-                delta[i] = (0.5 * (sigmoid(g) - 1.0) / ne as f64) as f32;
+                delta[i] = (0.5 * w * (sigmoid(g) - 1.0)) as f32;
             } else {
-                stats.loss += 0.5 * softplus(g) / na as f64;
+                let w = weight(j, real_a) / wa;
+                stats.loss += 0.5 * w * softplus(g);
                 stats.agent_acc += (g < 0.0) as u8 as f64 / na as f64;
                 stats.agent_f += f[i] as f64 / na as f64;
-                delta[i] = (0.5 * sigmoid(g) / na as f64) as f32;
+                delta[i] = (0.5 * w * sigmoid(g)) as f32;
             }
         }
         let h_grads = match (&self.shaping, shaping) {
@@ -1173,6 +1191,48 @@ mod tests {
                 .unwrap();
         }
         (d, last)
+    }
+
+    /// With absorbing samples (weighted 1/(1 − γ) each) and the gradient penalty, the
+    /// gradient is that of the loss the step reports plus the penalty, by central differences.
+    #[test]
+    fn absorbing_weights_and_penalty_match_finite_differences() {
+        let mut rng = Rng::seed(4);
+        let cfg = DiscriminatorConfig {
+            hidden: vec![5],
+            absorbing_gamma: Some(0.8),
+            grad_penalty: 2.0,
+            ..Default::default()
+        };
+        let n = RewardNet::new(2, 1, vec![0.0; 3], vec![1.0; 3], &cfg, &mut rng).unwrap();
+        let d = Discriminator::new(n, cfg);
+        let (eo, ea) = (rng.normal_vec_f32(8), rng.normal_vec_f32(4));
+        let (ao, aa) = (rng.normal_vec_f32(8), rng.normal_vec_f32(4));
+        let e = Samples::new(&eo, &ea, None);
+        let a = Samples::new(&ao, &aa, None).with_absorbing(2);
+        let objective = |d: &Discriminator| {
+            let (s, _, _) = d.loss_and_grads(e, a).unwrap();
+            s.loss + s.grad_penalty
+        };
+        let (_, grads, _) = d.loss_and_grads(e, a).unwrap();
+        let h = 1e-3f32;
+        for (k, g) in grads.iter().enumerate() {
+            for (i, &ana) in host(g).unwrap().iter().enumerate() {
+                let moved = |dx: f32| {
+                    let mut c = d.clone();
+                    let p = &mut c.net.mlp.params_mut()[k];
+                    let mut v = host(p).unwrap();
+                    v[i] += dx;
+                    **p = Tensor::from_vec(v, p.dims(), &Device::Cpu).unwrap();
+                    objective(&c)
+                };
+                let num = (moved(h) - moved(-h)) / (2.0 * h as f64);
+                assert!(
+                    (num - ana as f64).abs() < 3e-3 * (1.0 + num.abs()),
+                    "param {k} [{i}]: numeric {num} vs analytic {ana}"
+                );
+            }
+        }
     }
 
     /// The gradient penalty holds the slope of `f` between the classes near 1 while the
