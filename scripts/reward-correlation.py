@@ -48,6 +48,8 @@ def main():
     for t in range(n):
         x = obs[t * od : (t + 1) * od] + (act[t * ad : (t + 1) * ad] if use_action else [])
         h = [(v - o) / s for v, o, s in zip(x, offset, scale)]
+        if "absorbing_gamma" in meta:
+            h.append(0.0)  # the absorbing-state flag: off on every real transition
         for li, (w, b, out_dim, in_dim) in enumerate(layers):
             y = [b[j] + sum(w[j * in_dim + k] * h[k] for k in range(in_dim)) for j in range(out_dim)]
             h = [math.tanh(v) for v in y] if li + 1 < len(layers) else y
