@@ -8,6 +8,7 @@
 # Demo sets: DEMOS (default: the repository's tests/data/pendulum-expert-demos.safetensors) and,
 # with SECOND=1 (the default), a second set from another expert, made here from fixed seeds
 # (`train --steps 20000 --seed 5`, then 25 deterministic episodes, `demos record --seed 7`).
+# REPO=0 leaves the first set out.
 # Bar per demo set: every seed's final normalized return >= 0.9, no evaluation after the first
 # one >= 0.9 below 0.7, and transfer >= 0.8 for at least 4 of the 5 rewards.
 # One JSON line per run goes to stdout and $OUT/results.jsonl as it finishes; then a PASS/FAIL
@@ -25,7 +26,10 @@ seeds=${SEEDS:-1 2 3 4 5}
 tag=${TAG:-default}
 read -r -a extra <<< "${EXTRA:-}"
 mkdir -p "$out"
-sets=("repo:${DEMOS:-tests/data/pendulum-expert-demos.safetensors}")
+sets=()
+if [ "${REPO:-1}" = 1 ]; then
+  sets+=("repo:${DEMOS:-tests/data/pendulum-expert-demos.safetensors}")
+fi
 if [ "${SECOND:-1}" = 1 ]; then
   if [ ! -f "$out/second/demos.safetensors" ]; then
     mkdir -p "$out/second"

@@ -102,7 +102,8 @@ pub struct UpConfig {
     #[arg(long)]
     pub irl_spectral_bound: Option<f64>,
     /// The reward learner's gradient-penalty weight (`maxent reward --grad-penalty`; 0: off).
-    /// Default: the preset's, else 0.
+    /// Default: the preset's, else 10 (on Pendulum-v1 it removed the late dips and made every
+    /// learned reward transfer; bench/README.md).
     #[arg(long)]
     pub irl_grad_penalty: Option<f64>,
     /// DAC's absorbing state in the reward (`maxent reward --absorbing`): ending an episode
@@ -152,7 +153,7 @@ fn irl_choice(a: &UpConfig, preset: Option<&maxent_learner::preset::IrlPreset>) 
         recent: a.irl_recent.or(p.recent).unwrap_or(10_000),
         steps_per_update: a.irl_steps_per_update.or(p.steps_per_update).unwrap_or(4),
         spectral_bound: a.irl_spectral_bound.or(p.spectral_bound).unwrap_or(0.0),
-        grad_penalty: a.irl_grad_penalty.or(p.grad_penalty).unwrap_or(0.0),
+        grad_penalty: a.irl_grad_penalty.or(p.grad_penalty).unwrap_or(10.0),
         absorbing: a.irl_absorbing.or(p.absorbing).unwrap_or(false),
     }
 }
@@ -1009,7 +1010,7 @@ mod tests {
         );
         assert_eq!((c.grad_penalty, c.absorbing), (0.0, true));
         let d = irl_choice(&parse(&[]), None);
-        assert_eq!((d.grad_penalty, d.absorbing), (0.0, false));
+        assert_eq!((d.grad_penalty, d.absorbing), (10.0, false));
         let c = irl_choice(
             &parse(&["--irl-form", "airl", "--irl-ent-coef", "1"]),
             Some(&mujoco),
