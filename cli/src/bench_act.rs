@@ -108,6 +108,23 @@ struct Measurement {
     rows_per_forward: Option<f64>,
 }
 
+/// A PolicyService client on a connection of its own, sending `MAXENT_AUTH_TOKEN` (and
+/// trusting `MAXENT_TLS_CA` for https://) as every maxent client does, so a server with a token
+/// can be measured too.
+async fn policy_client(
+    url: &str,
+) -> Result<PolicyServiceClient<maxent_proto::serving::AuthChannel>> {
+    let sec = maxent_proto::serving::ClientSecurity::from_env();
+    let channel = maxent_proto::serving::endpoint(url, &sec)?
+        .connect()
+        .await
+        .with_context(|| format!("connecting to {url}"))?;
+    Ok(PolicyServiceClient::with_interceptor(
+        channel,
+        sec.interceptor()?,
+    ))
+}
+
 /// One client: calls Act until `end`; returns the latencies (µs) of calls that began after
 /// `measure_from`, and the number of failed calls.
 async fn client(
@@ -118,9 +135,7 @@ async fn client(
     measure_from: Instant,
     end: Instant,
 ) -> Result<(Vec<u32>, u64)> {
-    let mut c = PolicyServiceClient::connect(url.clone())
-        .await
-        .with_context(|| format!("connecting to {url}"))?;
+    let mut c = policy_client(&url).await?;
     let mut lat = Vec::with_capacity(1 << 16);
     let mut errors = 0;
     loop {
@@ -161,9 +176,7 @@ async fn stream_client(
     end: Instant,
 ) -> Result<(Vec<u32>, u64)> {
     use maxent_proto::v1::ActStreamRequest;
-    let mut c = PolicyServiceClient::connect(url.clone())
-        .await
-        .with_context(|| format!("connecting to {url}"))?;
+    let mut c = policy_client(&url).await?;
     let (tx, rx) = tokio::sync::mpsc::channel(1);
     let request = |id: u64| ActStreamRequest {
         id,

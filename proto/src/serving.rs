@@ -547,6 +547,11 @@ impl ClientSecurity {
     }
 }
 
+/// A channel whose calls carry the bearer token: what a generated client is built on with
+/// `FooClient::with_interceptor(channel, sec.interceptor()?)`.
+pub type AuthChannel =
+    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, BearerToken>;
+
 /// A tonic `Endpoint` for `url` (`http://` or `https://`): TLS for https://, trusting
 /// `sec.ca_cert` when set and else the host's CA store.
 pub fn endpoint(url: &str, sec: &ClientSecurity) -> Result<Endpoint, SecurityError> {
