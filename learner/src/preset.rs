@@ -63,17 +63,13 @@ impl IrlPreset {
         if self.steps_per_update == Some(0) {
             return Err("irl.steps_per_update must be at least 1".into());
         }
-        if self
-            .spectral_bound
-            .is_some_and(|b| !(b.is_finite() && b >= 0.0))
-        {
-            return Err("irl.spectral_bound must be a number >= 0".into());
-        }
-        if self
-            .grad_penalty
-            .is_some_and(|b| !(b.is_finite() && b >= 0.0))
-        {
-            return Err("irl.grad_penalty must be a number >= 0".into());
+        for (what, v) in [
+            ("spectral_bound", self.spectral_bound),
+            ("grad_penalty", self.grad_penalty),
+        ] {
+            if v.is_some_and(|b| !(b.is_finite() && b >= 0.0)) {
+                return Err(format!("irl.{what} must be a number >= 0"));
+            }
         }
         Ok(())
     }

@@ -230,10 +230,8 @@ pub fn run(a: &RewardConfig, stop: &Stop) -> Result<RewardSummary, RewardLearner
     if a.shaping && a.absorbing {
         return Err(RewardLearnerError::ShapingWithAbsorbing);
     }
-    if a.absorbing && !(0.0..1.0).contains(&a.gamma) {
-        return Err(RewardLearnerError::Gamma(a.gamma));
-    }
-    if !(0.0..=1.0).contains(&a.gamma) {
+    // The absorbing state's value γ/(1 − γ) needs γ < 1.
+    if !(0.0..=1.0).contains(&a.gamma) || (a.absorbing && a.gamma == 1.0) {
         return Err(RewardLearnerError::Gamma(a.gamma));
     }
     let demos = Demos::load(&a.demos).map_err(|source| RewardLearnerError::Demos {

@@ -120,8 +120,10 @@ pub async fn run_with_security(
     sec: Security,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow_like::Result<()> {
-    // Settings first: a bad certificate fails the start, before anything is spawned.
+    // Settings first: a bad certificate or an exposed address without a token fails the
+    // start, before anything is bound or spawned.
     let builder = serving::builder(&sec)?;
+    serving::check_exposure(opts.listen, &sec).map_err(|e| e.to_string())?;
     // The Unix socket next, before anything is spawned (its file goes when `uds` drops).
     let (uds_file, uds_listener) = match &opts.uds {
         Some(path) => {
@@ -131,7 +133,6 @@ pub async fn run_with_security(
         }
         None => (None, None),
     };
-    serving::check_exposure(opts.listen, &sec).map_err(|e| e.to_string())?;
     let tls = sec.tls.is_some();
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let mut tasks = Vec::new();

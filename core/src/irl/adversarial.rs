@@ -866,11 +866,6 @@ impl Discriminator {
             real_e as f64 + expert.absorbing as f64 * w_abs,
             real_a as f64 + agent.absorbing as f64 * w_abs,
         );
-        if ne == 0 || na == 0 {
-            return Err(invalid(
-                "a discriminator step needs expert and agent samples",
-            ));
-        }
         for (s, n) in [(&expert, ne), (&agent, na)] {
             if let Some(lp) = s.log_pi {
                 if lp.len() != n - s.absorbing {
@@ -1163,8 +1158,9 @@ mod tests {
         assert_eq!(d.updates(), 300);
     }
 
-    /// Trains on expert actions around +1 and agent actions around −1 (`penalty` λ), returns
-    /// the last step's statistics and `f` at the two class centres.
+    /// Trains on expert actions around +1 and agent actions around −1 (gradient penalty
+    /// `penalty`; with `absorbing`, 8 absorbing samples a step on the agent's side only);
+    /// returns the discriminator and its last step's statistics.
     fn train_separable(penalty: f64, absorbing: Option<f64>) -> (Discriminator, DiscStats) {
         let mut rng = Rng::seed(7);
         let cfg = DiscriminatorConfig {
@@ -1302,8 +1298,7 @@ mod tests {
         assert_eq!(back, d.net);
         assert_eq!(back.absorbing_gamma(), Some(0.9));
         // A reward without the input refuses absorbing samples.
-        let (plain, _) = train_separable(0.0, None);
-        let mut plain = plain;
+        let (mut plain, _) = train_separable(0.0, None);
         let (o, a) = ([0.0f32, 0.0], [0.0f32]);
         assert!(plain
             .step(

@@ -378,6 +378,7 @@ impl Mlp {
             .iter()
             .map(|l| zeros(&l.w))
             .collect::<Result<_>>()?;
+        // The output bias does not move ∇ₓf: its gradient stays 0.
         let mut gb: Vec<Tensor> = self
             .layers
             .iter()
@@ -403,7 +404,7 @@ impl Mlp {
             }
             let zbar = (&tot * &d[k - 1])?;
             gw[k - 1] = (&gw[k - 1] + ops::matmul(&a[k - 1].t()?, &zbar)?)?;
-            gb[k - 1] = (&gb[k - 1] + zbar.sum(0)?)?;
+            gb[k - 1] = zbar.sum(0)?; // b[k − 1] reaches P only through a[k]
             if k > 1 {
                 carried = Some(ops::matmul(&zbar, &self.layers[k - 1].w.t()?)?);
             }
